@@ -1,0 +1,128 @@
+"""Every TensorDict key of the project, defined once.
+
+The observation and action layout follows TorchRL's canonical VLA schema
+(:mod:`torchrl.data.vla.schema`, which mirrors OpenX and LeRobot), so TorchRL's VLA transforms,
+replay buffers and losses read this project's data without renaming::
+
+    TensorDict(
+        observation: {
+            image: {<camera>: uint8 [*B, 3, H, W]},          # IMAGE / image_key(cam)
+            depth: {<camera>: float32 [*B, H, W] metres},     # DEPTH / depth_key(cam), optional
+            camera: {<camera>: {intrinsic: [3, 3], extrinsic: [4, 4]}},  # optional
+            state: float32 [*B, state_dim],                   # STATE
+        },
+        language_instruction: NonTensorData(str),             # INSTRUCTION
+        action: float32 [*B, action_dim],                     # ACTION (one env step)
+        vla_action: {chunk: float32 [*B, H, action_dim]},     # ACTION_CHUNK (policy output)
+        action_is_pad: bool [*B, H],                          # ACTION_IS_PAD (training mask)
+        success, done, terminated, truncated: bool [*B, 1],
+        reward: float32 [*B, 1],
+        geoalign: {...}                                       # policy intermediates, below
+    )
+
+Keys are plain strings or tuples (TensorDict nested keys). Never retype them as literals elsewhere:
+import them from here.
+
+Example:
+    >>> image_key("base_camera")
+    ('observation', 'image', 'base_camera')
+    >>> ACTION_CHUNK
+    ('vla_action', 'chunk')
+"""
+
+from __future__ import annotations
+
+from torchrl.data.vla.schema import (
+    ACTION_CHUNK_KEY,
+    ACTION_IS_PAD_KEY,
+    ACTION_KEY,
+    IMAGE_KEY,
+    INSTRUCTION_KEY,
+    OBSERVATION_KEY,
+    STATE_KEY,
+)
+
+__all__ = [
+    "OBSERVATION",
+    "IMAGE",
+    "DEPTH",
+    "CAMERA",
+    "STATE",
+    "INSTRUCTION",
+    "ACTION",
+    "ACTION_CHUNK",
+    "ACTION_IS_PAD",
+    "REWARD",
+    "DONE",
+    "TERMINATED",
+    "TRUNCATED",
+    "SUCCESS",
+    "SEED",
+    "NEXT",
+    "POLICY",
+    "GEP_FEATURES",
+    "GEO_GRID",
+    "GEO_TOKENS",
+    "GEO_ATTENTION",
+    "VLM_TOKENS",
+    "VLM_MASK",
+    "INSTRUCTION_EMBEDDING",
+    "FLOW_NOISE",
+    "image_key",
+    "depth_key",
+    "intrinsic_key",
+    "extrinsic_key",
+]
+
+# -- Observation (TorchRL canonical VLA keys) -------------------------------------------------
+OBSERVATION = OBSERVATION_KEY  # "observation"
+IMAGE = IMAGE_KEY  # ("observation", "image"): one uint8 [3, H, W] entry per camera
+STATE = STATE_KEY  # ("observation", "state"): proprioception, layout documented per robot
+INSTRUCTION = INSTRUCTION_KEY  # "language_instruction": NonTensorData str
+DEPTH = (OBSERVATION, "depth")  # metric depth per camera, float32 [H, W] in metres
+CAMERA = (OBSERVATION, "camera")  # per-camera calibration
+
+# -- Action ----------------------------------------------------------------------------------
+ACTION = ACTION_KEY  # "action": the action executed this env step
+ACTION_CHUNK = ACTION_CHUNK_KEY  # ("vla_action", "chunk"): [H, action_dim] predicted chunk
+ACTION_IS_PAD = ACTION_IS_PAD_KEY  # "action_is_pad": [H] True where a chunk step is padding
+
+# -- Step outcome ----------------------------------------------------------------------------
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+SUCCESS = "success"  # bool [1]: the task's success condition holds at this step
+SEED = "seed"  # int64 [1]: the seed the current episode was reset with
+NEXT = "next"
+
+# -- Policy intermediates (written by the actor's submodules) --------------------------------
+POLICY = "geoalign"
+GEP_FEATURES = (POLICY, "gep_features")  # [V, 96, h, w] stage-1 grid per view (before projection)
+GEO_GRID = (POLICY, "geo_grid")  # Phi: [V * h * w, d_g] projected grid with pos/view embeddings
+GEO_TOKENS = (POLICY, "geo_tokens")  # Z_geo: [K, d_v] compact geometry tokens
+GEO_ATTENTION = (POLICY, "geo_attention")  # [heads, K, V, h, w] aligner attention weights
+VLM_TOKENS = (POLICY, "vlm_tokens")  # Z_vlm: [L_v, d_v] semantic tokens
+VLM_MASK = (POLICY, "vlm_mask")  # [L_v] bool, True where a semantic token is valid
+INSTRUCTION_EMBEDDING = (POLICY, "instruction_embedding")  # [d_text] cached sentence embedding
+FLOW_NOISE = (POLICY, "flow_noise")  # [H, action_dim] initial noise of the flow sampler
+
+
+def image_key(camera: str) -> tuple[str, ...]:
+    """Key of camera ``camera``'s RGB image, uint8 ``[3, H, W]``."""
+    return (*IMAGE, camera)
+
+
+def depth_key(camera: str) -> tuple[str, ...]:
+    """Key of camera ``camera``'s metric depth, float32 ``[H, W]`` in metres."""
+    return (*DEPTH, camera)
+
+
+def intrinsic_key(camera: str) -> tuple[str, ...]:
+    """Key of camera ``camera``'s OpenCV intrinsic matrix, float32 ``[3, 3]``."""
+    return (*CAMERA, camera, "intrinsic")
+
+
+def extrinsic_key(camera: str) -> tuple[str, ...]:
+    """Key of camera ``camera``'s OpenCV world-to-camera extrinsic, float32 ``[4, 4]``."""
+    return (*CAMERA, camera, "extrinsic")

@@ -1,0 +1,47 @@
+"""The `geoalign` entry point: every subcommand has --help, and the doctor runs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from geoalign_rl.cli import SUBCOMMANDS, build_parser, main
+
+GEOALIGN = Path(sys.executable).with_name("geoalign")
+
+
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_every_subcommand_has_help(name, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([name, "--help"])
+    assert exit_info.value.code == 0
+    assert "usage: geoalign" in capsys.readouterr().out
+
+
+def test_unknown_flag_is_an_error(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args(["doctor", "--no-such-flag"])
+    assert exit_info.value.code == 2
+
+
+def test_doctor_runs_and_finds_render_paths():
+    out = subprocess.run([str(GEOALIGN), "doctor"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "SAPIEN render (ManiSkill)" in out.stdout
+    lines = {l.split()[1]: l for l in out.stdout.splitlines() if l.startswith(("ok", "FAIL", "missing"))}
+    assert out.stdout.count("MuJoCo GL=") == 2
+    assert any(l.startswith("ok") and "MuJoCo GL=" in l for l in out.stdout.splitlines())
+    assert lines, out.stdout
+
+
+def test_doctor_fails_with_a_hint_when_a_required_path_is_broken():
+    # An ICD file that does not exist leaves SAPIEN without a render device.
+    env = {"VK_ICD_FILENAMES": "/nonexistent/icd.json", "PATH": "/usr/bin:/bin"}
+    out = subprocess.run(
+        [str(GEOALIGN), "doctor", "--only", "sapien"], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "FAIL" in out.stdout and "fix:" in out.stdout
