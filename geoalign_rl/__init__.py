@@ -1,3 +1,30 @@
-"""GeoAlign-RL: state-guided spatial alignment for VLA policies, as a TorchRL framework."""
+"""GeoAlign-RL: state-guided spatial alignment for VLA policies, as a TorchRL framework.
+
+The public names below are imported lazily, so ``import geoalign_rl`` stays cheap and does not pull
+in simulators.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
+
+# public name -> module that defines it
+_EXPORTS = {
+    "load_depth_anything_v2": "geoalign_rl.models.depth_anything_v2",
+    "DepthAnythingV2": "geoalign_rl.models.depth_anything_v2",
+    "GEPConfig": "geoalign_rl.models.gep_encoder",
+    "GEPEncoder": "geoalign_rl.models.gep_encoder",
+    "GeoAlignConfig": "geoalign_rl.policy.config",
+    "make_policy": "geoalign_rl.policy.actor",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'geoalign_rl' has no attribute {name!r}")

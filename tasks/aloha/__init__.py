@@ -1,0 +1,1 @@
+"""ALOHA geometry suite (MuJoCo): the paper's eight real-world tasks in simulation."""

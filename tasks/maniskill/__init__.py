@@ -1,0 +1,1 @@
+"""ManiSkill standard suite: task ids, instructions, cameras and episode budgets."""
