@@ -47,8 +47,12 @@ def get_logger(name: str = "geoalign_rl") -> logging.Logger:
     return logging.getLogger(name)
 
 
-def progress(iterable: Iterable[T] | None = None, *, desc: str = "", total: int | None = None, **kwargs: Any) -> "tqdm[T]":
-    """A tqdm bar with the project's defaults (see the module docstring)."""
+def progress(
+    iterable: Iterable[T] | None = None, *, desc: str = "", total: int | None = None, enabled: bool = True, **kwargs: Any
+) -> "tqdm[T]":
+    """A tqdm bar with the project's defaults (see the module docstring); ``enabled=False`` hides it."""
     force = os.environ.get("GEOALIGN_PROGRESS")
     disable = None if force is None else force in ("0", "false", "")
+    if not enabled:
+        disable = True
     return tqdm(iterable, desc=desc, total=total, file=sys.stderr, disable=disable, dynamic_ncols=True, **kwargs)

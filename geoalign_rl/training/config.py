@@ -1,0 +1,67 @@
+"""Training configuration for behaviour cloning with the flow-matching loss."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from geoalign_rl.config import PresetConfig, check
+
+__all__ = ["TrainConfig"]
+
+
+@dataclass
+class TrainConfig(PresetConfig):
+    """Optimizer, schedule, augmentation and checkpointing of one policy-training run.
+
+    Example:
+        >>> TrainConfig.from_preset("paper").batch_size
+        640
+        >>> TrainConfig.from_preset("cpu", steps=10).warmup_steps
+        1
+    """
+
+    # Optimization (paper: training configuration table).
+    steps: int = 2000  # optimizer steps
+    batch_size: int = 32  # global batch (chunks per step)
+    lr: float = 1e-4  # peak learning rate (AdamW)
+    weight_decay: float = 1e-5
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_ratio: float = 0.05  # linear warm-up over this fraction of steps, then cosine to 0
+    grad_clip: float = 1.0  # max global grad norm (0 disables)
+    encoder_lr_scale: float = 0.1  # unfrozen_encoder variant: GEP encoder lr = lr * this
+    precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
+
+    # Augmentation (paper: color jitter brightness 0.3, contrast 0.4, saturation 0.5, hue 0.08).
+    color_jitter: tuple[float, float, float, float] = (0.3, 0.4, 0.5, 0.08)
+
+    # Bookkeeping.
+    seed: int = 42  # paper: data seed 42
+    log_every: int = 10  # steps between metric rows
+    ckpt_every: int = 200  # steps between resumable checkpoints (and always at the end)
+
+    PRESETS: ClassVar[dict] = {
+        # Paper, training configuration table: 20k steps, global batch 640, lr 1e-4, AdamW wd 1e-5,
+        # cosine with warm-up ratio 0.05, BF16, color jitter (0.3, 0.4, 0.5, 0.08), data seed 42.
+        "paper": dict(steps=20_000, batch_size=640, precision="bfloat16", ckpt_every=1000, log_every=50),
+        # This machine (2 CPU cores): a real result within about an hour per policy.
+        "cpu": dict(steps=2000, batch_size=32, lr=3e-4, ckpt_every=200),
+        # Tests and the smoke path.
+        "tiny": dict(steps=20, batch_size=4, lr=1e-3, ckpt_every=10, log_every=5),
+    }
+
+    def __post_init__(self) -> None:
+        check(self.steps > 0, "steps", self.steps, "a positive number of steps")
+        check(self.batch_size > 0, "batch_size", self.batch_size, "a positive batch size")
+        check(self.lr > 0, "lr", self.lr, "a positive learning rate")
+        check(0 <= self.warmup_ratio < 1, "warmup_ratio", self.warmup_ratio, "a fraction in [0, 1)")
+        check(self.precision in ("float32", "bfloat16"), "precision", self.precision, "'float32' or 'bfloat16'")
+        check(len(self.color_jitter) == 4 and all(v >= 0 for v in self.color_jitter), "color_jitter",
+              self.color_jitter, "four non-negative amounts (brightness, contrast, saturation, hue)")
+        check(self.ckpt_every > 0, "ckpt_every", self.ckpt_every, "a positive step interval")
+        check(self.log_every > 0, "log_every", self.log_every, "a positive step interval")
+
+    @property
+    def warmup_steps(self) -> int:
+        """Number of linear warm-up steps (at least 1)."""
+        return max(1, round(self.warmup_ratio * self.steps))
