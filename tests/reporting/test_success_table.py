@@ -1,0 +1,37 @@
+from __future__ import annotations
+
+import pytest
+
+from geoalign_rl.reporting.success_table import bar_chart, markdown_table, summarize
+
+
+def records():
+    out = []
+    for variant, rate in (("rgb_only", 0.5), ("geoalign", 0.75)):
+        for task in ("aloha/a", "aloha/b"):
+            for seed in range(4):
+                out.append({"variant": variant, "task": task, "seed": seed, "success": seed < 4 * rate})
+    return out
+
+
+def test_summary_pools_the_average():
+    s = summarize(records())
+    assert (s["geoalign"]["Average"].successes, s["geoalign"]["Average"].trials) == (6, 8)
+    assert s["rgb_only"]["aloha/a"].rate == 0.5
+
+
+def test_markdown_rows_in_order():
+    table = markdown_table(summarize(records()), row_order=["rgb_only", "geoalign"])
+    lines = table.splitlines()
+    assert lines[0] == "| Variant | a | b | Average |"
+    assert lines[2].startswith("| rgb_only | 50.0 [") and lines[3].startswith("| geoalign | 75.0 [")
+
+
+def test_duplicates_are_refused():
+    with pytest.raises(ValueError, match="appears twice"):
+        summarize(records() + records()[:1])
+
+
+def test_bar_chart_writes_png(tmp_path):
+    path = bar_chart(summarize(records()), tmp_path / "overview.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
