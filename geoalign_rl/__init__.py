@@ -11,6 +11,12 @@ from typing import Any
 
 __version__ = "0.1.0"
 
+# Render backends are read when mujoco is imported, and `import torchrl` imports mujoco: set them
+# (only where the user has not) before anything else of the package is imported.
+from geoalign_rl.rendering import configure_rendering as _configure_rendering  # noqa: E402
+
+_configure_rendering()
+
 # public name -> module that defines it
 _EXPORTS = {
     "load_depth_anything_v2": "geoalign_rl.models.depth_anything_v2",

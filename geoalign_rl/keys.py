@@ -58,6 +58,9 @@ __all__ = [
     "TRUNCATED",
     "SUCCESS",
     "SEED",
+    "WALL_CLOCK",
+    "EPISODE",
+    "STEP",
     "NEXT",
     "POLICY",
     "GEP_FEATURES",
@@ -68,6 +71,8 @@ __all__ = [
     "VLM_MASK",
     "INSTRUCTION_EMBEDDING",
     "FLOW_NOISE",
+    "STATE_NORMALIZED",
+    "ACTION_CHUNK_NORMALIZED",
     "image_key",
     "depth_key",
     "intrinsic_key",
@@ -94,6 +99,9 @@ TERMINATED = "terminated"
 TRUNCATED = "truncated"
 SUCCESS = "success"  # bool [1]: the task's success condition holds at this step
 SEED = "seed"  # int64 [1]: the seed the current episode was reset with
+WALL_CLOCK = "wall_clock"  # float64 [1]: time.monotonic() when this step's observation was made (evaluation)
+EPISODE = "episode"  # int64 []: index of the demonstration a stored frame belongs to (SliceSampler traj_key)
+STEP = "step_count"  # int64 [1]: step index of a stored frame inside its demonstration
 NEXT = "next"
 
 # -- Policy intermediates (written by the actor's submodules) --------------------------------
@@ -106,6 +114,8 @@ VLM_TOKENS = (POLICY, "vlm_tokens")  # Z_vlm: [L_v, d_v] semantic tokens
 VLM_MASK = (POLICY, "vlm_mask")  # [L_v] bool, True where a semantic token is valid
 INSTRUCTION_EMBEDDING = (POLICY, "instruction_embedding")  # [d_text] cached sentence embedding
 FLOW_NOISE = (POLICY, "flow_noise")  # [H, action_dim] initial noise of the flow sampler
+STATE_NORMALIZED = (POLICY, "state_normalized")  # [state_dim] state after the preprocessor
+ACTION_CHUNK_NORMALIZED = (POLICY, "action_chunk_normalized")  # [H, action_dim] head output before the postprocessor
 
 
 def image_key(camera: str) -> tuple[str, ...]:

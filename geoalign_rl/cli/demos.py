@@ -1,0 +1,149 @@
+"""``geoalign demos``: collect, import, inspect and validate demonstration stores.
+
+* ``geoalign demos collect --task ID --num N --out DIR --seed S``: run the task's expert until the
+  store at DIR holds N successful demonstrations (resumes an interrupted collection).
+* ``geoalign demos import FILE.h5 --out DIR``: replay a ManiSkill trajectory file in the task's
+  env to render every camera and depth, and store the successful episodes.
+* ``geoalign demos info DIR``: episodes and how many succeeded, lengths, expert attempts,
+  state/action statistics (``--json`` for the raw summary).
+* ``geoalign demos validate DIR``: report corrupt or inconsistent episodes by name (exit code 1).
+* ``geoalign demos stats DIR --out FILE``: write normalization statistics (mean/std/min/max).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from geoalign_rl.cli.common import add_common
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demos",
+        help="collect, import, inspect and validate demonstration stores",
+        description="Demonstration stores: memory-mapped frames with per-episode metadata (geoalign_rl/demos/README.md).",
+    )
+    p.set_defaults(func=None, _parser=p)
+    actions = p.add_subparsers(dest="demos_command", metavar="ACTION")
+
+    c = actions.add_parser("collect", help="collect demonstrations with the task's expert (resumable)",
+                           description="Runs the task's expert on seeds S, S+1, ... until DIR holds N successful "
+                           "demonstrations; seeds already tried are skipped, so rerunning resumes.")
+    add_common(c, "task", "num", "out", "seed", "preset", task={"required": True}, out={"required": True},
+               num={"help": "successful demonstrations wanted (default: the preset's: 5 for cpu, the paper's data regime for paper)"})
+    c.add_argument("--max-attempts", type=int, help="stop after this many seeds tried in all (default 3 * num + 10)")
+    _add_env_flags(c)
+    c.set_defaults(func=run_collect)
+
+    i = actions.add_parser("import", help="replay ManiSkill .h5/.json trajectories into a store",
+                           description="Replays each episode of a ManiSkill trajectory file in the task's env "
+                           "(rendering every camera and depth) and stores the ones that end in success.")
+    i.add_argument("traj", type=Path, help="ManiSkill trajectory .h5 (its .json next to it)")
+    add_common(i, "out", "task", out={"required": True},
+               task={"help": "task id (default: maniskill/<env_id of the file>)"})
+    i.add_argument("--keep-failed", action="store_true", help="also store episodes that do not end in success")
+    _add_env_flags(i)
+    i.set_defaults(func=run_import)
+
+    n = actions.add_parser("info", help="print episodes, successes, lengths and action/state statistics")
+    n.add_argument("dir", type=Path, help="store directory")
+    n.add_argument("--json", action="store_true", help="print the summary as JSON")
+    n.set_defaults(func=run_info)
+
+    v = actions.add_parser("validate", help="report corrupt or inconsistent episodes by name")
+    v.add_argument("dir", type=Path, help="store directory")
+    v.set_defaults(func=run_validate)
+
+    s = actions.add_parser("stats", help="write normalization statistics of state and action as JSON")
+    s.add_argument("dir", type=Path, help="store directory")
+    add_common(s, "out", out={"required": True, "help": "output JSON file"})
+    s.set_defaults(func=run_stats)
+
+
+def _add_env_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--control-mode", help="action space to store (default: the task's)")
+    p.add_argument("--cameras", nargs="+", help="cameras to record (default: the task's)")
+    p.add_argument("--image-size", type=int, help="square image size (default: the env preset's)")
+    p.add_argument("--no-depth", action="store_true", help="do not record depth")
+
+
+def _env_overrides(args: argparse.Namespace) -> dict:
+    out = {"depth": not args.no_depth}
+    if args.control_mode:
+        out["control_mode"] = args.control_mode
+    if args.cameras:
+        out["cameras"] = tuple(args.cameras)
+    if args.image_size:
+        out["image_size"] = args.image_size
+    return out
+
+
+def run_collect(args: argparse.Namespace) -> int:
+    from geoalign_rl.rendering import configure_rendering
+
+    configure_rendering()
+    from geoalign_rl.demos.collect import CollectConfig, collect
+
+    fields = {"task": args.task, "seed": args.seed, "max_attempts": args.max_attempts, **_env_overrides(args)}
+    if args.num is not None:
+        fields["num"] = args.num
+    config = CollectConfig.from_preset(args.preset, **fields)
+    report = collect(config, args.out)
+    print(f"{report.root}: {report.episodes}/{config.num} demonstrations of {config.task} "
+          f"({report.added} added; expert success {report.episodes}/{report.attempts} seeds tried)")
+    return 0 if report.episodes >= config.num else 1
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from geoalign_rl.rendering import configure_rendering
+
+    configure_rendering()
+    from geoalign_rl.demos.maniskill_import import import_maniskill
+
+    overrides = _env_overrides(args)
+    report = import_maniskill(args.traj, args.out, task_id=args.task, keep_failed=args.keep_failed,
+                              control_mode=overrides.pop("control_mode", None), **overrides)
+    print(f"{args.out}: {len(report.committed)} episodes imported, {len(report.failed)} dropped, "
+          f"{len(report.skipped)} already in the store")
+    for failure in report.failed:
+        print(f"  seed {failure['seed']}: {failure['reason']}")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from geoalign_rl.demos.stats import format_summary, summarize
+    from geoalign_rl.demos.store import DemoStore, DemoStoreError
+
+    try:
+        summary = summarize(DemoStore(args.dir))
+    except DemoStoreError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(json.dumps(summary, indent=1) if args.json else format_summary(summary))
+    return 0
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    from geoalign_rl.demos.validate import validate_store
+
+    problems = validate_store(args.dir)
+    for problem in problems:
+        print(problem)
+    bad = sorted({p.where for p in problems})
+    print(f"{args.dir}: {'OK' if not problems else f'{len(problems)} problem(s) in {bad}'}")
+    return 1 if problems else 0
+
+
+def run_stats(args: argparse.Namespace) -> int:
+    from geoalign_rl.demos.stats import compute_stats, save_stats
+    from geoalign_rl.demos.store import DemoStore
+
+    stats = compute_stats(DemoStore(args.dir))
+    save_stats(stats, args.out)
+    print(f"wrote {args.out}: {', '.join(f'{k} [{len(v.mean)}]' for k, v in stats.items())}")
+    return 0

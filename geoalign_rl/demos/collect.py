@@ -1,0 +1,238 @@
+"""Collecting demonstrations with a task's expert into a store, resumably.
+
+:func:`collect` tops a store up to ``num`` successful demonstrations of one task. It tries seeds
+``seed, seed + 1, ...`` in rounds, skipping every seed the store already tried (committed or
+failed), so an interrupted collection resumes where it stopped and the expert's success rate over
+all attempts stays in the manifest.
+
+Experts by task:
+
+* ``maniskill/<EnvId>`` with a ManiSkill motion planner
+  (:data:`geoalign_rl.tasks.maniskill.experts.PLANNER_TASKS`): plan a round of seeds in a numpy-1
+  subprocess, convert the successful plans to the policy's control mode, replay them in
+  :func:`geoalign_rl.envs.make_env` with every camera and depth (:func:`import_maniskill`).
+* any task with a scripted expert registered through :func:`register_policy_expert`
+  (``make_expert(env) -> policy``, ``policy(td) -> action``): the policy is run in
+  ``make_env(task)`` on each seed and recorded (:func:`~geoalign_rl.demos.recording.record_episode`).
+
+The paper's data regime (its real-robot appendix: 40 demonstrations each for the first three ALOHA
+tasks, 10 each for the five plate tasks) is ``DATA_REGIMES["paper"]``, used when ``num`` is not
+given with the ``paper`` preset.
+
+Example:
+    >>> CollectConfig(task="maniskill/PickCube-v1", num=5).seeds_per_round
+    10
+    >>> CollectConfig.from_preset("paper", task="aloha/transparent_bottle").num
+    40
+    >>> CollectConfig(task="maniskill/PickCube-v1", num=0)
+    Traceback (most recent call last):
+    ...
+    geoalign_rl.config.ConfigError: CollectConfig.num=0 is invalid: expected a positive number of demonstrations
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, ClassVar
+
+from geoalign_rl.config import PresetConfig, check
+from geoalign_rl.demos.store import DemoWriter
+from geoalign_rl.progress import get_logger
+
+__all__ = ["CollectConfig", "CollectReport", "collect", "register_policy_expert", "DATA_REGIMES"]
+
+log = get_logger("geoalign_rl.demos.collect")
+
+# Demonstrations per task. "paper": the real-robot data regime of the paper's evaluation appendix
+# ("The first three tasks use 40 collected training trajectories each, and the five plate-relative
+# placement tasks use 10"); ids are the ALOHA geometry suite's (tasks/aloha/).
+DATA_REGIMES: dict[str, dict[str, int]] = {
+    "paper": {
+        "aloha/clear_tape": 40,
+        "aloha/transparent_bottle": 40,
+        "aloha/tape_roll_insertion": 40,
+        "aloha/plate_front": 10,
+        "aloha/plate_behind": 10,
+        "aloha/plate_left": 10,
+        "aloha/plate_right": 10,
+        "aloha/plate_on_top": 10,
+    },
+}
+
+# task id -> make_expert(env) -> policy(td) -> action; filled by the suites that script experts
+_POLICY_EXPERTS: dict[str, Callable[[Any], Callable]] = {}
+
+
+def register_policy_expert(task_id: str, make_expert: Callable[[Any], Callable]) -> None:
+    """Registers a scripted expert for ``task_id``: ``make_expert(env)`` returns ``policy(td) -> action``."""
+    _POLICY_EXPERTS[task_id] = make_expert
+
+
+@dataclasses.dataclass
+class CollectConfig(PresetConfig):
+    """What :func:`collect` gathers and how it records it."""
+
+    # What to collect.
+    task: str = "maniskill/PickCube-v1"  # task id (see `geoalign tasks list`)
+    num: int | None = None  # successful demonstrations wanted; None: DATA_REGIMES[regime][task]
+    seed: int = 0  # first seed tried
+    max_attempts: int | None = None  # stop after this many seeds tried in all; None: 3 * num + 10
+    regime: str | None = None  # data regime that gives `num` when it is None ("paper")
+    # How it is recorded (None: the task's defaults).
+    control_mode: str | None = None  # the policy's action space
+    cameras: tuple[str, ...] | None = None  # cameras to record
+    image_size: int | tuple[int, int] | None = None  # None: the env preset's (128 cpu, 224 paper)
+    depth: bool = True  # record metric depth per camera (the geometry pipeline needs it)
+    env_preset: str = "cpu"  # the env's preset (image size)
+    # Resuming.
+    seeds_per_round: int = 10  # seeds per planner run; episodes are committed one by one
+
+    PRESETS: ClassVar[dict] = {
+        # Paper: its data regime (evaluation appendix) and image size (Table tab:training_config, 224).
+        "paper": {"regime": "paper", "env_preset": "paper"},
+        # CPU default: 5 demonstrations at 128 x 128 unless `num` says otherwise.
+        "cpu": {"num": 5},
+    }
+
+    def __post_init__(self):
+        check(isinstance(self.task, str) and self.task.count("/") == 1, "task", self.task, "'<suite>/<name>'")
+        if self.num is None and self.regime is not None:
+            check(self.regime in DATA_REGIMES, "regime", self.regime, f"one of {sorted(DATA_REGIMES)}")
+            regime = DATA_REGIMES[self.regime]
+            check(self.task in regime, "task", self.task,
+                  f"a task of the {self.regime!r} data regime ({sorted(regime)}), or an explicit num")
+            self.num = regime[self.task]
+        check(self.num is not None, "num", self.num, "a number of demonstrations (or a regime that names this task)")
+        check(self.num > 0, "num", self.num, "a positive number of demonstrations")
+        check(self.seed >= 0, "seed", self.seed, "a non-negative seed")
+        if self.max_attempts is None:
+            self.max_attempts = 3 * self.num + 10
+        check(self.max_attempts >= self.num, "max_attempts", self.max_attempts, f">= num ({self.num})")
+        check(self.seeds_per_round > 0, "seeds_per_round", self.seeds_per_round, "a positive integer")
+        if self.cameras is not None:
+            self.cameras = tuple(self.cameras)
+        if isinstance(self.image_size, list):
+            self.image_size = tuple(self.image_size)
+
+    def env_overrides(self) -> dict[str, Any]:
+        """The ``make_env`` overrides this config asks for."""
+        out: dict[str, Any] = {"depth": self.depth, "preset": self.env_preset}
+        for name in ("control_mode", "cameras", "image_size"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
+        return out
+
+
+@dataclasses.dataclass
+class CollectReport:
+    """The store's state after :func:`collect`."""
+
+    root: Path
+    episodes: int  # successful episodes in the store
+    attempts: int  # seeds tried in all (this run and earlier ones)
+    added: int  # successful episodes committed by this run
+
+    @property
+    def success_rate(self) -> float:
+        return self.episodes / max(self.attempts, 1)
+
+
+def collect(config: CollectConfig, out: str | os.PathLike) -> CollectReport:
+    """Tops the store at ``out`` up to ``config.num`` successful demonstrations of ``config.task``."""
+    from geoalign_rl.tasks.registry import get_task
+
+    spec = get_task(config.task)  # a clear KeyError for an unknown task
+    out = Path(out)
+    with DemoWriter(out, metadata={"collect": config.to_dict()}) as writer:
+        before = _successes(writer)
+    seed = config.seed
+    while True:
+        with DemoWriter(out) as writer:
+            have, attempted = _successes(writer), writer.attempted_seeds
+        if have >= config.num or len(attempted) >= config.max_attempts:
+            break
+        # never more seeds than demonstrations still needed: each seed gives at most one
+        budget = min(config.seeds_per_round, config.num - have, config.max_attempts - len(attempted))
+        seeds = []
+        while len(seeds) < budget:
+            if seed not in attempted:
+                seeds.append(seed)
+            seed += 1
+        log.info("%s: %d/%d demonstrations, trying seeds %d..%d", config.task, have, config.num, seeds[0], seeds[-1])
+        _collect_round(spec, config, seeds, out)
+    with DemoWriter(out) as writer:
+        have, tried = _successes(writer), len(writer.attempted_seeds)
+    if have < config.num:
+        log.warning("%s: only %d/%d demonstrations after %d attempts (max_attempts=%d)",
+                    config.task, have, config.num, tried, config.max_attempts)
+    return CollectReport(root=out, episodes=have, attempts=tried, added=have - before)
+
+
+def _successes(writer: DemoWriter) -> int:
+    return sum(e.success for e in writer.episodes)
+
+
+def _collect_round(spec, config: CollectConfig, seeds: list[int], out: Path) -> int:
+    """Runs the task's expert on ``seeds`` and commits what succeeds; returns the episodes added."""
+    if config.task in _POLICY_EXPERTS:
+        return _collect_with_policy(config, seeds, out)
+    if spec.suite == "maniskill":
+        from geoalign_rl.tasks.maniskill.experts import PLANNER_TASKS, MotionPlanningExpert
+
+        if spec.name in PLANNER_TASKS:
+            return _collect_with_planner(MotionPlanningExpert(spec.name), config, seeds, out)
+    raise NotImplementedError(
+        f"no expert for task {config.task!r}: ManiSkill planners cover "
+        f"{sorted('maniskill/' + t for t in _planner_tasks())}, scripted experts cover {sorted(_POLICY_EXPERTS)} "
+        "(register one with geoalign_rl.demos.register_policy_expert)"
+    )
+
+
+def _planner_tasks() -> frozenset:
+    from geoalign_rl.tasks.maniskill.experts import PLANNER_TASKS
+
+    return PLANNER_TASKS
+
+
+def _collect_with_planner(expert, config: CollectConfig, seeds: list[int], out: Path) -> int:
+    from geoalign_rl.demos.maniskill_import import import_maniskill
+
+    with tempfile.TemporaryDirectory(prefix="geoalign-plans-") as tmp:
+        run = expert.run(seeds, tmp, "plans")
+        with DemoWriter(out) as writer:
+            for attempt in run.attempts:
+                if not attempt.success:
+                    writer.record_attempt(attempt.seed, False, attempt.reason)
+        if run.traj_path is None:
+            return 0
+        overrides = config.env_overrides()
+        report = import_maniskill(run.traj_path, out, task_id=config.task, source="motionplanning",
+                                  control_mode=overrides.pop("control_mode", None), **overrides)
+    for failure in report.failed:
+        log.info("seed %d dropped: %s", failure["seed"], failure["reason"])
+    return len(report.committed)
+
+
+def _collect_with_policy(config: CollectConfig, seeds: list[int], out: Path) -> int:
+    from geoalign_rl.demos.recording import record_episode
+    from geoalign_rl.envs import make_env
+
+    env = make_env(config.task, **config.env_overrides())
+    added = 0
+    try:
+        policy = _POLICY_EXPERTS[config.task](env)
+        with DemoWriter(out) as writer:
+            for seed in seeds:
+                frames, success = record_episode(env, seed, policy=policy, stop_on_success=False)
+                if not success:
+                    writer.record_attempt(seed, False, "scripted expert did not solve the task")
+                    continue
+                writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
+                                   extra={"source": "scripted"})
+                added += 1
+    finally:
+        env.close()
+    return added

@@ -1,0 +1,218 @@
+"""Evaluation episodes of a policy on a (batched) env, as one record per episode.
+
+:func:`evaluate` runs a TorchRL :class:`~torchrl.collectors.Collector` with
+``trajs_per_batch`` (whole trajectories only) and ``traj_format="cat"`` on the env, with an
+:class:`EpisodeSchedule` transform that gives the k-th episode to start the seed ``seed + k``
+(through :data:`~geoalign_rl.keys.SEED` in the reset tensordict) and stamps every step with a
+wall clock. So:
+
+* every scheduled seed ``seed .. seed + N - 1`` is run exactly once and counted once: a record is
+  made from a whole trajectory (reset to done), keyed by its seed;
+* a finished sub-env never steps on in its old episode: the collector resets it. Sub-envs that
+  free up once all N seeds have started run unscheduled episodes (seeds ``>= seed + N``) until the
+  last scheduled one ends; those are never counted;
+* the same ``seed`` gives the same scenes, and with a deterministic policy the same episodes, for
+  any number of sub-envs.
+
+Example:
+    >>> from geoalign_rl.envs import make_env
+    >>> env = make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), max_episode_steps=3)
+    >>> records = evaluate(env, None, num_episodes=2, seed=7, task="aloha/transfer_cube")
+    >>> [(r.seed, r.steps, r.success) for r in records]
+    [(7, 3, False), (8, 3, False)]
+    >>> env.close()
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Unbounded
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.transforms import Transform
+from torchrl.envs.utils import ExplorationType
+
+from geoalign_rl import keys
+from geoalign_rl.config import PresetConfig, check
+from geoalign_rl.progress import get_logger
+
+__all__ = ["EpisodeRecord", "EvaluationConfig", "EpisodeSchedule", "evaluate", "summarize"]
+
+log = get_logger(__name__)
+
+
+@dataclass
+class EvaluationConfig(PresetConfig):
+    """How many evaluation episodes, from which seed."""
+
+    num_episodes: int = 4  # episodes per task
+    seed: int = 0  # episode k uses seed `seed + k`
+    max_steps: int | None = None  # hard cap per episode on top of the env's budget (None: the env's)
+
+    PRESETS: ClassVar[dict] = {
+        # Paper, evaluation protocol: 20 trials per ALOHA task (200 per LIBERO task).
+        "paper": {"num_episodes": 20},
+        "cpu": {},
+    }
+
+    def __post_init__(self):
+        check(self.num_episodes > 0, "num_episodes", self.num_episodes, "a positive integer")
+        check(self.max_steps is None or self.max_steps > 0, "max_steps", self.max_steps, "None or > 0")
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One evaluation episode."""
+
+    task: str  # task id
+    seed: int  # the seed the episode was reset with
+    success: bool  # the success condition held at some step of the episode
+    steps: int  # env steps taken
+    episode_return: float  # sum of rewards
+    wall_time: float  # seconds from the reset to the last step (policy + env)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class EpisodeSchedule(Transform):
+    """Gives each starting episode the next seed of ``first_seed, first_seed + 1, ...``; stamps a clock.
+
+    Works on single and batched envs: on a reset, the sub-envs being reset (``_reset``, or all of
+    them) get the next seeds in sub-env order under :data:`keys.SEED`, which the envs of this
+    package read. Every reset and step output gets :data:`keys.WALL_CLOCK` (``time.monotonic()``).
+    """
+
+    def __init__(self, first_seed: int = 0):
+        super().__init__(in_keys=[], out_keys=[keys.WALL_CLOCK])
+        self.next_seed = int(first_seed)
+
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        batch = self.parent.batch_size
+        if tensordict is None:
+            tensordict = TensorDict(batch_size=batch)
+        mask = tensordict.get("_reset", None)
+        mask = torch.ones(batch.numel(), dtype=torch.bool) if mask is None else mask.reshape(batch.numel(), -1).any(-1)
+        seeds = torch.full((batch.numel(), 1), -1, dtype=torch.int64)
+        for i in torch.nonzero(mask).flatten().tolist():
+            seeds[i] = self.next_seed
+            self.next_seed += 1
+        tensordict.set(keys.SEED, seeds.reshape(*batch, 1))
+        return tensordict
+
+    def _stamp(self, td: TensorDictBase) -> TensorDictBase:
+        td.set(keys.WALL_CLOCK, torch.full((*td.batch_size, 1), time.monotonic(), dtype=torch.float64))
+        return td
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._stamp(tensordict_reset)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._stamp(next_tensordict)
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec[keys.WALL_CLOCK] = Unbounded(
+            shape=(*observation_spec.shape, 1), dtype=torch.float64, device=observation_spec.device
+        )
+        return observation_spec
+
+
+def evaluate(
+    env: EnvBase,
+    policy: Callable | None,
+    num_episodes: int | None = None,
+    *,
+    seed: int | None = None,
+    task: str | None = None,
+    config: EvaluationConfig | None = None,
+    exploration_type: ExplorationType = ExplorationType.DETERMINISTIC,
+) -> list[EpisodeRecord]:
+    """Runs ``num_episodes`` episodes of ``policy`` on ``env``; one record per seed, in seed order.
+
+    Args:
+        env: a TorchRL env of this package, single or batched (``make_batched_env``). It is not
+            closed here.
+        policy: a TensorDict policy (e.g. a ``TensorDictModule``); ``None`` samples random actions
+            from the action spec.
+        num_episodes, seed: override ``config``'s (episode k is reset with seed ``seed + k``).
+        task: the task id written in the records (default: the env's ``task_id`` attribute, or "").
+        config: an :class:`EvaluationConfig` (default: its ``cpu`` preset).
+        exploration_type: the exploration mode of the policy (deterministic by default).
+    """
+    from torchrl.collectors import Collector
+
+    config = config or EvaluationConfig.from_preset("cpu")
+    overrides = {k: v for k, v in (("num_episodes", num_episodes), ("seed", seed)) if v is not None}
+    config = config.replace(**overrides) if overrides else config
+    task = task if task is not None else str(getattr(env, "task_id", ""))
+    schedule = EpisodeSchedule(config.seed)
+    eval_env = TransformedEnv(env, schedule, auto_unwrap=False)
+    num_envs = max(env.batch_size.numel(), 1)
+    wanted = set(range(config.seed, config.seed + config.num_episodes))
+    records: dict[int, EpisodeRecord] = {}
+    collector = Collector(
+        eval_env,
+        policy,
+        frames_per_batch=num_envs,  # poll after every (batched) step
+        total_frames=-1,
+        trajs_per_batch=1,  # yield each whole trajectory as soon as it ends
+        traj_format="cat",
+        max_frames_per_traj=config.max_steps,
+        exploration_type=exploration_type,
+    )
+    try:
+        for batch in collector:
+            for traj in _split(batch):
+                record = _record(traj, task)
+                if record.seed in wanted and record.seed not in records:
+                    records[record.seed] = record
+                    log.debug("episode %s", record)
+            if len(records) == len(wanted):
+                break
+    finally:
+        collector.shutdown(close_env=False)
+    return [records[s] for s in sorted(records)]
+
+
+def _split(batch: TensorDictBase) -> list[TensorDictBase]:
+    """The trajectories of a ``traj_format="cat"`` batch, by ``("collector", "traj_ids")``."""
+    batch = batch.reshape(-1)
+    ids = batch.get(("collector", "traj_ids")).reshape(-1)
+    return [batch[ids == i] for i in torch.unique_consecutive(ids).tolist()]
+
+
+def _record(traj: TensorDictBase, task: str) -> EpisodeRecord:
+    seed = int(traj.get(keys.SEED)[0].reshape(-1)[0])
+    start = float(traj.get(keys.WALL_CLOCK)[0].reshape(-1)[0])
+    end = float(traj.get((keys.NEXT, keys.WALL_CLOCK))[-1].reshape(-1)[0])
+    return EpisodeRecord(
+        task=task,
+        seed=seed,
+        success=bool(traj.get((keys.NEXT, keys.SUCCESS)).any()),
+        steps=int(traj.shape[0]),
+        episode_return=float(traj.get((keys.NEXT, keys.REWARD)).sum()),
+        wall_time=end - start,
+    )
+
+
+def summarize(records: list[EpisodeRecord]) -> dict[str, float]:
+    """Success rate, mean return, mean steps and total wall time of ``records``.
+
+    >>> summarize([EpisodeRecord("t", 0, True, 10, 1.0, 0.5), EpisodeRecord("t", 1, False, 20, 0.0, 0.5)])
+    {'episodes': 2, 'success_rate': 0.5, 'mean_return': 0.5, 'mean_steps': 15.0, 'wall_time': 1.0}
+    """
+    if not records:
+        raise ValueError("records=[] is invalid: expected at least one EpisodeRecord")
+    n = len(records)
+    return {
+        "episodes": n,
+        "success_rate": sum(r.success for r in records) / n,
+        "mean_return": sum(r.episode_return for r in records) / n,
+        "mean_steps": sum(r.steps for r in records) / n,
+        "wall_time": sum(r.wall_time for r in records),
+    }

@@ -1,0 +1,149 @@
+"""A memory-mapped cache of GEP features, so frozen-encoder policy training skips the encoder.
+
+The GEP encoder is frozen during policy training, so its features of a demonstration dataset never
+change: :func:`build_feature_cache` runs :meth:`GEPEncoder.features` once over every frame and writes::
+
+    CACHE/
+      features.npy   float16 [N, V, 96, h, w]   (np.load(..., mmap_mode="r"))
+      meta.json      format, frames, views, cameras, grid, image_size, checkpoint (path + sha256), dtype
+
+``float16`` halves the disk and page-cache footprint (GEP features are small-magnitude LayerNorm
+outputs through two linear layers; the round-off is reported by the tests). The file is written to a
+temporary name and renamed when complete. :class:`GEPFeatureCache` reads it back as float32 tensors
+and refuses a cache whose image size or checkpoint differ from the encoder it stands in for.
+
+Images come from a ``uint8`` array ``[N, V, 3, H, W]`` (or ``[N, V, H, W, 3]``) or from a memory-mapped
+TensorDict (a demonstration store) holding ``keys.IMAGE`` with one ``[..., 3, H, W]`` entry per camera.
+
+Example:
+    >>> import tempfile, torch
+    >>> from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder
+    >>> enc = GEPEncoder(GEPConfig.from_preset("cpu", image_size=28, precision="float32"))
+    >>> images = torch.randint(0, 256, (3, 2, 3, 28, 28), dtype=torch.uint8)
+    >>> cache = build_feature_cache(enc, images, tempfile.mkdtemp() + "/cache", batch_size=2)
+    >>> len(cache), tuple(cache[0:2].shape)
+    (3, (2, 2, 96, 4, 4))
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from geoalign_rl import keys
+from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder
+from geoalign_rl.progress import progress
+
+__all__ = ["build_feature_cache", "GEPFeatureCache", "images_from_tensordict", "file_sha256", "CACHE_FORMAT"]
+
+CACHE_FORMAT = "geoalign-gep-cache/1"
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file (identifies the checkpoint a cache was computed with)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def images_from_tensordict(path: str | os.PathLike, cameras: list[str] | None = None) -> tuple[torch.Tensor, list[str]]:
+    """Images ``[N, V, 3, H, W]`` (a lazy stack of memory-mapped per-camera tensors) from a memmapped TensorDict."""
+    from tensordict import TensorDict
+
+    td = TensorDict.load_memmap(str(path))
+    if keys.IMAGE not in td.keys(include_nested=True):
+        raise KeyError(f"{str(path)!r} has no {keys.IMAGE} entry: expected a demonstration store with camera images")
+    image_td = td.get(keys.IMAGE)
+    available = sorted(image_td.keys())
+    cameras = cameras or available
+    missing = [c for c in cameras if c not in available]
+    if missing:
+        raise KeyError(f"cameras {missing} are not in {str(path)!r}: expected some of {available}")
+    per_cam = [image_td.get(c) for c in cameras]
+    per_cam = [t.reshape(-1, *t.shape[-3:]) for t in per_cam]  # [N, 3, H, W] each
+    return torch.stack(per_cam, dim=1), cameras  # [N, V, 3, H, W]
+
+
+def build_feature_cache(
+    encoder: GEPEncoder,
+    images: torch.Tensor | np.ndarray,
+    out: str | os.PathLike,
+    batch_size: int = 8,
+    cameras: list[str] | None = None,
+) -> GEPFeatureCache:
+    """Runs ``encoder.features`` over ``images`` ``[N, V, 3, H, W]`` uint8 and writes the cache ``out``."""
+    out = Path(out)
+    if out.exists():
+        raise FileExistsError(f"cache directory {str(out)!r} already exists: choose a new --out or remove it")
+    if images.ndim != 5:
+        raise ValueError(f"images of shape {tuple(images.shape)} are invalid: expected [N, V, 3, H, W] or [N, V, H, W, 3]")
+    channels_last = images.shape[-1] == 3 and images.shape[2] != 3
+    N, V = images.shape[:2]
+    h, w = encoder.grid_size
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    tmp.mkdir(parents=True)
+    feats = np.lib.format.open_memmap(tmp / "features.npy", mode="w+", dtype=np.float16, shape=(N, V, 96, h, w))
+    encoder.eval()
+    for start in progress(range(0, N, batch_size), desc="gep cache", total=(N + batch_size - 1) // batch_size):
+        batch = torch.as_tensor(np.asarray(images[start : start + batch_size]))
+        if channels_last:
+            batch = batch.permute(0, 1, 4, 2, 3)
+        feats[start : start + batch.shape[0]] = encoder.features(batch).cpu().numpy().astype(np.float16)
+    feats.flush()
+    del feats
+    ckpt = encoder.config.checkpoint
+    meta = {
+        "format": CACHE_FORMAT,
+        "frames": int(N),
+        "views": int(V),
+        "cameras": cameras,
+        "grid": [h, w],
+        "channels": 96,
+        "dtype": "float16",
+        "image_size": encoder.config.image_size,
+        "checkpoint": ckpt,
+        "checkpoint_sha256": file_sha256(ckpt) if ckpt else None,
+    }
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, out)
+    return GEPFeatureCache(out)
+
+
+class GEPFeatureCache:
+    """A feature cache, memory-mapped. ``cache[i]`` -> float32 tensor ``[..., V, 96, h, w]``."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        meta_path = self.path / "meta.json"
+        if not meta_path.is_file():
+            raise FileNotFoundError(f"{str(self.path)!r} is not a GEP feature cache: expected {str(meta_path)!r} (make one with `geoalign geometry cache`)")
+        self.meta = json.loads(meta_path.read_text())
+        if self.meta.get("format") != CACHE_FORMAT:
+            raise ValueError(f"{str(meta_path)!r} has format {self.meta.get('format')!r}: expected {CACHE_FORMAT!r}")
+        self.features = np.load(self.path / "features.npy", mmap_mode="r")
+
+    def __len__(self) -> int:
+        return len(self.features)
+
+    def __getitem__(self, idx) -> torch.Tensor:
+        return torch.from_numpy(np.asarray(self.features[idx], dtype=np.float32))
+
+    def check_compatible(self, config: GEPConfig) -> None:
+        """Raises ``ValueError`` when the cache was not computed with ``config``'s image size, views and checkpoint."""
+        problems = []
+        if self.meta["image_size"] != config.image_size:
+            problems.append(f"image_size {self.meta['image_size']} != {config.image_size}")
+        if self.meta["views"] != config.num_views:
+            problems.append(f"views {self.meta['views']} != {config.num_views}")
+        sha = file_sha256(config.checkpoint) if config.checkpoint else None
+        if self.meta["checkpoint_sha256"] != sha:
+            problems.append(f"checkpoint {self.meta['checkpoint']!r} (sha256 {str(self.meta['checkpoint_sha256'])[:12]}) differs from {config.checkpoint!r}")
+        if problems:
+            raise ValueError(f"GEP cache {str(self.path)!r} does not match the encoder config: " + "; ".join(problems) + " (rebuild it with `geoalign geometry cache`)")

@@ -1,0 +1,264 @@
+"""Robot-domain RGB-D datasets: the on-disk format, its writer and reader, and external folders.
+
+On-disk format (``geoalign-rgbd/1``), one directory, every array a memory-mappable ``.npy``::
+
+    DATASET/
+      meta.json            format, source, height, width, frames, episodes, cameras, splits, ...
+      rgb.npy              uint8   [N, H, W, 3]   RGB
+      depth.npy            float32 [N, H, W]      ground-truth metric depth in metres, 0 = invalid
+      raw_depth.npy        float32 [N, H, W]      optional: sensor-like "raw" depth (holes = 0)
+      intrinsics.npy       float32 [N, 3, 3]      OpenCV pinhole intrinsics of each frame
+      episode.npy          int32   [N]            episode index of each frame
+      camera.npy           int16   [N]            index into meta["cameras"]
+
+``meta["splits"]`` maps ``train``/``val``/``test`` to episode indices: a seeded episode-level 90/5/5
+split (the paper's ratio; frames of one episode never straddle splits). A dataset is written into
+a temporary sibling directory and renamed into place, so a crash never leaves a half dataset.
+
+External folders (:func:`import_rgbd_folder`) hold ``rgb/NAME.png|jpg``, ``depth/NAME.png`` (16-bit,
+millimetres) or ``depth/NAME.npy`` (metres), and optionally ``intrinsics/NAME.txt|npy`` (3x3) or one
+``intrinsics.txt|npy`` for all frames; sub-folders of ``rgb/`` (``rgb/EPISODE/NAME.png``) become
+episodes, otherwise every frame is its own episode.
+
+Example:
+    >>> import numpy as np, tempfile, os
+    >>> d = os.path.join(tempfile.mkdtemp(), "ds")
+    >>> w = RGBDWriter(d, source="example")
+    >>> for ep in range(4):
+    ...     w.add(np.zeros((8, 8, 3), np.uint8), np.ones((8, 8), np.float32), np.eye(3), episode=ep)
+    >>> ds = w.close(seed=0)
+    >>> len(ds), ds.height, ds.width, sorted(ds.splits)
+    (4, 8, 8, ['test', 'train', 'val'])
+    >>> ds.frames("train").size + ds.frames("val").size + ds.frames("test").size
+    4
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FORMAT", "RGBDWriter", "RGBDDataset", "split_episodes", "import_rgbd_folder", "read_image", "read_depth"]
+
+FORMAT = "geoalign-rgbd/1"
+SPLITS = ("train", "val", "test")
+
+
+def split_episodes(num_episodes: int, seed: int = 42, ratios: tuple[float, float, float] = (0.90, 0.05, 0.05)) -> dict[str, list[int]]:
+    """Seeded episode-level split; val and test get at least one episode each when there are >= 3."""
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes={num_episodes} is invalid: expected at least 1")
+    order = np.random.default_rng(seed).permutation(num_episodes).tolist()
+    n_val = n_test = 0
+    if num_episodes >= 3:
+        n_val = max(1, round(ratios[1] * num_episodes))
+        n_test = max(1, round(ratios[2] * num_episodes))
+    test, val, train = order[:n_test], order[n_test : n_test + n_val], order[n_test + n_val :]
+    return {"train": sorted(train), "val": sorted(val), "test": sorted(test)}
+
+
+class RGBDWriter:
+    """Collects frames in memory and writes one dataset directory atomically on :meth:`close`."""
+
+    def __init__(self, path: str | os.PathLike, source: str, extra_meta: dict[str, Any] | None = None):
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"dataset directory {str(self.path)!r} already exists: choose a new --out or remove it")
+        self.source = source
+        self.extra_meta = dict(extra_meta or {})
+        self.cameras: list[str] = []
+        self._rgb, self._depth, self._raw, self._K, self._ep, self._cam = [], [], [], [], [], []
+
+    def add(self, rgb: np.ndarray, depth: np.ndarray, intrinsic: np.ndarray, episode: int, camera: str = "camera", raw_depth: np.ndarray | None = None) -> None:
+        """Adds one frame: RGB uint8 ``[H, W, 3]``, depth metres ``[H, W]`` (0 = invalid), ``K [3, 3]``."""
+        rgb = np.asarray(rgb)
+        depth = np.asarray(depth, dtype=np.float32)
+        if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise ValueError(f"rgb of dtype {rgb.dtype} and shape {rgb.shape} is invalid: expected uint8 [H, W, 3]")
+        if depth.shape != rgb.shape[:2]:
+            raise ValueError(f"depth of shape {depth.shape} is invalid: expected {rgb.shape[:2]} like the RGB")
+        if self._rgb and rgb.shape != self._rgb[0].shape:
+            raise ValueError(f"frame of shape {rgb.shape} is invalid: expected {self._rgb[0].shape} like the first frame")
+        if self._rgb and (raw_depth is not None) != bool(self._raw):
+            raise ValueError("raw_depth must be given for every frame or for none")
+        if camera not in self.cameras:
+            self.cameras.append(camera)
+        self._rgb.append(rgb)
+        self._depth.append(np.where(np.isfinite(depth), depth, 0.0).astype(np.float32))
+        if raw_depth is not None:
+            self._raw.append(np.asarray(raw_depth, dtype=np.float32))
+        self._K.append(np.asarray(intrinsic, dtype=np.float32).reshape(3, 3))
+        self._ep.append(int(episode))
+        self._cam.append(self.cameras.index(camera))
+
+    def __len__(self) -> int:
+        return len(self._rgb)
+
+    def close(self, seed: int = 42) -> RGBDDataset:
+        """Writes the dataset (temporary directory, then rename) and returns it opened."""
+        if not self._rgb:
+            raise ValueError(f"no frames were added to {str(self.path)!r}")
+        episodes = sorted(set(self._ep))
+        remap = {e: i for i, e in enumerate(episodes)}
+        tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        arrays = {
+            "rgb": np.stack(self._rgb),
+            "depth": np.stack(self._depth),
+            "intrinsics": np.stack(self._K),
+            "episode": np.array([remap[e] for e in self._ep], dtype=np.int32),
+            "camera": np.array(self._cam, dtype=np.int16),
+        }
+        if self._raw:
+            arrays["raw_depth"] = np.stack(self._raw)
+        for name, arr in arrays.items():
+            np.save(tmp / f"{name}.npy", arr)
+        H, W = arrays["rgb"].shape[1:3]
+        meta = {
+            "format": FORMAT,
+            "source": self.source,
+            "height": int(H),
+            "width": int(W),
+            "frames": len(self._rgb),
+            "episodes": len(episodes),
+            "cameras": self.cameras,
+            "has_raw_depth": bool(self._raw),
+            "depth_unit": "m",
+            "split_seed": seed,
+            "splits": split_episodes(len(episodes), seed),
+            **self.extra_meta,
+        }
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+        os.replace(tmp, self.path)
+        return RGBDDataset(self.path)
+
+
+@dataclass
+class _Frame:
+    rgb: np.ndarray
+    depth: np.ndarray
+    intrinsic: np.ndarray
+    raw_depth: np.ndarray | None
+
+
+class RGBDDataset:
+    """A ``geoalign-rgbd/1`` directory, memory-mapped. ``ds[i]`` is a frame; :meth:`frames` lists a split."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        meta_path = self.path / "meta.json"
+        if not meta_path.is_file():
+            raise FileNotFoundError(f"{str(self.path)!r} is not an RGB-D dataset: expected {str(meta_path)!r} (make one with `geoalign geometry render`)")
+        self.meta = json.loads(meta_path.read_text())
+        if self.meta.get("format") != FORMAT:
+            raise ValueError(f"{str(meta_path)!r} has format {self.meta.get('format')!r}: expected {FORMAT!r}")
+        self.rgb = np.load(self.path / "rgb.npy", mmap_mode="r")
+        self.depth = np.load(self.path / "depth.npy", mmap_mode="r")
+        self.intrinsics = np.load(self.path / "intrinsics.npy", mmap_mode="r")
+        self.episode = np.load(self.path / "episode.npy", mmap_mode="r")
+        raw = self.path / "raw_depth.npy"
+        self.raw_depth = np.load(raw, mmap_mode="r") if raw.is_file() else None
+        n = len(self.rgb)
+        for name in ("depth", "intrinsics", "episode"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{str(self.path)!r}: {name}.npy has {len(getattr(self, name))} frames, expected {n} like rgb.npy")
+        self.splits: dict[str, list[int]] = self.meta["splits"]
+
+    @property
+    def height(self) -> int:
+        return int(self.meta["height"])
+
+    @property
+    def width(self) -> int:
+        return int(self.meta["width"])
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+    def __getitem__(self, i: int) -> _Frame:
+        raw = None if self.raw_depth is None else np.asarray(self.raw_depth[i])
+        return _Frame(np.asarray(self.rgb[i]), np.asarray(self.depth[i]), np.asarray(self.intrinsics[i]), raw)
+
+    def frames(self, split: str) -> np.ndarray:
+        """Frame indices of ``split`` (``train``, ``val``, ``test`` or ``all``)."""
+        if split == "all":
+            return np.arange(len(self))
+        if split not in SPLITS:
+            raise ValueError(f"split={split!r} is invalid: expected one of {(*SPLITS, 'all')}")
+        return np.flatnonzero(np.isin(np.asarray(self.episode), self.splits[split]))
+
+
+def read_image(path: Path) -> np.ndarray:
+    """RGB uint8 ``[H, W, 3]`` from a PNG/JPEG file."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"), dtype=np.uint8)
+
+
+def read_depth(path: Path) -> np.ndarray:
+    """Metric depth ``[H, W]`` in metres from a 16-bit PNG in millimetres or a ``.npy`` in metres."""
+    if path.suffix == ".npy":
+        d = np.load(path, allow_pickle=False).astype(np.float32)
+    elif path.suffix == ".png":
+        from PIL import Image
+
+        with Image.open(path) as im:
+            arr = np.asarray(im)
+        if arr.dtype not in (np.uint16, np.int32, np.int16, np.uint32):
+            raise ValueError(f"depth PNG {str(path)!r} has dtype {arr.dtype}: expected a 16-bit PNG in millimetres")
+        d = arr.astype(np.float32) / 1000.0
+    else:
+        raise ValueError(f"depth file {str(path)!r} is invalid: expected a 16-bit .png (mm) or a .npy (metres)")
+    if d.ndim != 2:
+        raise ValueError(f"depth {str(path)!r} has shape {d.shape}: expected [H, W]")
+    return d
+
+
+def _default_intrinsic(h: int, w: int) -> np.ndarray:
+    f = 0.5 * w / np.tan(np.deg2rad(60.0) / 2)  # 60 degree horizontal field of view
+    return np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]], np.float32)
+
+
+def _read_K(path: Path) -> np.ndarray:
+    K = np.load(path, allow_pickle=False) if path.suffix == ".npy" else np.loadtxt(path)
+    K = np.asarray(K, dtype=np.float32)
+    if K.size != 9:
+        raise ValueError(f"intrinsics {str(path)!r} has {K.size} values: expected a 3x3 matrix")
+    return K.reshape(3, 3)
+
+
+def import_rgbd_folder(folder: str | os.PathLike, out: str | os.PathLike, seed: int = 42) -> RGBDDataset:
+    """Converts an external RGB-D folder (see the module docstring) into a dataset at ``out``."""
+    folder = Path(folder)
+    rgb_dir, depth_dir, k_dir = folder / "rgb", folder / "depth", folder / "intrinsics"
+    if not rgb_dir.is_dir() or not depth_dir.is_dir():
+        raise FileNotFoundError(f"{str(folder)!r} is not an RGB-D folder: expected sub-folders rgb/ and depth/")
+    images = sorted(p for p in rgb_dir.rglob("*") if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    if not images:
+        raise FileNotFoundError(f"no .png/.jpg images under {str(rgb_dir)!r}")
+    shared_K = next((folder / f"intrinsics{s}" for s in (".txt", ".npy") if (folder / f"intrinsics{s}").is_file()), None)
+    writer = RGBDWriter(out, source=f"folder:{folder}")
+    episodes: dict[str, int] = {}
+    for i, img_path in enumerate(images):
+        rel = img_path.relative_to(rgb_dir).with_suffix("")
+        depth_path = next((depth_dir / rel.with_suffix(s) for s in (".png", ".npy") if (depth_dir / rel.with_suffix(s)).is_file()), None)
+        if depth_path is None:
+            raise FileNotFoundError(f"no depth for {str(img_path)!r}: expected {str(depth_dir / rel)}.png (16-bit mm) or .npy (metres)")
+        rgb, depth = read_image(img_path), read_depth(depth_path)
+        if depth.shape != rgb.shape[:2]:
+            raise ValueError(f"depth {str(depth_path)!r} has shape {depth.shape}: expected {rgb.shape[:2]} like {str(img_path)!r}")
+        k_path = next((k_dir / rel.with_suffix(s) for s in (".txt", ".npy") if (k_dir / rel.with_suffix(s)).is_file()), shared_K)
+        K = _read_K(k_path) if k_path is not None else _default_intrinsic(*rgb.shape[:2])
+        key = str(rel.parent) if len(rel.parts) > 1 else str(i)
+        episode = episodes.setdefault(key, len(episodes))
+        writer.add(rgb, depth, K, episode=episode)
+    return writer.close(seed=seed)

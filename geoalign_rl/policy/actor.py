@@ -1,0 +1,325 @@
+"""``make_policy``: the GeoAlign actor as a TorchRL ``TensorDictSequential``.
+
+Every model module is wrapped once as a ``TensorDictModule``; the named children run in order::
+
+    preprocess  STATE                                   -> STATE_NORMALIZED        (PolicyProcessor)
+    gep         image_key(cam) per camera               -> GEP_FEATURES, GEO_GRID  (GEPEncoder)
+    aligner     GEO_GRID, STATE_NORMALIZED              -> GEO_TOKENS, GEO_ATTENTION (StateQueryAligner)
+    semantic    INSTRUCTION, image_key(cam) per camera  -> VLM_TOKENS, VLM_MASK    (SemanticEncoder)
+    head        STATE_NORMALIZED, VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
+    postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (absolute targets)
+
+``rgb_only`` has no ``gep`` and ``aligner``. With ``use_cached_features=True`` the ``gep`` stage reads
+precomputed frozen GEP features from ``GEP_FEATURES`` (``[*B, V, 96, h, w]``) and only runs the
+trainable projection, so a frozen-GEP training run never executes the DA-V2 backbone.
+
+Initial noise: when ``FLOW_NOISE`` (``[*B, H, A]``) is in the input it is used as the sampler's
+starting point (RL fine-tuning needs this); otherwise it is drawn fresh: Gaussian, or zeros under a
+deterministic exploration type (``ExplorationType.DETERMINISTIC``/``MODE``/``MEAN``), which makes
+the actor repeatable. The actor never writes ``FLOW_NOISE`` back, so stale noise cannot be carried
+from one rollout step to the next.
+
+Only ``ACTION_CHUNK`` is returned by default; ``keep_intermediates=True`` keeps every stage's output
+(e.g. ``GEO_ATTENTION`` for the attention diagnostics).
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from geoalign_rl import keys
+    >>> cfg = tiny_config()
+    >>> actor = make_policy(cfg, variant="geoalign")
+    >>> list(actor.module.keys())
+    ['preprocess', 'gep', 'aligner', 'semantic', 'head', 'postprocess']
+    >>> td = TensorDict({keys.image_key(c): torch.zeros(2, 3, 28, 28, dtype=torch.uint8) for c in cfg.camera_names}, [2])
+    >>> td[keys.STATE] = torch.zeros(2, cfg.state_dim)
+    >>> td[keys.INSTRUCTION] = "pick the cube"
+    >>> actor(td)[keys.ACTION_CHUNK].shape
+    torch.Size([2, 4, 3])
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from geoalign_rl import keys
+from geoalign_rl.models.flow_matching_head import FlowMatchingHead
+from geoalign_rl.models.gep_encoder import GEPEncoder
+from geoalign_rl.models.instruction_encoder import InstructionEncoder
+from geoalign_rl.models.semantic_encoder import SemanticEncoder, build_semantic_encoder
+from geoalign_rl.models.state_query_aligner import StateQueryAligner
+from geoalign_rl.policy.config import VARIANTS, GeoAlignConfig
+from geoalign_rl.policy.processor import PolicyProcessor
+
+__all__ = ["make_policy", "GeoAlignActor", "tiny_config", "GEPStage", "AlignerStage", "SemanticStage", "HeadStage"]
+
+_DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN, ExplorationType.MEDIAN)
+
+
+def tiny_config(**overrides: Any) -> GeoAlignConfig:
+    """A very small ``cpu``-preset config for tests and examples (2 views at 28x28, 3-D actions, H=4)."""
+    values: dict[str, Any] = dict(
+        camera_names=("cam_a", "cam_b"),
+        image_size=(28, 28),
+        state_dim=5,
+        action_dim=3,
+        horizon=4,
+        replan_every=2,
+        d_v=16,
+        gep={"image_size": 28, "d_g": 16},
+        aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
+        semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
+                  "instruction_backend": "hashing", "instruction_dim": 32},
+        head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
+        processor={"relative_action_dims": (0, 1)},
+    )
+    for name, value in overrides.items():
+        if isinstance(value, dict) and isinstance(values.get(name), dict):
+            values[name] = {**values[name], **value}
+        else:
+            values[name] = value
+    return GeoAlignConfig.from_preset("cpu", **values)
+
+
+def _flatten_batch(x: torch.Tensor, event_dims: int) -> tuple[torch.Tensor, torch.Size]:
+    """``[*B, *event] -> [N, *event]`` (an unbatched input gets ``N = 1``) and the leading shape ``B``."""
+    lead = x.shape[: x.dim() - event_dims]
+    return x.reshape(-1, *x.shape[x.dim() - event_dims :]), lead
+
+
+class GEPStage(nn.Module):
+    """Plumbing around :class:`GEPEncoder`: stacks the camera images (or takes cached features)."""
+
+    def __init__(self, encoder: GEPEncoder, use_cached_features: bool = False):
+        super().__init__()
+        self.encoder = encoder
+        self.use_cached_features = use_cached_features
+
+    def forward(self, *inputs: torch.Tensor):
+        if self.use_cached_features:
+            (features,) = inputs
+            if features is None:
+                raise KeyError(f"use_cached_features=True but {keys.GEP_FEATURES} is missing from the input")
+            feats, lead = _flatten_batch(features, 4)  # [N, V, 96, h, w]
+            phi = self.encoder.embed(feats)  # [N, V*h*w, d_g]
+            return phi.reshape(*lead, *phi.shape[1:])
+        images, lead = _flatten_batch(torch.stack(inputs, dim=-4), 4)  # [N, V, 3, H, W]
+        feats = self.encoder.features(images)  # [N, V, 96, h, w]
+        phi = self.encoder.embed(feats)  # [N, V*h*w, d_g]
+        return feats.reshape(*lead, *feats.shape[1:]), phi.reshape(*lead, *phi.shape[1:])
+
+
+class AlignerStage(nn.Module):
+    """Plumbing around :class:`StateQueryAligner` for any leading batch shape."""
+
+    def __init__(self, aligner: StateQueryAligner):
+        super().__init__()
+        self.aligner = aligner
+
+    def forward(self, phi: torch.Tensor, state: torch.Tensor):
+        s, lead = _flatten_batch(state, 1)  # [N, S]
+        z, attn = self.aligner(phi.reshape(-1, *phi.shape[-2:]), s)  # [N, K, d_v], [N, heads, K, V, h, w]
+        return z.reshape(*lead, *z.shape[1:]), attn.reshape(*lead, *attn.shape[1:])
+
+
+def _instruction_list(instruction: Any, n: int) -> list[str]:
+    """The ``n`` instruction strings of a batch (a single string is shared by the batch)."""
+    if instruction is None:
+        raise KeyError(f"the instruction {keys.INSTRUCTION!r} is missing from the input")
+    if isinstance(instruction, str):
+        return [instruction] * n
+    flat: list[str] = []
+
+    def walk(x):
+        if isinstance(x, str):
+            flat.append(x)
+        elif hasattr(x, "tolist") and not isinstance(x, (list, tuple)):
+            walk(x.tolist())
+        else:
+            for item in x:
+                walk(item)
+
+    walk(instruction)
+    if len(flat) == 1 and n > 1:
+        return flat * n
+    if len(flat) != n:
+        raise ValueError(f"got {len(flat)} instructions for a batch of {n}")
+    return flat
+
+
+class SemanticStage(nn.Module):
+    """Plumbing around a :class:`SemanticEncoder`: instruction strings -> cached embeddings, stacked views."""
+
+    def __init__(self, encoder: SemanticEncoder, instruction_encoder: InstructionEncoder):
+        super().__init__()
+        self.encoder = encoder
+        self.instruction_encoder = instruction_encoder  # frozen, not an nn.Module: not in the state dict
+
+    def forward(self, instruction: Any, *images: torch.Tensor):
+        x, lead = _flatten_batch(torch.stack(images, dim=-4), 4)  # [N, V, 3, H, W]
+        text = self.instruction_encoder(_instruction_list(instruction, x.shape[0]))  # [N, d_text]
+        tokens, mask = self.encoder(x, text.to(x.device))  # [N, L_v, d_v], [N, L_v]
+        return tokens.reshape(*lead, *tokens.shape[1:]), mask.reshape(*lead, *mask.shape[1:])
+
+
+class HeadStage(nn.Module):
+    """Plumbing around :class:`FlowMatchingHead`: builds ``C = [Z_vlm; Z_geo]`` and its mask, picks the noise."""
+
+    def __init__(self, head: FlowMatchingHead, use_geometry: bool = True):
+        super().__init__()
+        self.head = head
+        self.use_geometry = use_geometry
+
+    @staticmethod
+    def context(vlm_tokens: torch.Tensor, vlm_mask: torch.Tensor, geo_tokens: torch.Tensor | None):
+        """``C [N, L_v + K, d_v]`` and its key-padding mask ``[N, L_v + K]`` (True = valid)."""
+        if geo_tokens is None:
+            return vlm_tokens, vlm_mask
+        geo_mask = torch.ones(geo_tokens.shape[:2], dtype=torch.bool, device=geo_tokens.device)  # [N, K]
+        return torch.cat([vlm_tokens, geo_tokens], dim=1), torch.cat([vlm_mask, geo_mask], dim=1)
+
+    def initial_noise(self, n: int, device: torch.device) -> torch.Tensor:
+        """Gaussian, or zeros under a deterministic exploration type: ``[n, H, A]``."""
+        shape = (n, self.head.horizon, self.head.action_dim)
+        if exploration_type() in _DETERMINISTIC:
+            return torch.zeros(shape, device=device)
+        return torch.randn(shape, device=device)
+
+    def forward(self, state, vlm_tokens, vlm_mask, *rest):
+        geo_tokens, noise = rest if self.use_geometry else (None, *rest)
+        if self.use_geometry and geo_tokens is None:
+            raise KeyError(f"the head input {keys.GEO_TOKENS!r} is missing: run the aligner stage first")
+        for name, value in (("state", state), ("vlm_tokens", vlm_tokens), ("vlm_mask", vlm_mask)):
+            if value is None:
+                raise KeyError(f"the head input {name!r} is missing: run the earlier stages of the actor first")
+        s, lead = _flatten_batch(state, 1)  # [N, S]
+        c, m = self.context(
+            vlm_tokens.reshape(-1, *vlm_tokens.shape[-2:]),
+            vlm_mask.reshape(-1, vlm_mask.shape[-1]),
+            None if geo_tokens is None else geo_tokens.reshape(-1, *geo_tokens.shape[-2:]),
+        )  # [N, L, d_v], [N, L]
+        eps = self.initial_noise(s.shape[0], s.device) if noise is None else noise.reshape(-1, *noise.shape[-2:])
+        chunk = self.head(s, c, m, noise=eps)  # [N, H, A]
+        return chunk.reshape(*lead, *chunk.shape[1:])
+
+
+class _ChunkDecoder:
+    """Postprocessing callable (not a module, so the processor's buffers are registered only once)."""
+
+    def __init__(self, processor: PolicyProcessor):
+        self.processor = processor
+
+    def __call__(self, chunk: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.processor.decode_actions(chunk, state)
+
+
+class GeoAlignActor(TensorDictSequential):
+    """The composed actor; ``config`` is the resolved config (its ``variant`` is the one built)."""
+
+    config: GeoAlignConfig
+
+    @property
+    def processor(self) -> PolicyProcessor:
+        """The state/action processor (dataset statistics)."""
+        return self.module["preprocess"].module
+
+    def stage(self, name: str) -> nn.Module:
+        """The plain ``nn.Module`` of stage ``name`` (``gep``, ``aligner``, ``semantic``, ``head``, ...)."""
+        return self.module[name].module
+
+    def conditioning_stages(self) -> list[TensorDictModule]:
+        """The stages that run before the head (what the training loss runs before ``head.velocity``)."""
+        return [m for name, m in self.module.items() if name not in ("head", "postprocess")]
+
+    def parameter_groups(self) -> list[dict[str, Any]]:
+        """AdamW parameter groups: everything trainable at ``lr``; the unfrozen GEP backbone at ``gep_lr``."""
+        cfg = self.config
+        backbone: list[nn.Parameter] = []
+        if "gep" in self.module:
+            backbone = self.stage("gep").encoder.parameter_groups()["backbone"]
+        ids = {id(p) for p in backbone}
+        rest = [p for p in self.parameters() if p.requires_grad and id(p) not in ids]
+        groups = [{"name": "policy", "params": rest, "lr": cfg.lr, "weight_decay": cfg.weight_decay}]
+        if backbone:
+            groups.append({"name": "gep_backbone", "params": backbone, "lr": cfg.gep_lr, "weight_decay": cfg.weight_decay})
+        return groups
+
+
+def make_policy(
+    config: GeoAlignConfig | str = "cpu",
+    variant: str | None = None,
+    *,
+    use_cached_features: bool = False,
+    keep_intermediates: bool = False,
+) -> GeoAlignActor:
+    """Builds the GeoAlign actor of ``variant`` (default: ``config.variant``).
+
+    Args:
+        config: a :class:`GeoAlignConfig` or a preset name (``"cpu"``, ``"paper"``).
+        variant: one of ``geoalign``, ``no_state_queries``, ``no_spatial_query``, ``rgb_only``,
+            ``no_post_training``, ``unfrozen_encoder``.
+        use_cached_features: the ``gep`` stage reads ``GEP_FEATURES`` instead of running the frozen
+            backbone (not allowed for ``unfrozen_encoder``, whose backbone trains).
+        keep_intermediates: also return every stage's outputs, not only ``ACTION_CHUNK``.
+
+    To build the ``paper`` preset without allocating memory, call it under ``torch.device("meta")``.
+    """
+    if isinstance(config, str):
+        config = GeoAlignConfig.from_preset(config)
+    variant = config.variant if variant is None else variant
+    if variant not in VARIANTS:
+        raise ValueError(f"variant={variant!r} is invalid: expected one of {VARIANTS}")
+    if use_cached_features and variant == "unfrozen_encoder":
+        raise ValueError("use_cached_features=True is invalid for 'unfrozen_encoder': its GEP backbone trains, "
+                         "so its features cannot be cached")
+    instruction_encoder = InstructionEncoder(config.semantic.instruction_backend, config.semantic.instruction_dim)
+    config = config.replace(
+        variant=variant,
+        semantic=config.semantic.replace(instruction_backend=instruction_encoder.backend),
+    )
+    image_keys = [keys.image_key(cam) for cam in config.camera_names]
+    stages: OrderedDict[str, TensorDictModule] = OrderedDict()
+    processor = PolicyProcessor(config.processor, config.state_dim, config.action_dim)
+    stages["preprocess"] = TensorDictModule(processor, in_keys=[keys.STATE], out_keys=[keys.STATE_NORMALIZED])
+    head_in = [keys.STATE_NORMALIZED, keys.VLM_TOKENS, keys.VLM_MASK]
+    if config.uses_geometry():
+        encoder = GEPEncoder(config.resolved_gep())
+        gep = GEPStage(encoder, use_cached_features)
+        if use_cached_features:
+            stages["gep"] = TensorDictModule(gep, in_keys=[keys.GEP_FEATURES], out_keys=[keys.GEO_GRID])
+        else:
+            stages["gep"] = TensorDictModule(gep, in_keys=image_keys, out_keys=[keys.GEP_FEATURES, keys.GEO_GRID])
+        aligner = StateQueryAligner(
+            config.aligner,
+            state_dim=config.state_dim,
+            d_g=config.gep.d_g,
+            d_v=config.d_v,
+            num_views=len(config.camera_names),
+            grid_size=encoder.grid_size,
+            query_source=config.query_source(),
+        )
+        stages["aligner"] = TensorDictModule(
+            AlignerStage(aligner), in_keys=[keys.GEO_GRID, keys.STATE_NORMALIZED], out_keys=[keys.GEO_TOKENS, keys.GEO_ATTENTION]
+        )
+        head_in.append(keys.GEO_TOKENS)
+    semantic = build_semantic_encoder(config.semantic, len(config.camera_names), config.d_v)
+    stages["semantic"] = TensorDictModule(
+        SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *image_keys], out_keys=[keys.VLM_TOKENS, keys.VLM_MASK]
+    )
+    head_in.append(keys.FLOW_NOISE)
+    head = FlowMatchingHead(config.head, config.state_dim, config.action_dim, config.horizon, config.d_v)
+    # strict=False: FLOW_NOISE is optional (None when absent); HeadStage checks the required inputs.
+    stages["head"] = TensorDictModule(HeadStage(head, config.uses_geometry()), in_keys=head_in, out_keys=[keys.ACTION_CHUNK_NORMALIZED], strict=False)
+    stages["postprocess"] = TensorDictModule(
+        _ChunkDecoder(processor), in_keys=[keys.ACTION_CHUNK_NORMALIZED, keys.STATE], out_keys=[keys.ACTION_CHUNK]
+    )
+    selected: Sequence | None = None if keep_intermediates else [keys.ACTION_CHUNK]
+    actor = GeoAlignActor(stages, selected_out_keys=selected)
+    actor.config = config
+    return actor

@@ -1,0 +1,132 @@
+"""Policy checkpoints: safetensors weights next to the config that built them.
+
+A checkpoint is a directory::
+
+    model.safetensors   every parameter and persistent buffer of the actor (processor statistics included)
+    config.json         {"format": ..., "config": GeoAlignConfig.to_dict()} (the variant is in the config)
+
+Both files are written atomically (temporary file, then ``os.replace``). Loading rebuilds the
+actor from ``config.json`` and loads the weights strictly; a weight file that does not fit the
+config (missing, unexpected or differently shaped tensors) is refused with a message listing them.
+Nothing is unpickled.
+
+Example:
+    >>> import tempfile
+    >>> from geoalign_rl.policy.actor import make_policy, tiny_config
+    >>> actor = make_policy(tiny_config(), variant="rgb_only")
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     _ = save_policy(actor, d)
+    ...     again = load_policy(d)
+    >>> again.config.variant
+    'rgb_only'
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from geoalign_rl.config import ConfigError
+from geoalign_rl.policy.actor import GeoAlignActor, make_policy
+from geoalign_rl.policy.config import GeoAlignConfig
+
+__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "CheckpointMismatchError", "FORMAT"]
+
+FORMAT = "geoalign_rl.policy/1"
+WEIGHTS = "model.safetensors"
+CONFIG = "config.json"
+
+
+class CheckpointMismatchError(ConfigError):
+    """The weights in a checkpoint do not match the policy they are loaded into."""
+
+
+def _atomic_write(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def save_policy(actor: GeoAlignActor, directory: str | os.PathLike) -> Path:
+    """Writes ``model.safetensors`` and ``config.json`` of ``actor`` into ``directory``; returns it."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().contiguous() for k, v in actor.state_dict().items()}
+    _atomic_write(directory / WEIGHTS, lambda p: save_file(state, p, metadata={"format": FORMAT}))
+    meta = {"format": FORMAT, "config": actor.config.to_dict()}
+    _atomic_write(directory / CONFIG, lambda p: Path(p).write_text(json.dumps(meta, indent=2) + "\n"))
+    return directory
+
+
+def read_config(directory: str | os.PathLike) -> GeoAlignConfig:
+    """The :class:`GeoAlignConfig` stored in a checkpoint directory."""
+    path = Path(directory) / CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: expected a checkpoint directory written by save_policy")
+    meta = json.loads(path.read_text())
+    if meta.get("format") != FORMAT:
+        raise ConfigError(f"{path} has format {meta.get('format')!r}: expected {FORMAT!r}")
+    return GeoAlignConfig.from_dict(meta["config"])
+
+
+def _check_state(model: nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    got = {k: tuple(v.shape) for k, v in state.items()}
+    missing = sorted(set(expected) - set(got))
+    unexpected = sorted(set(got) - set(expected))
+    shapes = sorted(f"{k}: checkpoint {got[k]} vs policy {expected[k]}" for k in set(got) & set(expected) if got[k] != expected[k])
+    if missing or unexpected or shapes:
+        parts = []
+        for title, items in (("missing", missing), ("unexpected", unexpected), ("shape mismatch", shapes)):
+            if items:
+                parts.append(f"{title} ({len(items)}): {', '.join(items[:5])}{' ...' if len(items) > 5 else ''}")
+        raise CheckpointMismatchError(f"the weights in {source} do not match the policy config: " + "; ".join(parts))
+
+
+def load_weights(actor: GeoAlignActor, directory: str | os.PathLike) -> GeoAlignActor:
+    """Loads a checkpoint's weights into ``actor`` strictly, refusing a config or weight mismatch."""
+    directory = Path(directory)
+    saved = read_config(directory).to_dict()
+    current = actor.config.to_dict()
+    diff = sorted(_diff(saved, current))
+    if diff:
+        raise CheckpointMismatchError(
+            f"checkpoint {directory} was saved with a different config: "
+            + "; ".join(f"{k}: checkpoint {a!r} vs policy {b!r}" for k, a, b in diff[:8])
+        )
+    path = directory / WEIGHTS
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: expected the weights written by save_policy")
+    state = load_file(str(path))
+    _check_state(actor, state, str(path))
+    actor.load_state_dict(state, strict=True)
+    return actor
+
+
+def _diff(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _diff(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append((f"{prefix}{k}", va, vb))
+    return out
+
+
+def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignActor:
+    """Rebuilds the actor from a checkpoint's config and loads its weights strictly."""
+    actor = make_policy(read_config(directory), **make_policy_kwargs)
+    return load_weights(actor, directory)

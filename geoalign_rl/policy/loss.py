@@ -1,0 +1,119 @@
+"""``FlowMatchingLoss``: the paper's policy loss as a TorchRL ``LossModule``.
+
+Algorithm 1 of the paper: run the conditioning stages of the actor (processor, GEP, aligner,
+semantic encoder), draw ``eps ~ N(0, I)`` and ``tau`` from the GR00T Beta time sampler, form
+``x_tau = (1 - tau) eps + tau A``, predict the velocity with the head and regress it on ``A - eps``
+with the action mask: ``sum(m (v - v*)^2) / sum(m)``. ``A`` is the dataset's absolute chunk mapped
+through the actor's processor (relative deltas where configured, normalized); ``m`` is
+``~action_is_pad`` when the batch has it.
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from geoalign_rl import keys
+    >>> from geoalign_rl.policy.actor import make_policy, tiny_config
+    >>> cfg = tiny_config()
+    >>> loss_fn = FlowMatchingLoss(make_policy(cfg))
+    >>> batch = TensorDict({keys.image_key(c): torch.zeros(2, 3, 28, 28, dtype=torch.uint8) for c in cfg.camera_names}, [2])
+    >>> batch[keys.STATE] = torch.zeros(2, cfg.state_dim)
+    >>> batch[keys.INSTRUCTION] = "pick the cube"
+    >>> batch[keys.ACTION_CHUNK] = torch.zeros(2, cfg.horizon, cfg.action_dim)
+    >>> out = loss_fn(batch)
+    >>> out["loss_flow"].shape, bool(out["loss_flow"] > 0)
+    (torch.Size([]), True)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import dispatch
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from geoalign_rl import keys
+from geoalign_rl.policy.actor import GeoAlignActor
+from geoalign_rl.policy.flow import (
+    discretize_time,
+    interpolate,
+    masked_flow_loss,
+    sample_beta_time,
+    sample_noise,
+    target_velocity,
+)
+
+__all__ = ["FlowMatchingLoss"]
+
+
+class FlowMatchingLoss(LossModule):
+    """Flow-matching loss of a :class:`~geoalign_rl.policy.actor.GeoAlignActor`; returns ``loss_flow``.
+
+    Args:
+        actor: the actor built by :func:`geoalign_rl.make_policy` (its parameters are trained).
+        generator: optional ``torch.Generator`` for the noise and the flow times (reproducible runs).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read by the loss.
+
+        Attributes:
+            state: raw proprioceptive state ``[*B, S]`` (the relative-action reference).
+            action_chunk: absolute target chunk ``[*B, H, A]`` from the dataset.
+            action_is_pad: ``[*B, H]`` True where a chunk step is padding (optional in the batch).
+        """
+
+        state: NestedKey = keys.STATE
+        action_chunk: NestedKey = keys.ACTION_CHUNK
+        action_is_pad: NestedKey = keys.ACTION_IS_PAD
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = ["loss_flow"]
+
+    def __init__(self, actor: GeoAlignActor, *, generator: torch.Generator | None = None):
+        super().__init__()
+        if not isinstance(actor, GeoAlignActor):
+            raise TypeError(f"FlowMatchingLoss needs a GeoAlignActor from make_policy, got {type(actor).__name__}")
+        self.actor_network = actor
+        self.generator = generator
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self):
+        keys_ = {*self.actor_network.in_keys, self.tensor_keys.state, self.tensor_keys.action_chunk}
+        keys_.discard(keys.FLOW_NOISE)
+        return sorted(keys_, key=str)
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actor = self.actor_network
+        cfg = actor.config.head
+        td = tensordict.copy()  # shallow: the stages' intermediates do not leak into the caller's batch
+        for stage in actor.conditioning_stages():
+            td = stage(td)
+        head_stage = actor.stage("head")
+        state_n = td.get(keys.STATE_NORMALIZED)
+        actions = actor.processor.encode_actions(td.get(self.tensor_keys.action_chunk), td.get(self.tensor_keys.state))
+        s = state_n.reshape(-1, state_n.shape[-1])  # [N, S]
+        a = actions.reshape(-1, *actions.shape[-2:])  # [N, H, A]
+        vlm = td.get(keys.VLM_TOKENS)
+        geo = td.get(keys.GEO_TOKENS, None)
+        c, m = head_stage.context(
+            vlm.reshape(-1, *vlm.shape[-2:]),
+            td.get(keys.VLM_MASK).reshape(-1, vlm.shape[-2]),
+            None if geo is None else geo.reshape(-1, *geo.shape[-2:]),
+        )  # [N, L, d_v], [N, L]
+        N, device = a.shape[0], a.device
+        eps = sample_noise(a.shape, generator=self.generator).to(device)  # [N, H, A]
+        tau = sample_beta_time(N, alpha=cfg.beta_alpha, beta=cfg.beta_beta, s=cfg.beta_s, generator=self.generator).to(device)  # [N]
+        x = interpolate(eps, a, tau)  # [N, H, A]
+        v = head_stage.head.velocity(x, discretize_time(tau, cfg.num_buckets), s, c, m)  # [N, H, A]
+        pad = tensordict.get(self.tensor_keys.action_is_pad, None)
+        mask = None if pad is None else ~pad.reshape(N, -1)  # [N, H]
+        loss = masked_flow_loss(v, target_velocity(eps, a), mask)
+        return TensorDict({"loss_flow": loss}, batch_size=[])

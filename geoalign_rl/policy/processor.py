@@ -1,0 +1,157 @@
+"""Pre/post-processing of the policy: state and action normalization with dataset statistics, and
+the action representation (relative joint deltas for arm joints, absolute gripper commands).
+
+The paper (Table "Training and deployment configuration") predicts arm actions as deltas relative
+to the current joint state and gripper actions as absolute commands; the ALOHA environment takes
+absolute joint targets. :class:`PolicyProcessor` maps between the two:
+
+* training: absolute targets ``A [*, H, A_dim]`` -> ``encode_actions`` -> deltas on the relative dims
+  (``A[..., i] - s[..., j(i)]``), then normalized with the action statistics;
+* inference: the head's normalized chunk -> ``decode_actions`` -> de-normalized, plus the current
+  state on the relative dims -> absolute targets.
+
+Statistics come from :meth:`PolicyProcessor.fit` (mean/std of the state and of the *encoded* actions
+over a dataset); before fitting the processor is the identity on the normalization part. They are
+buffers, so they travel with the policy checkpoint.
+
+Example:
+    >>> import torch
+    >>> cfg = ProcessorConfig(relative_action_dims=(0,))
+    >>> proc = PolicyProcessor(cfg, state_dim=2, action_dim=2)
+    >>> state = torch.tensor([[1.0, 5.0]])
+    >>> target = torch.tensor([[[1.5, 0.2], [2.0, 0.4]]])  # [B, H, A] absolute
+    >>> proc.encode_actions(target, state)  # dim 0 becomes a delta, dim 1 stays absolute
+    tensor([[[0.5000, 0.2000],
+             [1.0000, 0.4000]]])
+    >>> torch.allclose(proc.decode_actions(proc.encode_actions(target, state), state), target)
+    True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from torch import nn
+
+from geoalign_rl.config import PresetConfig, check
+
+__all__ = ["ProcessorConfig", "PolicyProcessor", "ALOHA_RELATIVE_DIMS"]
+
+# ALOHA 14-D layout: left arm 6, left gripper 1, right arm 6, right gripper 1.
+ALOHA_RELATIVE_DIMS = (0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12)
+
+
+@dataclass
+class ProcessorConfig(PresetConfig):
+    """Action representation and normalization (paper Table "Training and deployment configuration":
+    relative joint deltas for arm joints, absolute gripper commands)."""
+
+    # Action dims predicted as deltas relative to the current state; the others are absolute.
+    relative_action_dims: tuple[int, ...] = ()
+    # State index each relative action dim is relative to (same length); None = the same index.
+    relative_state_index: tuple[int, ...] | None = None
+    # "mean_std" (z-score with dataset statistics) or "none".
+    normalization: str = "mean_std"
+    eps: float = 1e-6  # floor on the standard deviation
+
+    PRESETS: ClassVar[dict] = {
+        # ALOHA: 12 arm joints relative, 2 grippers absolute.
+        "paper": {"relative_action_dims": ALOHA_RELATIVE_DIMS},
+        "cpu": {"relative_action_dims": ALOHA_RELATIVE_DIMS},
+    }
+
+    def __post_init__(self):
+        self.relative_action_dims = tuple(int(i) for i in self.relative_action_dims)
+        check(len(set(self.relative_action_dims)) == len(self.relative_action_dims), "relative_action_dims",
+              self.relative_action_dims, "distinct action indices")
+        if self.relative_state_index is not None:
+            self.relative_state_index = tuple(int(i) for i in self.relative_state_index)
+            check(len(self.relative_state_index) == len(self.relative_action_dims), "relative_state_index",
+                  self.relative_state_index, f"one state index per relative action dim ({len(self.relative_action_dims)})")
+        check(self.normalization in ("mean_std", "none"), "normalization", self.normalization, "'mean_std' or 'none'")
+        check(self.eps > 0, "eps", self.eps, "a positive number")
+
+
+class PolicyProcessor(nn.Module):
+    """Normalizes states, encodes/decodes action chunks; statistics are buffers."""
+
+    def __init__(self, config: ProcessorConfig, state_dim: int, action_dim: int):
+        super().__init__()
+        rel = config.relative_action_dims
+        idx = config.relative_state_index if config.relative_state_index is not None else rel
+        for i in rel:
+            check(0 <= i < action_dim, "relative_action_dims", rel, f"indices in [0, action_dim={action_dim})",
+                  owner="ProcessorConfig")
+        for j in idx:
+            check(0 <= j < state_dim, "relative_state_index", idx, f"indices in [0, state_dim={state_dim})",
+                  owner="ProcessorConfig")
+        self.config = config
+        self.state_dim = state_dim
+        self.action_dim = action_dim
+        self.register_buffer("relative_dims", torch.tensor(rel, dtype=torch.long))
+        self.register_buffer("relative_state_index", torch.tensor(idx, dtype=torch.long))
+        self.register_buffer("state_mean", torch.zeros(state_dim))
+        self.register_buffer("state_std", torch.ones(state_dim))
+        self.register_buffer("action_mean", torch.zeros(action_dim))
+        self.register_buffer("action_std", torch.ones(action_dim))
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+
+    @torch.no_grad()
+    def fit(self, states: torch.Tensor, actions: torch.Tensor, action_is_pad: torch.Tensor | None = None) -> "PolicyProcessor":
+        """Sets the statistics from ``states [N, S]`` and absolute chunks ``actions [N, H, A]``.
+
+        Action statistics are those of the encoded (relative where configured) actions, over the
+        non-padded chunk steps.
+        """
+        if states.dim() != 2 or states.shape[-1] != self.state_dim:
+            raise ValueError(f"states of shape {tuple(states.shape)}: expected [N, {self.state_dim}]")
+        if actions.dim() != 3 or actions.shape[0] != states.shape[0] or actions.shape[-1] != self.action_dim:
+            raise ValueError(f"actions of shape {tuple(actions.shape)}: expected [{states.shape[0]}, H, {self.action_dim}]")
+        encoded = self._to_relative(actions, states)  # [N, H, A]
+        flat = encoded.reshape(-1, self.action_dim)  # [N*H, A]
+        if action_is_pad is not None:
+            flat = flat[~action_is_pad.reshape(-1)]
+        self.state_mean.copy_(states.mean(0))
+        self.state_std.copy_(states.std(0, unbiased=False).clamp_min(self.config.eps))
+        self.action_mean.copy_(flat.mean(0))
+        self.action_std.copy_(flat.std(0, unbiased=False).clamp_min(self.config.eps))
+        self.fitted.fill_(True)
+        return self
+
+    def _normalizes(self) -> bool:
+        return self.config.normalization == "mean_std"
+
+    def normalize_state(self, state: torch.Tensor) -> torch.Tensor:
+        """``(s - mean) / std`` (identity with ``normalization="none"``)."""
+        if not self._normalizes():
+            return state
+        return (state - self.state_mean) / self.state_std
+
+    def _to_relative(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        if self.relative_dims.numel() == 0:
+            return actions
+        out = actions.clone()
+        ref = state[..., self.relative_state_index].unsqueeze(-2)  # [*, 1, R]
+        out[..., self.relative_dims] = actions[..., self.relative_dims] - ref  # [*, H, R]
+        return out
+
+    def encode_actions(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Absolute chunk ``[*, H, A]`` and raw state ``[*, S]`` -> the head's normalized target."""
+        encoded = self._to_relative(actions, state)  # [*, H, A]
+        if self._normalizes():
+            encoded = (encoded - self.action_mean) / self.action_std
+        return encoded
+
+    def decode_actions(self, chunk: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The head's normalized chunk ``[*, H, A]`` and raw state ``[*, S]`` -> absolute targets."""
+        out = chunk * self.action_std + self.action_mean if self._normalizes() else chunk.clone()
+        if self.relative_dims.numel():
+            ref = state[..., self.relative_state_index].unsqueeze(-2)  # [*, 1, R]
+            out[..., self.relative_dims] = out[..., self.relative_dims] + ref  # [*, H, R]
+        return out
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """The preprocessing step of the actor: the normalized state."""
+        return self.normalize_state(state)

@@ -1,0 +1,156 @@
+"""ALOHA on MuJoCo: specs, state/action layout, 20 Hz, cameras and calibration, seeds, mocap variant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from geoalign_rl import keys
+from geoalign_rl.config import ConfigError
+from geoalign_rl.envs import make_env
+from geoalign_rl.envs.aloha import ALOHA_STATE_LAYOUT, START_ARM_POSE, normalize_gripper
+
+pytest.importorskip("gym_aloha")
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = make_env("aloha/transfer_cube", image_size=(48, 64), depth=True, max_episode_steps=50)
+    yield env
+    env.close()
+
+
+def test_check_env_specs_joint_and_mocap(env):
+    check_env_specs(env)
+    mocap = make_env("aloha/transfer_cube", image_size=16, control_mode="ee_mocap")
+    try:
+        check_env_specs(mocap)
+        assert mocap.action_dim == 16
+    finally:
+        mocap.close()
+
+
+def test_contract_attributes(env):
+    assert env.camera_names == ("cam_high", "cam_left_wrist", "cam_right_wrist")
+    assert env.image_size == (48, 64)
+    assert env.state_layout == ALOHA_STATE_LAYOUT and len(env.state_layout) == 14
+    assert env.action_dim == 14
+    assert "cube" in env.instruction
+    assert env.n_substeps == 25  # 20 Hz on a 2 ms physics timestep
+    spec = env.full_done_spec
+    assert set(spec.keys()) == {keys.DONE, keys.TERMINATED, keys.TRUNCATED}
+
+
+def test_control_rate_is_configurable():
+    fast = make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), control_hz=50.0)
+    assert fast.n_substeps == 10  # gym-aloha's 50 Hz
+    fast.close()
+    with pytest.raises(ConfigError, match="control_hz"):
+        make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), control_hz=33.0)
+
+
+def test_initial_state_is_the_start_pose(env):
+    td = env.reset()
+    state = td[keys.STATE].numpy()
+    start = np.asarray(START_ARM_POSE)
+    np.testing.assert_allclose(state[:6], start[:6], atol=1e-5)
+    np.testing.assert_allclose(state[6], normalize_gripper(start[6]), atol=1e-5)
+    np.testing.assert_allclose(state[7:13], start[8:14], atol=1e-5)
+
+
+def test_actions_are_absolute_joint_positions(env):
+    td = env.reset()
+    target = td[keys.STATE].clone()
+    target[0] += 0.3  # left waist
+    target[7] -= 0.3  # right waist
+    for _ in range(20):
+        td = env.step(td.set(keys.ACTION, target))["next"]
+    state = td[keys.STATE]
+    assert abs(state[0] - target[0]) < 0.03 and abs(state[7] - target[7]) < 0.03
+
+
+def test_seed_fixes_the_scene(env):
+    def cube_after_reset(seed):
+        env.set_seed(seed)
+        env.reset()
+        return env.physics.body_pos("box")
+
+    a, b, c = cube_after_reset(3), cube_after_reset(3), cube_after_reset(4)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-3
+    td = env.reset(env.reset().empty().set(keys.SEED, torch.tensor([3])))
+    assert int(td[keys.SEED]) == 3
+    np.testing.assert_array_equal(env.physics.body_pos("box"), a)
+
+
+def test_cam_high_is_gym_alohas_top_camera(env):
+    import mujoco
+
+    td = env.reset()
+    renderer = mujoco.Renderer(env.physics.model, 48, 64)
+    try:
+        renderer.update_scene(env.physics.data, camera="top")
+        top = torch.from_numpy(renderer.render()).permute(2, 0, 1)
+    finally:
+        renderer.close()
+    assert torch.equal(td[keys.image_key("cam_high")], top)
+    assert not torch.equal(td[keys.image_key("cam_high")], td[keys.image_key("cam_left_wrist")])
+
+
+def test_calibration_projects_the_cube_onto_its_pixels_and_depth(env):
+    env.set_seed(0)
+    td = env.reset()
+    cam = "cam_high"
+    image = td[keys.image_key(cam)].numpy().astype(int)
+    red = (image[0] > 150) & (image[1] < 60) & (image[2] < 60)
+    assert red.sum() > 3, "the red cube is not visible in cam_high"
+    v, u = np.nonzero(red)
+    K, E = td[keys.intrinsic_key(cam)].numpy(), td[keys.extrinsic_key(cam)].numpy()
+    p_cam = E @ np.append(env.physics.body_pos("box"), 1.0)
+    uvw = K @ p_cam[:3]
+    assert abs(uvw[0] / uvw[2] - u.mean()) < 2.0 and abs(uvw[1] / uvw[2] - v.mean()) < 2.0
+    depth = td[keys.depth_key(cam)].numpy()
+    # The cube's top face is 2 cm nearer than its centre along the (mostly downward) view.
+    assert abs(np.median(depth[red]) - p_cam[2]) < 0.04
+
+
+def test_fast_render_settings_are_the_default(env):
+    model = env.physics.model
+    assert model.vis.quality.offsamples == 0 and not model.light_castshadow.any()
+    slow = make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), fast_render=False)
+    assert slow.physics.model.vis.quality.offsamples == 4 and slow.physics.model.light_castshadow.any()
+    slow.close()
+
+
+def test_mocap_variant_follows_the_mocap_target():
+    env = make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), control_mode="ee_mocap")
+    try:
+        assert np.all(env.physics.model.eq_data[:, 10] == 10.0)  # the MuJoCo >= 3 weld fix
+        td = env.reset()
+        pos, quat = env.tcp_pose("left")
+        rpos, rquat = env.tcp_pose("right")
+        target = pos + np.array([0.0, 0.0, 0.05])
+        action = torch.tensor(np.concatenate([target, quat, [0.0], rpos, rquat, [0.0]]), dtype=torch.float32)
+        for _ in range(10):
+            td = env.step(td.set(keys.ACTION, action))["next"]
+        moved, _ = env.tcp_pose("left")
+        still, _ = env.tcp_pose("right")
+        assert np.linalg.norm(moved - target) < 0.01  # follows the mocap
+        assert np.linalg.norm(still - rpos) < 0.01  # a held target holds the arm
+    finally:
+        env.close()
+
+
+def test_divergence_truncates_the_episode(env):
+    td = env.reset()
+    env.physics.data.qvel[:] = 1e12
+    out = env.step(td.set(keys.ACTION, td[keys.STATE]))["next"]
+    assert bool(out[keys.TRUNCATED]) and not bool(out[keys.TERMINATED])
+    assert env.last_info["physics_diverged"]
+
+
+def test_unknown_camera_is_a_clear_error():
+    with pytest.raises(ConfigError, match="camera 'cam_nope' is not in the model"):
+        make_env("aloha/transfer_cube", image_size=16, cameras=("cam_nope",))

@@ -1,0 +1,111 @@
+"""ManiSkill3 through the wrapper: specs, schema, seeds, calibration, sim state, control modes, cameras.
+
+Each ``gym.make`` takes 5-15 s on CPU, so one module-scoped env serves most tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from geoalign_rl import keys
+from geoalign_rl.config import ConfigError
+from geoalign_rl.envs import make_env
+from geoalign_rl.envs.maniskill import CameraPose, ManiSkillConfig
+
+pytest.importorskip("mani_skill")
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = make_env(
+        "maniskill/PickCube-v1", cameras=("base_camera", "hand_camera"), image_size=64, depth=True
+    )
+    yield env
+    env.close()
+
+
+def test_check_env_specs(env):
+    check_env_specs(env)
+
+
+def test_schema_and_contract(env):
+    td = env.reset()
+    assert env.camera_names == ("base_camera", "hand_camera") and env.image_size == (64, 64)
+    assert env.action_dim == 7  # pd_ee_delta_pose
+    assert len(env.state_layout) == 16 and env.state_layout[:1] == ("panda_joint1",)
+    assert env.state_layout[-7:] == ("tcp_x", "tcp_y", "tcp_z", "tcp_qw", "tcp_qx", "tcp_qy", "tcp_qz")
+    assert env.max_episode_steps == 100 and "cube" in env.instruction
+    for cam in env.camera_names:
+        assert td[keys.image_key(cam)].shape == (3, 64, 64) and td[keys.image_key(cam)].dtype == torch.uint8
+        depth = td[keys.depth_key(cam)]
+        assert depth.dtype == torch.float32 and 0.0 < depth.max() < 5.0  # metres, not millimetres
+    assert td.get(keys.INSTRUCTION) == env.instruction
+    assert td[keys.SUCCESS].dtype == torch.bool
+
+
+def test_state_tcp_matches_the_simulator(env):
+    td = env.reset()
+    tcp = env._env.unwrapped.agent.tcp.pose.raw_pose[0]
+    assert torch.allclose(td[keys.STATE][-7:], tcp)
+
+
+def test_seed_fixes_the_scene_and_state_round_trips(env):
+    env.set_seed(11)
+    a = env.reset()
+    state = env.get_sim_state()
+    env.rand_step(a.clone())
+    env.set_seed(11)
+    b = env.reset()
+    assert torch.equal(a[keys.image_key("base_camera")], b[keys.image_key("base_camera")])
+    assert int(a[keys.SEED]) == 11
+    env.set_seed(12)
+    c = env.reset()
+    assert not torch.equal(a[keys.image_key("base_camera")], c[keys.image_key("base_camera")])
+    env.set_sim_state(state)
+    restored = env._env.unwrapped.get_state_dict()
+    for k, v in state["actors"].items():
+        assert torch.allclose(restored["actors"][k], v)
+
+
+def test_calibration_projects_the_cube_into_the_base_camera(env):
+    env.set_seed(0)
+    td = env.reset()
+    cube = env._env.unwrapped.cube.pose.p[0].numpy()
+    K = td[keys.intrinsic_key("base_camera")].numpy()
+    E = td[keys.extrinsic_key("base_camera")].numpy()
+    assert np.allclose(E[3], [0, 0, 0, 1])
+    p = E @ np.append(cube, 1.0)
+    u, v = (K @ p[:3])[:2] / p[2]
+    assert 0 <= u < 64 and 0 <= v < 64
+    depth = td[keys.depth_key("base_camera")].numpy()
+    assert abs(depth[int(v), int(u)] - p[2]) < 0.05  # the cube's near face, in metres
+
+
+def test_control_mode_and_an_added_camera():
+    env = make_env(
+        "maniskill/PickCube-v1",
+        cameras=("base_camera", "side"),
+        image_size=32,
+        control_mode="pd_ee_delta_pos",
+        extra_cameras={"side": CameraPose(eye=(0.0, -0.6, 0.4), target=(0.0, 0.0, 0.05), fov=1.0)},
+    )
+    try:
+        assert env.action_dim == 4
+        assert env.camera_names == ("base_camera", "side")
+        td = env.rollout(2)
+        side = td[keys.image_key("side")]
+        assert side.shape == (2, 3, 32, 32) and not torch.equal(side[0], td[keys.image_key("base_camera")][0])
+    finally:
+        env.close()
+
+
+def test_bad_settings_are_clear_errors():
+    with pytest.raises(ConfigError, match="control_mode"):
+        ManiSkillConfig(control_mode="pd_magic")
+    with pytest.raises(ConfigError, match="image_size"):
+        ManiSkillConfig(image_size=(0, 8))
+    with pytest.raises(KeyError, match="close matches"):
+        make_env("maniskill/PickCub-v1")

@@ -1,0 +1,117 @@
+"""make_policy: the six variants, batch shapes, determinism, given noise, cached GEP features, gradients."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from geoalign_rl import keys, make_policy
+from geoalign_rl.policy.actor import tiny_config
+from geoalign_rl.policy.config import VARIANTS
+from geoalign_rl.policy.loss import FlowMatchingLoss
+
+CFG = tiny_config()
+
+
+def _obs(batch=(2,), seed=0):
+    g = torch.Generator().manual_seed(seed)
+    td = TensorDict({keys.image_key(c): torch.randint(0, 256, (*batch, 3, 28, 28), dtype=torch.uint8, generator=g)
+                     for c in CFG.camera_names}, batch_size=batch)
+    td[keys.STATE] = torch.randn(*batch, CFG.state_dim, generator=g)
+    td[keys.INSTRUCTION] = "pick the cube"
+    return td
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_builds_and_predicts(variant, tiny_policy):
+    actor = tiny_policy(variant)
+    names = list(actor.module.keys())
+    geometry = variant != "rgb_only"
+    assert ("gep" in names) == geometry and ("aligner" in names) == geometry
+    assert {"semantic", "head"} <= set(names)
+    for batch in [(2,), (), (2, 3)]:
+        out = actor(_obs(batch))
+        assert out[keys.ACTION_CHUNK].shape == (*batch, CFG.horizon, CFG.action_dim)
+        assert keys.GEO_GRID not in out.keys(True)  # intermediates are hidden by default
+    assert actor.config.variant == variant
+
+
+def test_deterministic_exploration_is_repeatable_and_random_is_not(tiny_policy):
+    actor = tiny_policy()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        a, b = actor(_obs())[keys.ACTION_CHUNK], actor(_obs())[keys.ACTION_CHUNK]
+    assert torch.equal(a, b)
+    with set_exploration_type(ExplorationType.RANDOM):
+        c, d = actor(_obs())[keys.ACTION_CHUNK], actor(_obs())[keys.ACTION_CHUNK]
+    assert not torch.allclose(c, d)
+
+
+def test_given_initial_noise_is_used_and_not_written_back(tiny_policy):
+    actor = tiny_policy()
+    noise = torch.randn(2, CFG.horizon, CFG.action_dim)
+    td1, td2 = _obs(), _obs()
+    td1[keys.FLOW_NOISE] = noise
+    td2[keys.FLOW_NOISE] = noise.clone()
+    torch.testing.assert_close(actor(td1)[keys.ACTION_CHUNK], actor(td2)[keys.ACTION_CHUNK])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        zero = actor(_obs())
+    assert keys.FLOW_NOISE not in zero.keys(True)
+    td3 = _obs()
+    td3[keys.FLOW_NOISE] = torch.zeros_like(noise)
+    torch.testing.assert_close(actor(td3)[keys.ACTION_CHUNK], zero[keys.ACTION_CHUNK])
+
+
+def test_intermediates_and_attention_shapes(tiny_policy):
+    actor = tiny_policy(keep_intermediates=True)
+    out = actor(_obs())
+    h, w = actor.stage("gep").encoder.grid_size
+    assert out[keys.GEP_FEATURES].shape == (2, 2, 96, h, w)
+    assert out[keys.GEO_GRID].shape == (2, 2 * h * w, CFG.gep.d_g)
+    assert out[keys.GEO_TOKENS].shape == (2, CFG.aligner.num_queries, CFG.d_v)
+    assert out[keys.GEO_ATTENTION].shape == (2, CFG.aligner.num_heads, CFG.aligner.num_queries, 2, h, w)
+    assert out[keys.VLM_MASK].all()
+
+
+def test_cached_features_path_matches_the_image_path(tiny_policy):
+    full = tiny_policy(keep_intermediates=True)
+    cached = tiny_policy(use_cached_features=True)
+    cached.load_state_dict(full.state_dict())
+    assert cached.module["gep"].in_keys == [keys.GEP_FEATURES]
+    obs = _obs()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ref = full(obs.clone())
+        td = obs.clone()
+        td[keys.GEP_FEATURES] = ref[keys.GEP_FEATURES]
+        torch.testing.assert_close(cached(td)[keys.ACTION_CHUNK], ref[keys.ACTION_CHUNK])
+    with pytest.raises(ValueError, match="unfrozen_encoder"):
+        make_policy(CFG, variant="unfrozen_encoder", use_cached_features=True)
+
+
+def _batch():
+    td = _obs()
+    td[keys.ACTION_CHUNK] = torch.randn(2, CFG.horizon, CFG.action_dim)
+    return td
+
+
+def test_no_gradient_reaches_a_frozen_gep_backbone(tiny_policy):
+    actor = tiny_policy()
+    FlowMatchingLoss(actor)(_batch())["loss_flow"].backward()
+    enc = actor.stage("gep").encoder
+    assert all(p.grad is None and not p.requires_grad for p in enc.backbone.parameters())
+    assert enc.proj.weight.grad is not None and enc.proj.weight.grad.abs().sum() > 0
+    assert actor.stage("aligner").aligner.query_proj.weight.grad.abs().sum() > 0
+    assert [g["name"] for g in actor.parameter_groups()] == ["policy"]
+
+
+def test_unfrozen_encoder_trains_the_backbone_at_the_lower_lr(tiny_policy):
+    actor = tiny_policy("unfrozen_encoder")
+    FlowMatchingLoss(actor)(_batch())["loss_flow"].backward()
+    enc = actor.stage("gep").encoder
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.backbone.parameters())
+    groups = {g["name"]: g for g in actor.parameter_groups()}
+    assert groups["gep_backbone"]["lr"] == CFG.gep_lr < groups["policy"]["lr"] == CFG.lr
+    ids = [id(p) for g in groups.values() for p in g["params"]]
+    assert len(ids) == len(set(ids))
+    torch.optim.AdamW(actor.parameter_groups())  # accepted as is
