@@ -4,8 +4,8 @@ For each task: ManiSkill's motion planner (numpy-1 subprocess, ``pd_joint_pos``)
 ``0..N-1``, then ManiSkill's control-mode conversion of the successful plans to the policy's
 control mode (``pd_ee_delta_pose``; ManiSkill keeps only conversions that still solve the task).
 Optionally (``--replay K``) the first K converted demos are replayed in the project's env
-(``make_env``, panda_wristcam, both cameras + depth) and stored, which is what ``geoalign demos
-collect`` does for every demo.
+(``make_env``, panda_wristcam; base camera only, at 64 x 64, + depth) and stored, which is what
+``geoalign demos collect`` does for every demo.
 
     python benchmarks/expert_success.py --seeds 50 --out benchmarks/expert_success.md
 """
@@ -55,7 +55,10 @@ def run_task(env_id: str, seeds: int, replay: int, work: Path) -> dict:
                 for e in keep:
                     src.copy(f"traj_{e['episode_id']}", dst)
             sub.with_suffix(".json").write_text(json.dumps({**index, "episodes": keep}))
-            report = import_maniskill(sub, work / env_id / "store", source="motionplanning")
+            # one small camera: this checks that the actions solve the task in make_env's env
+            # (panda_wristcam), rendering cost is set by the camera count (NOTES.md)
+            report = import_maniskill(sub, work / env_id / "store", source="motionplanning",
+                                      cameras=("base_camera",), image_size=64)
             replayed = (len(report.committed), len(keep))
             replay_s = time.perf_counter() - t0
     failures = {}
@@ -89,6 +92,11 @@ def main(argv=None) -> int:
             row = run_task(env_id, args.seeds, args.replay, Path(tmp))
             print(json.dumps(row), flush=True)
             rows.append(row)
+            write_table(rows, args)  # after every task, so a cut-short run still reports
+    return 0
+
+
+def write_table(rows: list[dict], args: argparse.Namespace) -> None:
     lines = [
         "# Expert success rates: ManiSkill standard suite",
         "",
@@ -109,9 +117,9 @@ def main(argv=None) -> int:
             f"{r['converted'] / r['seeds']:.0%} | {replayed} | {fails} | {r['plan_s'] / r['seeds']:.2f} | "
             f"{r['conv_s'] / max(r['planned'], 1):.2f} |"
         )
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
+    tmp = args.out.with_name(args.out.name + ".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(args.out)
 
 
 if __name__ == "__main__":

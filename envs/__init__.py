@@ -9,7 +9,8 @@ is never a top-level ``envs`` module.
 * :func:`make_batched_env` runs several of them as a ``ParallelEnv`` (or ``SerialEnv``).
 
 Every env serves one schema (:mod:`geoalign_rl.envs._schema`) and exposes ``camera_names``,
-``image_size``, ``state_layout``, ``action_dim``, ``instruction`` and ``max_episode_steps``;
+``image_size``, ``state_layout``, ``action_dim``, ``instruction``, ``max_episode_steps`` and
+``task_id``;
 :func:`check_env_compatible` compares them with what a policy expects.
 
 Example:
@@ -82,7 +83,9 @@ def make_env(task_id: str, **overrides: Any):
     """
     from geoalign_rl.tasks.registry import get_task
 
-    return get_task(task_id).make(**overrides)
+    env = get_task(task_id).make(**overrides)
+    env.task_id = task_id
+    return env
 
 
 class _TaskEnvFactory:
@@ -139,4 +142,5 @@ def make_batched_env(
         factory().close()
     for name, value in factory.info.items():
         setattr(env, name, value)
+    env.task_id = task_id
     return env

@@ -77,7 +77,9 @@ class ManiSkillConfig(PresetConfig):
     camera_params: bool = True  # also serve intrinsics / extrinsics per camera
     # What the policy does.
     control_mode: str = "pd_ee_delta_pose"  # one of CONTROL_MODES
-    reward_mode: str = "normalized_dense"  # ManiSkill reward mode (sparse, dense, normalized_dense)
+    # ManiSkill reward mode (normalized_dense, dense, sparse); None: normalized_dense where the task
+    # has it, else sparse (PlugCharger-v1 has no dense reward).
+    reward_mode: str | None = None
     max_episode_steps: int | None = None  # None: the task registry's (or ManiSkill's) budget
     # Where it runs.
     backend: str = "auto"  # auto, cpu or cuda: ManiSkill's simulation and render backends
@@ -365,12 +367,16 @@ class ManiSkillEnv(ManiSkillWrapper):
             close = difflib.get_close_matches(env_id, list(REGISTERED_ENVS), n=5)
             raise ConfigError(f"ManiSkill has no env {env_id!r}; close matches: {close}")
         sim_backend, render_backend = maniskill_backends(config.backend)
+        supported = tuple(REGISTERED_ENVS[env_id].cls.SUPPORTED_REWARD_MODES)
+        reward_mode = config.reward_mode or ("normalized_dense" if "normalized_dense" in supported else "sparse")
+        if reward_mode not in supported:
+            raise ConfigError(f"reward_mode={reward_mode!r} is invalid for {env_id}: expected one of {supported}")
         robot = config.robot_uids or ("panda_wristcam" if "hand_camera" in config.cameras else None)
         h, w = config.image_size
         kwargs = dict(
             obs_mode="rgb+depth" if config.depth else "rgb",
             control_mode=config.control_mode,
-            reward_mode=config.reward_mode,
+            reward_mode=reward_mode,
             sim_backend=sim_backend,
             render_backend=render_backend,
             sensor_configs=dict(width=w, height=h),

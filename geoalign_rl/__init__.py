@@ -25,6 +25,9 @@ _EXPORTS = {
     "GEPEncoder": "geoalign_rl.models.gep_encoder",
     "GeoAlignConfig": "geoalign_rl.policy.config",
     "make_policy": "geoalign_rl.policy.actor",
+    "DemoStore": "geoalign_rl.demos.store",
+    "DemoWriter": "geoalign_rl.demos.store",
+    "ActionChunkSampler": "geoalign_rl.demos.sampling",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -149,7 +149,8 @@ def evaluate(
     config = config or EvaluationConfig.from_preset("cpu")
     overrides = {k: v for k, v in (("num_episodes", num_episodes), ("seed", seed)) if v is not None}
     config = config.replace(**overrides) if overrides else config
-    task = task if task is not None else str(getattr(env, "task_id", ""))
+    if task is None:  # make_env / make_batched_env set task_id (batched envs raise on unknown names)
+        task = str(env.__dict__.get("task_id", ""))
     schedule = EpisodeSchedule(config.seed)
     eval_env = TransformedEnv(env, schedule, auto_unwrap=False)
     num_envs = max(env.batch_size.numel(), 1)

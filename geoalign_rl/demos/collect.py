@@ -11,6 +11,9 @@ Experts by task:
   (:data:`geoalign_rl.tasks.maniskill.experts.PLANNER_TASKS`): plan a round of seeds in a numpy-1
   subprocess, convert the successful plans to the policy's control mode, replay them in
   :func:`geoalign_rl.envs.make_env` with every camera and depth (:func:`import_maniskill`).
+* ``aloha/<name>`` with a scripted end-effector expert (:mod:`geoalign_rl.tasks.aloha.experts`):
+  its joint-space action sequence for each seed is replayed in ``make_env(task)`` and kept if the
+  task is solved there.
 * any task with a scripted expert registered through :func:`register_policy_expert`
   (``make_expert(env) -> policy``, ``policy(td) -> action``): the policy is run in
   ``make_env(task)`` on each seed and recorded (:func:`~geoalign_rl.demos.recording.record_episode`).
@@ -38,6 +41,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable, ClassVar
 
+import torch
+
 from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.demos.store import DemoWriter
 from geoalign_rl.progress import get_logger
@@ -58,7 +63,7 @@ DATA_REGIMES: dict[str, dict[str, int]] = {
         "aloha/plate_behind": 10,
         "aloha/plate_left": 10,
         "aloha/plate_right": 10,
-        "aloha/plate_on_top": 10,
+        "aloha/plate_top": 10,
     },
 }
 
@@ -184,17 +189,20 @@ def _collect_round(spec, config: CollectConfig, seeds: list[int], out: Path) -> 
 
         if spec.name in PLANNER_TASKS:
             return _collect_with_planner(MotionPlanningExpert(spec.name), config, seeds, out)
-    raise NotImplementedError(
-        f"no expert for task {config.task!r}: ManiSkill planners cover "
-        f"{sorted('maniskill/' + t for t in _planner_tasks())}, scripted experts cover {sorted(_POLICY_EXPERTS)} "
-        "(register one with geoalign_rl.demos.register_policy_expert)"
-    )
+    if spec.suite == "aloha":
+        from geoalign_rl.tasks.aloha.experts import EXPERTS, get_expert
+
+        if config.task in EXPERTS:
+            return _collect_with_trajectories(get_expert(config.task), config, seeds, out)
+    raise NotImplementedError(f"no expert for task {config.task!r}: experts exist for {sorted(_expert_tasks())} "
+                              "(register one with geoalign_rl.demos.register_policy_expert)")
 
 
-def _planner_tasks() -> frozenset:
+def _expert_tasks() -> set[str]:
+    from geoalign_rl.tasks.aloha.experts import EXPERTS
     from geoalign_rl.tasks.maniskill.experts import PLANNER_TASKS
 
-    return PLANNER_TASKS
+    return {f"maniskill/{t}" for t in PLANNER_TASKS} | set(EXPERTS) | set(_POLICY_EXPERTS)
 
 
 def _collect_with_planner(expert, config: CollectConfig, seeds: list[int], out: Path) -> int:
@@ -214,6 +222,34 @@ def _collect_with_planner(expert, config: CollectConfig, seeds: list[int], out: 
     for failure in report.failed:
         log.info("seed %d dropped: %s", failure["seed"], failure["reason"])
     return len(report.committed)
+
+
+def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], out: Path) -> int:
+    """Scripted experts that plan a whole action sequence per seed (``expert.joint_trajectory``),
+    e.g. the ALOHA end-effector experts, replayed in the task's env (where its success decides)."""
+    from geoalign_rl.demos.recording import record_episode
+    from geoalign_rl.envs import make_env
+
+    env = make_env(config.task, **config.env_overrides())
+    added = 0
+    try:
+        with DemoWriter(out) as writer:
+            for seed in seeds:
+                actions, info = expert.joint_trajectory(seed)
+                if not bool(info.get("success", True)):
+                    writer.record_attempt(seed, False, "the scripted run did not solve the task")
+                    continue
+                frames, success = record_episode(env, seed, actions=torch.as_tensor(actions, dtype=torch.float32))
+                if not success:
+                    writer.record_attempt(seed, False, "replaying the scripted actions did not solve the task")
+                    continue
+                writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
+                                   extra={"source": "scripted", "expert": type(expert).__name__})
+                added += 1
+    finally:
+        expert.close()
+        env.close()
+    return added
 
 
 def _collect_with_policy(config: CollectConfig, seeds: list[int], out: Path) -> int:

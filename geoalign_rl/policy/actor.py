@@ -2,12 +2,12 @@
 
 Every model module is wrapped once as a ``TensorDictModule``; the named children run in order::
 
-    preprocess  STATE                                   -> STATE_NORMALIZED        (PolicyProcessor)
+    preprocess  STATE                                   -> STATE_NORMALIZED        (StateNormalizer)
     gep         image_key(cam) per camera               -> GEP_FEATURES, GEO_GRID  (GEPEncoder)
     aligner     GEO_GRID, STATE_NORMALIZED              -> GEO_TOKENS, GEO_ATTENTION (StateQueryAligner)
     semantic    INSTRUCTION, image_key(cam) per camera  -> VLM_TOKENS, VLM_MASK    (SemanticEncoder)
     head        STATE_NORMALIZED, VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
-    postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (absolute targets)
+    postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (ActionCodec: absolute targets)
 
 ``rgb_only`` has no ``gep`` and ``aligner``. With ``use_cached_features=True`` the ``gep`` stage reads
 precomputed frozen GEP features from ``GEP_FEATURES`` (``[*B, V, 96, h, w]``) and only runs the
@@ -209,16 +209,6 @@ class HeadStage(nn.Module):
         return chunk.reshape(*lead, *chunk.shape[1:])
 
 
-class _ChunkDecoder:
-    """Postprocessing callable (not a module, so the processor's buffers are registered only once)."""
-
-    def __init__(self, processor: PolicyProcessor):
-        self.processor = processor
-
-    def __call__(self, chunk: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        return self.processor.decode_actions(chunk, state)
-
-
 class GeoAlignActor(TensorDictSequential):
     """The composed actor; ``config`` is the resolved config (its ``variant`` is the one built)."""
 
@@ -226,8 +216,8 @@ class GeoAlignActor(TensorDictSequential):
 
     @property
     def processor(self) -> PolicyProcessor:
-        """The state/action processor (dataset statistics)."""
-        return self.module["preprocess"].module
+        """The state/action processor of this actor (a view onto its preprocess/postprocess stages)."""
+        return PolicyProcessor(state=self.stage("preprocess"), action=self.stage("postprocess"))
 
     def stage(self, name: str) -> nn.Module:
         """The plain ``nn.Module`` of stage ``name`` (``gep``, ``aligner``, ``semantic``, ``head``, ...)."""
@@ -286,7 +276,7 @@ def make_policy(
     image_keys = [keys.image_key(cam) for cam in config.camera_names]
     stages: OrderedDict[str, TensorDictModule] = OrderedDict()
     processor = PolicyProcessor(config.processor, config.state_dim, config.action_dim)
-    stages["preprocess"] = TensorDictModule(processor, in_keys=[keys.STATE], out_keys=[keys.STATE_NORMALIZED])
+    stages["preprocess"] = TensorDictModule(processor.state, in_keys=[keys.STATE], out_keys=[keys.STATE_NORMALIZED])
     head_in = [keys.STATE_NORMALIZED, keys.VLM_TOKENS, keys.VLM_MASK]
     if config.uses_geometry():
         encoder = GEPEncoder(config.resolved_gep())
@@ -317,7 +307,7 @@ def make_policy(
     # strict=False: FLOW_NOISE is optional (None when absent); HeadStage checks the required inputs.
     stages["head"] = TensorDictModule(HeadStage(head, config.uses_geometry()), in_keys=head_in, out_keys=[keys.ACTION_CHUNK_NORMALIZED], strict=False)
     stages["postprocess"] = TensorDictModule(
-        _ChunkDecoder(processor), in_keys=[keys.ACTION_CHUNK_NORMALIZED, keys.STATE], out_keys=[keys.ACTION_CHUNK]
+        processor.action, in_keys=[keys.ACTION_CHUNK_NORMALIZED, keys.STATE], out_keys=[keys.ACTION_CHUNK]
     )
     selected: Sequence | None = None if keep_intermediates else [keys.ACTION_CHUNK]
     actor = GeoAlignActor(stages, selected_out_keys=selected)

@@ -12,7 +12,8 @@ absolute joint targets. :class:`PolicyProcessor` maps between the two:
 
 Statistics come from :meth:`PolicyProcessor.fit` (mean/std of the state and of the *encoded* actions
 over a dataset); before fitting the processor is the identity on the normalization part. They are
-buffers, so they travel with the policy checkpoint.
+buffers of the two modules the actor runs (:class:`StateNormalizer` as ``preprocess``,
+:class:`ActionCodec` as ``postprocess``), so they travel with the policy checkpoint.
 
 Example:
     >>> import torch
@@ -37,7 +38,7 @@ from torch import nn
 
 from geoalign_rl.config import PresetConfig, check
 
-__all__ = ["ProcessorConfig", "PolicyProcessor", "ALOHA_RELATIVE_DIMS"]
+__all__ = ["ProcessorConfig", "PolicyProcessor", "StateNormalizer", "ActionCodec", "ALOHA_RELATIVE_DIMS"]
 
 # ALOHA 14-D layout: left arm 6, left gripper 1, right arm 6, right gripper 1.
 ALOHA_RELATIVE_DIMS = (0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12)
@@ -74,8 +75,26 @@ class ProcessorConfig(PresetConfig):
         check(self.eps > 0, "eps", self.eps, "a positive number")
 
 
-class PolicyProcessor(nn.Module):
-    """Normalizes states, encodes/decodes action chunks; statistics are buffers."""
+class StateNormalizer(nn.Module):
+    """``(s - mean) / std`` with dataset statistics (buffers); the actor's ``preprocess`` stage."""
+
+    def __init__(self, config: ProcessorConfig, state_dim: int):
+        super().__init__()
+        self.config = config
+        self.state_dim = state_dim
+        self.register_buffer("state_mean", torch.zeros(state_dim))
+        self.register_buffer("state_std", torch.ones(state_dim))
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        if self.config.normalization == "none":
+            return state
+        return (state - self.state_mean) / self.state_std
+
+
+class ActionCodec(nn.Module):
+    """Absolute chunks <-> the head's normalized (relative where configured) chunks; the actor's
+    ``postprocess`` stage decodes."""
 
     def __init__(self, config: ProcessorConfig, state_dim: int, action_dim: int):
         super().__init__()
@@ -88,15 +107,58 @@ class PolicyProcessor(nn.Module):
             check(0 <= j < state_dim, "relative_state_index", idx, f"indices in [0, state_dim={state_dim})",
                   owner="ProcessorConfig")
         self.config = config
-        self.state_dim = state_dim
         self.action_dim = action_dim
         self.register_buffer("relative_dims", torch.tensor(rel, dtype=torch.long))
         self.register_buffer("relative_state_index", torch.tensor(idx, dtype=torch.long))
-        self.register_buffer("state_mean", torch.zeros(state_dim))
-        self.register_buffer("state_std", torch.ones(state_dim))
         self.register_buffer("action_mean", torch.zeros(action_dim))
         self.register_buffer("action_std", torch.ones(action_dim))
         self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+
+    def to_relative(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Absolute ``[*, H, A]`` -> deltas w.r.t. ``state [*, S]`` on the relative dims."""
+        if self.relative_dims.numel() == 0:
+            return actions
+        out = actions.clone()
+        ref = state[..., self.relative_state_index].unsqueeze(-2)  # [*, 1, R]
+        out[..., self.relative_dims] = actions[..., self.relative_dims] - ref  # [*, H, R]
+        return out
+
+    def encode(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Absolute chunk ``[*, H, A]`` and raw state ``[*, S]`` -> the head's normalized target."""
+        encoded = self.to_relative(actions, state)  # [*, H, A]
+        if self.config.normalization == "mean_std":
+            encoded = (encoded - self.action_mean) / self.action_std
+        return encoded
+
+    def forward(self, chunk: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The head's normalized chunk ``[*, H, A]`` and raw state ``[*, S]`` -> absolute targets."""
+        out = chunk * self.action_std + self.action_mean if self.config.normalization == "mean_std" else chunk.clone()
+        if self.relative_dims.numel():
+            ref = state[..., self.relative_state_index].unsqueeze(-2)  # [*, 1, R]
+            out[..., self.relative_dims] = out[..., self.relative_dims] + ref  # [*, H, R]
+        return out
+
+
+class PolicyProcessor:
+    """The pair (:class:`StateNormalizer`, :class:`ActionCodec`) with one ``fit`` for both.
+
+    Build it from a config (``PolicyProcessor(config, state_dim, action_dim)``) or, for an actor,
+    get the view onto its own stages with ``actor.processor``.
+    """
+
+    def __init__(self, config: ProcessorConfig | None = None, state_dim: int | None = None, action_dim: int | None = None,
+                 *, state: StateNormalizer | None = None, action: ActionCodec | None = None):
+        if state is None or action is None:
+            if config is None or state_dim is None or action_dim is None:
+                raise ValueError("PolicyProcessor needs (config, state_dim, action_dim) or (state=, action=)")
+            state, action = StateNormalizer(config, state_dim), ActionCodec(config, state_dim, action_dim)
+        self.state = state
+        self.action = action
+
+    @property
+    def fitted(self) -> bool:
+        """True once :meth:`fit` has set the statistics."""
+        return bool(self.state.fitted) and bool(self.action.fitted)
 
     @torch.no_grad()
     def fit(self, states: torch.Tensor, actions: torch.Tensor, action_is_pad: torch.Tensor | None = None) -> "PolicyProcessor":
@@ -105,53 +167,31 @@ class PolicyProcessor(nn.Module):
         Action statistics are those of the encoded (relative where configured) actions, over the
         non-padded chunk steps.
         """
-        if states.dim() != 2 or states.shape[-1] != self.state_dim:
-            raise ValueError(f"states of shape {tuple(states.shape)}: expected [N, {self.state_dim}]")
-        if actions.dim() != 3 or actions.shape[0] != states.shape[0] or actions.shape[-1] != self.action_dim:
-            raise ValueError(f"actions of shape {tuple(actions.shape)}: expected [{states.shape[0]}, H, {self.action_dim}]")
-        encoded = self._to_relative(actions, states)  # [N, H, A]
-        flat = encoded.reshape(-1, self.action_dim)  # [N*H, A]
+        S, A = self.state.state_dim, self.action.action_dim
+        if states.dim() != 2 or states.shape[-1] != S:
+            raise ValueError(f"states of shape {tuple(states.shape)}: expected [N, {S}]")
+        if actions.dim() != 3 or actions.shape[0] != states.shape[0] or actions.shape[-1] != A:
+            raise ValueError(f"actions of shape {tuple(actions.shape)}: expected [{states.shape[0]}, H, {A}]")
+        eps = self.state.config.eps
+        flat = self.action.to_relative(actions, states).reshape(-1, A)  # [N*H, A]
         if action_is_pad is not None:
             flat = flat[~action_is_pad.reshape(-1)]
-        self.state_mean.copy_(states.mean(0))
-        self.state_std.copy_(states.std(0, unbiased=False).clamp_min(self.config.eps))
-        self.action_mean.copy_(flat.mean(0))
-        self.action_std.copy_(flat.std(0, unbiased=False).clamp_min(self.config.eps))
-        self.fitted.fill_(True)
+        self.state.state_mean.copy_(states.mean(0))
+        self.state.state_std.copy_(states.std(0, unbiased=False).clamp_min(eps))
+        self.action.action_mean.copy_(flat.mean(0))
+        self.action.action_std.copy_(flat.std(0, unbiased=False).clamp_min(eps))
+        self.state.fitted.fill_(True)
+        self.action.fitted.fill_(True)
         return self
-
-    def _normalizes(self) -> bool:
-        return self.config.normalization == "mean_std"
 
     def normalize_state(self, state: torch.Tensor) -> torch.Tensor:
         """``(s - mean) / std`` (identity with ``normalization="none"``)."""
-        if not self._normalizes():
-            return state
-        return (state - self.state_mean) / self.state_std
-
-    def _to_relative(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        if self.relative_dims.numel() == 0:
-            return actions
-        out = actions.clone()
-        ref = state[..., self.relative_state_index].unsqueeze(-2)  # [*, 1, R]
-        out[..., self.relative_dims] = actions[..., self.relative_dims] - ref  # [*, H, R]
-        return out
+        return self.state(state)
 
     def encode_actions(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Absolute chunk ``[*, H, A]`` and raw state ``[*, S]`` -> the head's normalized target."""
-        encoded = self._to_relative(actions, state)  # [*, H, A]
-        if self._normalizes():
-            encoded = (encoded - self.action_mean) / self.action_std
-        return encoded
+        return self.action.encode(actions, state)
 
     def decode_actions(self, chunk: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """The head's normalized chunk ``[*, H, A]`` and raw state ``[*, S]`` -> absolute targets."""
-        out = chunk * self.action_std + self.action_mean if self._normalizes() else chunk.clone()
-        if self.relative_dims.numel():
-            ref = state[..., self.relative_state_index].unsqueeze(-2)  # [*, 1, R]
-            out[..., self.relative_dims] = out[..., self.relative_dims] + ref  # [*, H, R]
-        return out
-
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        """The preprocessing step of the actor: the normalized state."""
-        return self.normalize_state(state)
+        return self.action(chunk, state)

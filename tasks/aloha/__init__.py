@@ -11,7 +11,13 @@ from geoalign_rl.tasks.aloha.base import AlohaTask, make_aloha_task, register_al
 __all__ = ["AlohaTask", "register_aloha_task", "make_aloha_task", "TASK_MODULES"]
 
 # One module per task; add a new task's module here.
-TASK_MODULES = ("transfer_cube", "transparent_bottle")
+TASK_MODULES = (
+    "transfer_cube",
+    "clear_tape",
+    "transparent_bottle",
+    "tape_roll_insertion",
+    "plate_relations",
+)
 
 for _module in TASK_MODULES:
     importlib.import_module(f"geoalign_rl.tasks.aloha.{_module}")

@@ -22,11 +22,12 @@ import numpy as np
 from geoalign_rl.tasks.aloha.base import GRIPPER_FINGER_GEOMS, TABLE_GEOM, AlohaTask
 from geoalign_rl.tasks.aloha.objects import geom_names
 
-__all__ = ["GeometryTask", "REGION", "REST_LINEAR_SPEED", "REST_ANGULAR_SPEED", "yaw_quat", "quat_yaw"]
+__all__ = ["GeometryTask", "REGION", "REST_LINEAR_SPEED", "REST_ANGULAR_SPEED", "SPAWN_CLEARANCE", "yaw_quat", "quat_yaw"]
 
 REGION = 0.20  # side (m) of the square each pose is sampled in (the paper: ~20 cm x 20 cm)
 REST_LINEAR_SPEED = 0.03  # m/s: below this a released object counts as at rest
 REST_ANGULAR_SPEED = 0.5  # rad/s
+SPAWN_CLEARANCE = 0.002  # m: props start this far above the table (touching it at reset makes stiff contacts explode)
 FINGERS = frozenset(g for pair in GRIPPER_FINGER_GEOMS.values() for g in pair)
 
 

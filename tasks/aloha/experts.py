@@ -359,3 +359,42 @@ def place(script: ArmScript, xyz: Sequence[float], *, above: float = 0.08, t_mov
     script.hold(0.5, gripper=OPEN)
     script.move(0.8, xyz + [0, 0, retreat])
     return script
+
+
+ARM_BASES = {"left": np.array([-0.469, 0.5]), "right": np.array([0.469, 0.5])}  # gym-aloha's arm bases (x, y)
+FINGER_CLOSED_AT = 0.02239  # finger joint position at which the two fingertips touch (m)
+
+
+def heading(side: str, xy: Sequence[float]) -> float:
+    """Direction (rad) from ``side``'s arm base to ``xy`` in the table plane."""
+    d = np.asarray(xy[:2]) - ARM_BASES[side]
+    return float(np.arctan2(d[1], d[0]))
+
+
+def gripper_opening(width: float) -> float:
+    """Normalized gripper command that leaves ``width`` (m) between the fingertips."""
+    from geoalign_rl.envs.aloha import normalize_gripper
+
+    return float(np.clip(normalize_gripper(FINGER_CLOSED_AT + width / 2), 0.0, 1.0))
+
+
+def ring_pinch(script: ArmScript, side: str, centre: Sequence[float], dims, grasp_z: float,
+               *, above: float = 0.08) -> np.ndarray:
+    """Appends a top-down pinch of a ring's wall and a lift; returns the TCP's (x, y) offset from the centre.
+
+    The wall is pinched where its radial direction is perpendicular to the arm's heading, so the
+    gripper keeps its natural wrist rotation; the fingers open just enough for the wall (one
+    finger goes down into the hole).
+    """
+    h = heading(side, centre)
+    radial = np.array([-np.sin(h), np.cos(h)])
+    offset = dims.mid_radius * radial
+    xy = np.asarray(centre[:2]) + offset
+    quat = top_down_quat(h)
+    opening = gripper_opening(dims.wall + 0.014)
+    script.move(1.5, [*xy, grasp_z + above], quat, gripper=opening)
+    script.move(0.8, [*xy, grasp_z])
+    script.hold(0.6, gripper=CLOSED)
+    script.hold(0.2)
+    script.move(0.8, [*xy, grasp_z + above])
+    return offset

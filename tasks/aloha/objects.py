@@ -57,7 +57,7 @@ GRASP_CONTACT = 'condim="4" solimp="2 1 0.01" solref="0.01 1" friction="1 0.005 
 # Contact parameters of containers and supports (bottle, big tape roll, plate, box): stiff contacts
 # that take precedence (``priority``) over the soft ones above, so that a falling cube cannot sink
 # through a 1 cm bottle base (with MuJoCo's default 20 ms time constant it sinks about v * 20 ms).
-STIFF_CONTACT = 'priority="1" solref="0.004 1" solimp="0.95 0.99 0.001"'
+STIFF_CONTACT = 'priority="1" solref="0.005 1"'
 
 
 @dataclass(frozen=True)
@@ -109,12 +109,22 @@ class PlateDims:
 class BoxDims:
     """An open-top box (floor and four walls) whose far half is covered by a plate resting on its walls."""
 
-    half_x: float = 0.07  # half inside length along the box's x axis
-    half_y: float = 0.06  # half inside width
+    half_x: float = 0.095  # half inside length along the box's x axis
+    half_y: float = 0.07  # half inside width
     height: float = 0.035  # wall height above the floor
     wall: float = 0.005  # wall and floor thickness
-    cover: float = 0.55  # fraction of the opening (along +x) the plate covers
+    cover: float = 0.45  # fraction of the opening (along +x) the plate covers
     mass: float = 1.0
+
+    @property
+    def cover_edge(self) -> float:
+        """x (box frame) of the covering plate's edge: the opening is uncovered for x below it."""
+        return self.half_x - 2 * self.half_x * self.cover
+
+    @property
+    def top(self) -> float:
+        """Height of the walls' top above the box's bottom."""
+        return self.wall + self.height
 
 
 SMALL_TAPE_ROLL = RingDims(inner_radius=0.016, outer_radius=0.028, height=0.025)
@@ -273,7 +283,7 @@ def plate_body(
 def covered_box_body(
     name: str = "box",
     dims: BoxDims = COVERED_BOX,
-    plate: PlateDims = PlateDims(radius=0.075, rim_height=0.0),
+    plate: PlateDims = PlateDims(radius=0.09, rim_height=0.0),
     *,
     rgba: Sequence[float] = (0.62, 0.45, 0.3, 1),
     plate_rgba: Sequence[float] = (0.93, 0.93, 0.9, 1),
@@ -300,7 +310,7 @@ def covered_box_body(
             f'<geom name="{name}/{side}" type="box" size="{sx:.6g} {sy:.6g} {h / 2:.6g}" '
             f'pos="{px:.6g} {py:.6g} {t + h / 2:.6g}" rgba="{_fmt(rgba)}" {STIFF_CONTACT}/>'
         )
-    cover_edge = hx - 2 * hx * dims.cover  # x of the plate's inner (uncovered-side) edge
+    cover_edge = dims.cover_edge  # x of the plate's inner (uncovered-side) edge
     plate_x = cover_edge + plate.radius
     plate_geoms = _plate_geoms(f"{name}/plate", plate, plate_rgba, plate_rgba, t + h)
     return (

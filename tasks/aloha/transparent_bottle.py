@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from geoalign_rl.tasks.aloha._suite import GeometryTask, yaw_quat
+from geoalign_rl.tasks.aloha._suite import SPAWN_CLEARANCE, GeometryTask, yaw_quat
 from geoalign_rl.tasks.aloha.base import register_aloha_task
 from geoalign_rl.tasks.aloha.experts import ArmScript, ScriptedExpert, pick, place, register_expert
 from geoalign_rl.tasks.aloha.objects import BOTTLE, ICE_CUBE_HALF, ICE_RGBA, bottle_body, cube_body
@@ -55,8 +55,8 @@ class TransparentBottle(GeometryTask):
 
     def initialize_episode(self, physics, rng: np.random.Generator) -> None:
         cube_xy, bottle_xy = self.sample_positions(rng, [(0.0, 0.0), (0.0, 0.0)], min_distance=0.11)
-        physics.set_free_pose("bottle/joint", [*bottle_xy, 0.0], yaw_quat(rng.uniform(-np.pi, np.pi)))
-        physics.set_free_pose("ice_cube/joint", [*cube_xy, ICE_CUBE_HALF], yaw_quat(rng.uniform(-np.pi, np.pi)))
+        physics.set_free_pose("bottle/joint", [*bottle_xy, SPAWN_CLEARANCE], yaw_quat(rng.uniform(-np.pi, np.pi)))
+        physics.set_free_pose("ice_cube/joint", [*cube_xy, ICE_CUBE_HALF + SPAWN_CLEARANCE], yaw_quat(rng.uniform(-np.pi, np.pi)))
 
     def evaluate(self, physics) -> dict[str, Any]:
         contacts = physics.contacts()

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
-
 import pytest
 import torch
 from tensordict import MemoryMappedTensor
@@ -70,24 +68,14 @@ def test_interrupted_episode_is_dropped_and_collection_resumes(tmp_path, episode
     assert json.loads(before)["num_frames"] == 11
 
 
-def _hold_lock(root, ready, release):
-    with DemoWriter(root):
-        ready.set()
-        release.wait(30)
-
-
 def test_one_writer_at_a_time(tmp_path):
-    ctx = mp.get_context("spawn")
-    ready, release = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_hold_lock, args=(str(tmp_path), ready, release))
-    proc.start()
+    # flock locks belong to an open file, so a second writer conflicts even in the same process
+    first = DemoWriter(tmp_path)
     try:
-        assert ready.wait(60)
         with pytest.raises(DemoStoreError, match="another process"):
             DemoWriter(tmp_path)
     finally:
-        release.set()
-        proc.join(30)
+        first.close()
     DemoWriter(tmp_path).close()  # free again
 
 

@@ -41,8 +41,8 @@ def test_schema_and_contract(env):
     for cam in env.camera_names:
         assert td[keys.image_key(cam)].shape == (3, 64, 64) and td[keys.image_key(cam)].dtype == torch.uint8
         depth = td[keys.depth_key(cam)]
-        assert depth.dtype == torch.float32 and 0.0 < depth.max() < 5.0  # metres, not millimetres
-    assert td.get(keys.INSTRUCTION) == env.instruction
+        assert depth.dtype == torch.float32 and 0.01 < depth.median() < 3.0  # metres, not millimetres
+    assert td[keys.INSTRUCTION] == env.instruction
     assert td[keys.SUCCESS].dtype == torch.bool
 
 
@@ -70,18 +70,26 @@ def test_seed_fixes_the_scene_and_state_round_trips(env):
         assert torch.allclose(restored["actors"][k], v)
 
 
-def test_calibration_projects_the_cube_into_the_base_camera(env):
+def test_calibration_and_depth_back_project_onto_the_scene(env):
     env.set_seed(0)
     td = env.reset()
     cube = env._env.unwrapped.cube.pose.p[0].numpy()
     K = td[keys.intrinsic_key("base_camera")].numpy()
     E = td[keys.extrinsic_key("base_camera")].numpy()
-    assert np.allclose(E[3], [0, 0, 0, 1])
-    p = E @ np.append(cube, 1.0)
-    u, v = (K @ p[:3])[:2] / p[2]
-    assert 0 <= u < 64 and 0 <= v < 64
     depth = td[keys.depth_key("base_camera")].numpy()
-    assert abs(depth[int(v), int(u)] - p[2]) < 0.05  # the cube's near face, in metres
+    assert np.allclose(E[3], [0, 0, 0, 1])
+
+    def world(u, v):  # pixel centre (u, v) with its depth -> world point
+        ray = np.linalg.inv(K) @ np.array([u + 0.5, v + 0.5, 1.0])
+        return (np.linalg.inv(E) @ np.append(ray * depth[v, u], 1.0))[:3]
+
+    p = E @ np.append(cube, 1.0)
+    u, v = ((K @ p[:3])[:2] / p[2]).astype(int)
+    assert 0 <= u < 64 and 0 <= v < 64
+    near_cube = min(np.linalg.norm(world(x, y) - cube) for x in range(u - 2, u + 3) for y in range(v - 2, v + 3))
+    assert near_cube < 0.035  # a point of the cube's surface (half size 2 cm)
+    table_z = [world(x, 63)[2] for x in range(64)]  # the bottom row sees the table top (z = 0)
+    assert abs(np.median(table_z)) < 0.01
 
 
 def test_control_mode_and_an_added_camera():

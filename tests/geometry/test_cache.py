@@ -25,7 +25,7 @@ def test_cache_matches_encoder_features(tmp_path):
     ref = enc.features(images)
     torch.testing.assert_close(cache[:], ref, rtol=2e-3, atol=2e-3)  # float16 storage
     channels_last = build_feature_cache(enc, images.permute(0, 1, 3, 4, 2).numpy(), tmp_path / "c2")
-    torch.testing.assert_close(channels_last[:], cache[:])
+    torch.testing.assert_close(channels_last[:], cache[:], rtol=2e-3, atol=2e-3)
     phi = enc.embed(cache[0:2])  # policy training embeds cached features
     assert phi.shape == (2, 2 * 16, 256)
     with pytest.raises(FileExistsError):

@@ -24,7 +24,10 @@ def _obs(cfg):
 
 def test_round_trip_reproduces_the_policy(tmp_path, tiny_policy):
     actor = tiny_policy("no_state_queries")
-    actor.processor.fit(torch.randn(8, 5), torch.randn(8, 4, 3))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        before = actor(_obs(actor.config))[keys.ACTION_CHUNK]
+        actor.processor.fit(torch.randn(8, 5), torch.randn(8, 4, 3) * 5)
+        assert not torch.allclose(actor(_obs(actor.config))[keys.ACTION_CHUNK], before)  # the stats are used
     save_policy(actor, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json", "model.safetensors"]  # no temp files left
     again = load_policy(tmp_path)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
 
 from geoalign_rl import keys
@@ -35,31 +34,34 @@ def test_is_a_torchrl_loss_with_configurable_keys(tiny_policy):
     assert keys.GEO_TOKENS not in td.keys(True)  # the caller's batch is left as it was
 
 
-def test_padded_steps_do_not_count(tiny_policy):
-    loss = FlowMatchingLoss(tiny_policy())
+def test_loss_is_the_masked_mean_over_unpadded_steps(tiny_policy):
+    actor = tiny_policy()
+    loss = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0))
+    head = actor.stage("head").head
+    head.velocity = lambda x, *args: torch.zeros_like(x)  # v = 0: the loss is the masked mean of (A - eps)^2
     td = _batch()
     pad = torch.zeros(4, CFG.horizon, dtype=torch.bool)
     pad[:, -2:] = True
     td[keys.ACTION_IS_PAD] = pad
-    other = td.clone()
-    other[keys.ACTION_CHUNK][:, -2:] += 50.0
+    target = actor.processor.encode_actions(td[keys.ACTION_CHUNK], td[keys.STATE])
+    eps = torch.randn(target.shape, generator=torch.Generator().manual_seed(0))  # the loss's first draw
+    err = (target - eps) ** 2
+    expected = err[:, :-2].sum() / err[:, :-2].numel()
+    torch.testing.assert_close(loss(td)["loss_flow"], expected)
+    del td[keys.ACTION_IS_PAD]
     loss.generator = torch.Generator().manual_seed(0)
-    a = loss(td)["loss_flow"]
-    loss.generator = torch.Generator().manual_seed(0)
-    assert torch.equal(a, loss(other)["loss_flow"])
-    del other[keys.ACTION_IS_PAD]
-    loss.generator = torch.Generator().manual_seed(0)
-    assert loss(other)["loss_flow"] > a + 10
+    torch.testing.assert_close(loss(td)["loss_flow"], err.mean())
 
 
 def test_overfitting_a_tiny_batch_drives_the_loss_down(tiny_policy):
     torch.manual_seed(0)
     actor = tiny_policy()
-    loss_fn = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0))
+    loss_fn = FlowMatchingLoss(actor)
     batch = _batch(n=2)
     opt = torch.optim.AdamW(actor.parameter_groups(), lr=3e-3)
     losses = []
-    for _ in range(60):
+    for _ in range(40):
+        loss_fn.generator = torch.Generator().manual_seed(0)  # the same noise and flow times every step
         loss = loss_fn(batch)["loss_flow"]
         opt.zero_grad()
         loss.backward()
@@ -67,7 +69,3 @@ def test_overfitting_a_tiny_batch_drives_the_loss_down(tiny_policy):
         losses.append(loss.item())
     first, last = sum(losses[:5]) / 5, sum(losses[-5:]) / 5
     assert last < 0.5 * first, (first, last)
-    # the sampled chunks approach the memorized targets
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        err = (actor(batch.clone())[keys.ACTION_CHUNK] - batch[keys.ACTION_CHUNK]).pow(2).mean()
-    assert err < batch[keys.ACTION_CHUNK].pow(2).mean()

@@ -1,0 +1,129 @@
+"""Collection: config presets, scripted-expert collection with resume (toy env), no-expert errors."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from geoalign_rl import keys
+from geoalign_rl.config import ConfigError
+from geoalign_rl.demos import DemoStore
+from geoalign_rl.demos import collect as collect_module
+from geoalign_rl.demos.collect import CollectConfig, collect, register_policy_expert
+from geoalign_rl.demos.validate import validate_store
+from geoalign_rl.tasks import registry
+
+TOY = "toy/count_to_three"
+
+
+class CountEnv(EnvBase):
+    """State counts the actions; solved at 3. Seeds are echoed like the project's envs do."""
+
+    def __init__(self):
+        super().__init__(batch_size=[])
+        self.instruction = "count to three"
+        self.max_episode_steps = 6
+        self.observation_spec = Composite(
+            {keys.OBSERVATION: Composite(image=Composite(cam=Bounded(0, 255, (3, 4, 4), dtype=torch.uint8)),
+                                         state=Unbounded((1,))),
+             keys.SUCCESS: Unbounded((1,), dtype=torch.bool), keys.SEED: Unbounded((1,), dtype=torch.int64)})
+        self.action_spec = Bounded(-1, 1, (1,))
+        self.reward_spec = Unbounded((1,))
+
+    def _obs(self):
+        image = torch.full((3, 4, 4), int(self.total * 10), dtype=torch.uint8)
+        return TensorDict({keys.image_key("cam"): image, keys.STATE: torch.tensor([self.total]),
+                           keys.SUCCESS: torch.tensor([self.total >= 3]), keys.SEED: torch.tensor([self.seed])}, [])
+
+    def _reset(self, td):
+        self.seed = int(td[keys.SEED]) if td is not None and keys.SEED in td.keys() else -1
+        self.total = 0.0
+        return self._obs().update({keys.DONE: torch.tensor([False]), keys.TERMINATED: torch.tensor([False])})
+
+    def _step(self, td):
+        self.total += float(td[keys.ACTION])
+        out = self._obs()
+        out.update({keys.REWARD: torch.zeros(1), keys.DONE: torch.tensor([False]), keys.TERMINATED: torch.tensor([False])})
+        return out
+
+    def _set_seed(self, seed):
+        pass
+
+
+def _odd_seeds_fail(env):
+    # a scripted expert that solves even seeds and stalls on odd ones
+    return lambda td: torch.ones(1) if int(td[keys.SEED]) % 2 == 0 else torch.zeros(1)
+
+
+@pytest.fixture
+def toy_task():
+    registry.register_task(registry.TaskSpec(id=TOY, suite="toy", instruction="count to three", cameras=("cam",),
+                                             max_episode_steps=6, control_mode="delta",
+                                             factory=lambda spec, **kw: CountEnv()), replace=True)
+    register_policy_expert(TOY, _odd_seeds_fail)
+    yield TOY
+    registry._REGISTRY.pop(TOY, None)
+    collect_module._POLICY_EXPERTS.pop(TOY, None)
+
+
+def test_presets_and_checks():
+    assert CollectConfig.from_preset("cpu", task="maniskill/PickCube-v1").num == 5
+    paper = CollectConfig.from_preset("paper", task="aloha/plate_left")
+    assert (paper.num, paper.env_preset) == (10, "paper")
+    assert CollectConfig.from_preset("paper", task="aloha/clear_tape", num=3).num == 3
+    with pytest.raises(ConfigError, match="data regime"):
+        CollectConfig.from_preset("paper", task="maniskill/PickCube-v1")
+    with pytest.raises(ConfigError, match="max_attempts=2"):
+        CollectConfig(task="maniskill/PickCube-v1", num=5, max_attempts=2)
+    with pytest.raises(ConfigError, match="task='PickCube'"):
+        CollectConfig(task="PickCube", num=1)
+    assert CollectConfig.from_dict(CollectConfig(task="a/b", num=2, cameras=["x"]).to_dict()).cameras == ("x",)
+
+
+def test_scripted_expert_collects_only_successes_and_resumes(toy_task, tmp_path):
+    report = collect(CollectConfig(task=toy_task, num=2, seeds_per_round=10, depth=False), tmp_path)
+    store = DemoStore(tmp_path)
+    assert (report.episodes, store.num_episodes) == (2, 2)
+    assert [e.seed for e in store.episodes] == [0, 2]
+    assert all(e.success and e.instruction == "count to three" and e.length == 6 for e in store.episodes)
+    assert validate_store(tmp_path) == []
+    # resume: seeds already tried (0, 1, 2) are skipped, failures stay counted
+    report = collect(CollectConfig(task=toy_task, num=3, depth=False), tmp_path)
+    store = DemoStore(tmp_path)
+    assert [e.seed for e in store.episodes] == [0, 2, 4]
+    assert [a["seed"] for a in store.attempts] == [0, 1, 2, 3, 4]
+    assert (report.added, report.attempts) == (1, 5)
+    ep = store.episode(2)
+    assert torch.equal(ep[keys.STATE].flatten(), torch.arange(6.0))  # state before each action
+
+
+def test_max_attempts_stops_a_hopeless_collection(toy_task, tmp_path):
+    collect_module._POLICY_EXPERTS[toy_task] = lambda env: (lambda td: torch.zeros(1))
+    report = collect(CollectConfig(task=toy_task, num=2, max_attempts=4, depth=False), tmp_path)
+    assert (report.episodes, report.attempts) == (0, 4)
+
+
+def test_task_without_expert_is_a_clear_error(toy_task, tmp_path):
+    collect_module._POLICY_EXPERTS.pop(toy_task)
+    with pytest.raises(NotImplementedError, match="no expert for task 'toy/count_to_three'"):
+        collect(CollectConfig(task=toy_task, num=1), tmp_path)
+    with pytest.raises(KeyError, match="no task"):
+        collect(CollectConfig(task="maniskill/NoSuchTask-v1", num=1), tmp_path)
+
+
+def test_aloha_scripted_expert_five_demos_read_back_and_sample(tmp_path):
+    # the issue's test for the ALOHA suite: its scripted end-effector expert, replayed in joint space
+    from geoalign_rl import keys
+    from geoalign_rl.demos import ActionChunkSampler
+
+    report = collect(CollectConfig(task="aloha/plate_left", num=5, cameras=("cam_high",), image_size=32), tmp_path)
+    store = DemoStore(tmp_path)
+    assert report.episodes == 5 and store.num_successes == 5 and validate_store(tmp_path) == []
+    ep = store.episode(0)
+    assert ep[keys.image_key("cam_high")].shape[1:] == (3, 32, 32) and ep[keys.ACTION].shape[1] == 14
+    assert ep[keys.depth_key("cam_high")].dtype == torch.float32
+    batch = ActionChunkSampler(store, horizon=16, batch_size=4, seed=0).sample()
+    assert batch[keys.ACTION_CHUNK].shape == (4, 16, 14) and batch[keys.ACTION_IS_PAD].shape == (4, 16)
