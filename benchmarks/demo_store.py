@@ -8,7 +8,6 @@ and calibration, 16-D state, 7-D actions, 100-step episodes), then times, interl
 * chunks (RGB + state only): the same without depth/calibration (``obs_keys``);
 * slices: ``DemoStore.replay_buffer(64 * 16, slice_len=16).sample()``, i.e. TorchRL's
   ``SliceSampler`` reading all 16 frames of each of 64 windows (what chunking through full slices costs);
-* chunk math: ``sample_at``'s direct indexing vs ``reference_chunks`` (TorchRL's ``ActionChunkTransform``).
 
     python benchmarks/demo_store.py --out benchmarks/demo_store.md
 """
@@ -79,14 +78,11 @@ def main(argv=None) -> int:
         rgb = ActionChunkSampler(store, batch_size=args.batch, seed=0,
                                  obs_keys=[keys.image_key(c) for c in CAMERAS] + [keys.STATE])
         rb = store.replay_buffer(batch_size=args.batch * 16, slice_len=16)
-        rows = torch.randint(store.num_frames, (args.batch,), generator=g)
-        results = {name: [] for name in ("chunks", "rgb", "slices", "direct", "reference")}
+        results = {name: [] for name in ("chunks", "rgb", "slices")}
         for _ in range(3):  # interleaved rounds, medians of all
             results["chunks"].append(median_ms(chunks.sample, args.repeats))
             results["rgb"].append(median_ms(rgb.sample, args.repeats))
             results["slices"].append(median_ms(rb.sample, args.repeats))
-            results["direct"].append(median_ms(lambda: chunks.sample_at(rows), args.repeats))
-            results["reference"].append(median_ms(lambda: chunks.reference_chunks(rows), args.repeats))
         med = {k: statistics.median(v) for k, v in results.items()}
     lines = [
         "# Demonstration store speed",
@@ -104,8 +100,6 @@ def main(argv=None) -> int:
         f"| `ActionChunkSampler.sample({args.batch})`, all observation keys | {med['chunks']:.1f} |",
         f"| same, RGB + state only (`obs_keys`) | {med['rgb']:.1f} |",
         f"| `SliceSampler` replay buffer, {args.batch} slices x 16 frames, all keys | {med['slices']:.1f} |",
-        f"| chunk + pad targets only: direct indexing (`sample_at`, incl. observations) | {med['direct']:.1f} |",
-        f"| chunk + pad targets only: TorchRL `ActionChunkTransform` (`reference_chunks`) | {med['reference']:.1f} |",
         "",
         f"Chunked batches vs full slices: {med['slices'] / med['chunks']:.1f}x faster "
         "(one observation per sample instead of 16).",

@@ -27,13 +27,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
 
-__all__ = ["observation_spec", "done_spec", "reward_spec", "check_env_compatible", "as_image_size"]
+__all__ = ["observation_spec", "done_spec", "reward_spec", "check_env_compatible", "as_image_size", "hwc_to_chw"]
 
 
 def as_image_size(size: int | Sequence[int]) -> tuple[int, int]:
@@ -48,6 +49,19 @@ def as_image_size(size: int | Sequence[int]) -> tuple[int, int]:
     if len(size) != 2 or min(size) <= 0:
         raise ConfigError(f"image_size={size!r} is invalid: expected a positive int or (H, W)")
     return size  # type: ignore[return-value]
+
+
+def hwc_to_chw(image: np.ndarray) -> torch.Tensor:
+    """``[H, W, 3]`` -> contiguous ``[3, H, W]``, copied by numpy.
+
+    ``torch``'s ``permute(...).contiguous()`` of a channels-last uint8 image runs its
+    multi-threaded copy path, which took ~15 ms for a 128 x 128 image on a loaded 2-core machine
+    against ~15 us for numpy's.
+
+    >>> hwc_to_chw(np.zeros((4, 5, 3), dtype=np.uint8)).shape
+    torch.Size([3, 4, 5])
+    """
+    return torch.from_numpy(np.ascontiguousarray(np.asarray(image).transpose(2, 0, 1)))
 
 
 def observation_spec(

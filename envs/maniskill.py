@@ -48,7 +48,7 @@ from torchrl.envs.common import _EnvWrapper
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs._schema import as_image_size, done_spec, hwc_to_chw, observation_spec, reward_spec
 
 __all__ = ["ManiSkillWrapper", "ManiSkillEnv", "ManiSkillConfig", "CameraPose", "CONTROL_MODES"]
 
@@ -269,9 +269,10 @@ class ManiSkillWrapper(_EnvWrapper):
         images, depths, calib = {}, {}, {}
         for cam in self.camera_names:
             data = obs["sensor_data"][cam]
-            images[cam] = data["rgb"][0].permute(2, 0, 1).contiguous()  # [3, H, W] uint8
+            images[cam] = hwc_to_chw(data["rgb"][0].cpu().numpy())  # [3, H, W] uint8
             if self.depth:
-                depths[cam] = data["depth"][0, ..., 0].to(torch.float32) / 1000.0  # [H, W] metres
+                mm = data["depth"][0, ..., 0].cpu().numpy()  # [H, W] int16 millimetres
+                depths[cam] = torch.from_numpy(mm.astype(np.float32) * np.float32(1e-3))  # [H, W] metres
             if self.camera_params:
                 param = obs["sensor_param"][cam]
                 extrinsic = torch.eye(4)

@@ -58,7 +58,7 @@ from torchrl.envs import EnvBase
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs._schema import as_image_size, done_spec, hwc_to_chw, observation_spec, reward_spec
 from geoalign_rl.progress import get_logger
 
 __all__ = ["MujocoConfig", "MujocoEnv", "MujocoPhysics", "fast_render_settings"]
@@ -334,7 +334,7 @@ class MujocoEnv(EnvBase):
         data = self.physics.data
         for cam, cam_id in zip(self.camera_names, self._camera_ids):
             self._renderer.update_scene(data, camera=cam_id)
-            images[cam] = torch.from_numpy(self._renderer.render()).permute(2, 0, 1).contiguous()  # [3, H, W]
+            images[cam] = hwc_to_chw(self._renderer.render())  # [3, H, W] uint8
             if self._depth_renderer is not None:
                 self._depth_renderer.update_scene(data, camera=cam_id)
                 depths[cam] = torch.from_numpy(self._depth_renderer.render().astype(np.float32))  # [H, W] m

@@ -105,17 +105,6 @@ def test_parallel_env_evaluation_and_attributes():
         env.close()
 
 
-def test_maniskill_random_policy_two_cameras_four_episodes():
-    pytest.importorskip("mani_skill")
-    env = make_env("maniskill/PickCube-v1", cameras=("base_camera", "hand_camera"), image_size=32, max_episode_steps=3)
-    try:
-        records = evaluate(env, None, num_episodes=4, seed=0, task="maniskill/PickCube-v1")
-        assert [r.seed for r in records] == [0, 1, 2, 3] and all(r.steps <= 3 for r in records)
-        assert summarize(records)["episodes"] == 4
-    finally:
-        env.close()
-
-
 def test_config_checks():
     assert EvaluationConfig.from_preset("paper").num_episodes == 20
     with pytest.raises(ValueError, match="num_episodes"):

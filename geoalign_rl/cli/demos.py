@@ -87,7 +87,7 @@ def run_collect(args: argparse.Namespace) -> int:
     from geoalign_rl.rendering import configure_rendering
 
     configure_rendering()
-    from geoalign_rl.demos.collect import CollectConfig, collect
+    from geoalign_rl.demos.collection import CollectConfig, collect
 
     fields = {"task": args.task, "seed": args.seed, "max_attempts": args.max_attempts, **_env_overrides(args)}
     if args.num is not None:

@@ -10,7 +10,7 @@ See :mod:`geoalign_rl.demos.store` (and ``geoalign_rl/demos/README.md``) for the
 * :func:`compute_stats`, :func:`summarize`, :func:`validate_store`: statistics, ``info``, ``validate``.
 """
 
-from geoalign_rl.demos.collect import CollectConfig, CollectReport, collect, register_policy_expert
+from geoalign_rl.demos.collection import CollectConfig, CollectReport, collect, register_policy_expert
 from geoalign_rl.demos.maniskill_import import ImportReport, import_maniskill
 from geoalign_rl.demos.recording import record_episode
 from geoalign_rl.demos.sampling import ActionChunkSampler

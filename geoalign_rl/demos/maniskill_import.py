@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -108,65 +109,67 @@ def import_maniskill(
     target = control_mode or (env.config.control_mode if env is not None else spec.control_mode)
     report = ImportReport()
     with DemoWriter(out) as writer:
-        tried = writer.attempted_seeds
+        tried = writer.attempted_seeds(task_id)
         wanted = [e for e in index["episodes"] if int(e["episode_seed"]) not in tried]
         report.skipped = [int(e["episode_seed"]) for e in index["episodes"] if int(e["episode_seed"]) in tried]
         if not wanted:
             return report
-        replay_path, replay_index = traj_path, index
-        if _file_control_mode(index) != target:
-            from geoalign_rl.tasks.maniskill.experts import convert_control_mode
+        with tempfile.TemporaryDirectory(prefix="geoalign-import-") as scratch:
+            replay_path, replay_index = traj_path, index
+            if _file_control_mode(index) != target:
+                from geoalign_rl.tasks.maniskill.experts import convert_control_mode
 
-            log.info("converting %s from %s to %s", traj_path.name, _file_control_mode(index), target)
-            replay_path = convert_control_mode(traj_path, target)
-            replay_index = read_trajectory_index(replay_path)
-        converted = {int(e["episode_seed"]): e for e in replay_index["episodes"]}
-        longest = max((int(e["elapsed_steps"]) for e in converted.values()), default=1)
-        own_env = env is None
-        if own_env:
-            from geoalign_rl.envs import make_env
-
-            budget = max(spec.max_episode_steps, longest + 1)
-            env_overrides = {"depth": True, "max_episode_steps": budget, **env_overrides}
-            env = make_env(task_id, control_mode=target, **env_overrides)
-        try:
-            with h5py.File(replay_path, "r") as h5:
-                for ep in progress(wanted, desc=f"replay {env_id}"):
-                    seed = int(ep["episode_seed"])
-                    conv = converted.get(seed)
-                    if conv is None:
-                        reason = f"control-mode conversion to {target} did not solve the task"
-                        writer.record_attempt(seed, False, reason)
-                        report.failed.append({"seed": seed, "reason": reason})
-                        continue
-                    group = h5[f"traj_{conv['episode_id']}"]
-                    actions = torch.from_numpy(group["actions"][:])
-                    start_error = _initial_state_error(env, group, seed)
-                    frames, success = record_episode(env, seed, actions=actions)
-                    if start_error is not None and start_error > _INITIAL_STATE_TOLERANCE:
-                        reason = f"reset(seed={seed}) does not reproduce the file's initial state (error {start_error:.3g})"
-                        if not keep_failed:
-                            writer.record_attempt(seed, False, reason)
-                            report.failed.append({"seed": seed, "reason": reason})
-                            continue
-                    if not success and not keep_failed:
-                        reason = "replayed actions did not solve the task"
-                        writer.record_attempt(seed, False, reason)
-                        report.failed.append({"seed": seed, "reason": reason})
-                        continue
-                    info = writer.add_episode(
-                        frames,
-                        task=task_id,
-                        seed=seed,
-                        success=success,
-                        instruction=getattr(env, "instruction", spec.instruction),
-                        extra={"source": source, "file": str(traj_path), "episode_id": int(ep["episode_id"]),
-                               "control_mode": target, "source_control_mode": _file_control_mode(index)},
-                    )
-                    report.committed.append(info.name)
-        finally:
+                log.info("converting %s from %s to %s", traj_path.name, _file_control_mode(index), target)
+                # ManiSkill writes the converted file next to its input: link the input into scratch space
+                linked = Path(scratch) / traj_path.name
+                linked.symlink_to(traj_path.resolve())
+                linked.with_suffix(".json").symlink_to(traj_path.with_suffix(".json").resolve())
+                replay_path = convert_control_mode(linked, target)
+                replay_index = read_trajectory_index(replay_path)
+            converted = {int(e["episode_seed"]): e for e in replay_index["episodes"]}
+            longest = max((int(e["elapsed_steps"]) for e in converted.values()), default=1)
+            own_env = env is None
             if own_env:
-                env.close()
+                from geoalign_rl.envs import make_env
+
+                budget = max(spec.max_episode_steps, longest + 1)
+                env_overrides = {"depth": True, "max_episode_steps": budget, **env_overrides}
+                env = make_env(task_id, control_mode=target, **env_overrides)
+            def fail(seed: int, reason: str) -> None:
+                writer.record_attempt(task_id, seed, False, reason)
+                report.failed.append({"seed": seed, "reason": reason})
+
+            try:
+                with h5py.File(replay_path, "r") as h5:
+                    for ep in progress(wanted, desc=f"replay {env_id}"):
+                        seed = int(ep["episode_seed"])
+                        conv = converted.get(seed)
+                        if conv is None:
+                            fail(seed, f"control-mode conversion to {target} did not solve the task")
+                            continue
+                        group = h5[f"traj_{conv['episode_id']}"]
+                        start_error = _initial_state_error(env, group, seed)
+                        if not keep_failed and start_error is not None and start_error > _INITIAL_STATE_TOLERANCE:
+                            fail(seed, f"reset(seed={seed}) does not reproduce the file's initial state "
+                                       f"(error {start_error:.3g})")
+                            continue
+                        frames, success = record_episode(env, seed, actions=torch.from_numpy(group["actions"][:]))
+                        if not success and not keep_failed:
+                            fail(seed, "replayed actions did not solve the task")
+                            continue
+                        info = writer.add_episode(
+                            frames,
+                            task=task_id,
+                            seed=seed,
+                            success=success,
+                            instruction=getattr(env, "instruction", spec.instruction),
+                            extra={"source": source, "file": str(traj_path), "episode_id": int(ep["episode_id"]),
+                                   "control_mode": target, "source_control_mode": _file_control_mode(index)},
+                        )
+                        report.committed.append(info.name)
+            finally:
+                if own_env:
+                    env.close()
     return report
 
 

@@ -3,16 +3,14 @@
 :class:`ActionChunkSampler` draws frames uniformly over all committed frames (so the last steps of
 every episode are trained on too, as in LeRobot), reads their observations from the memory-mapped
 store, and builds the action-chunk target of horizon ``H`` (16 in the paper, Table
-``tab:training_config``: "16 steps, delta indices 0--15"): the window ``a[t], ..., a[t+H-1]`` is
-cut at the episode's end, the missing steps repeat the last action and are flagged ``True`` in
-``keys.ACTION_IS_PAD`` (the mask :math:`m_t` of the paper's flow-matching loss).
+``tab:training_config``: "16 steps, delta indices 0--15") with TorchRL's
+:class:`~torchrl.envs.transforms.ActionChunkTransform` over the episode window: ``a[t], ...,
+a[t+H-1]`` is cut at the episode's end, the missing steps repeat the last action and are flagged
+``True`` in ``keys.ACTION_IS_PAD`` (the mask :math:`m_t` of the paper's flow-matching loss).
 
-The chunks are exactly those of TorchRL's :class:`~torchrl.envs.transforms.ActionChunkTransform`
-over the episode windows (:meth:`ActionChunkSampler.reference_chunks`, checked in the tests), built
-directly by indexing: the transform chunks every step of a window, ``H`` times the work. Only the
-``H`` actions of a window are read, never ``H`` observations: images are gathered for the ``B``
-sampled frames alone. For whole observation sequences use :meth:`DemoStore.replay_buffer`
-(TorchRL's :class:`~torchrl.data.SliceSampler`).
+Only the ``H`` actions of a window are read (from an in-memory copy of the actions), never ``H``
+observations: images are gathered for the ``B`` sampled frames alone. For whole observation
+sequences use :meth:`DemoStore.replay_buffer` (TorchRL's :class:`~torchrl.data.SliceSampler`).
 
 Example:
     >>> import tempfile, torch
@@ -70,6 +68,8 @@ class ActionChunkSampler:
         obs_keys: Sequence[tuple[str, ...]] | None = None,
         successful_only: bool = True,
     ) -> None:
+        from torchrl.envs.transforms import ActionChunkTransform
+
         if horizon < 1:
             raise ValueError(f"horizon={horizon} is invalid: expected a positive integer")
         if batch_size < 1:
@@ -100,6 +100,8 @@ class ActionChunkSampler:
         if missing:
             raise KeyError(f"obs_keys {missing} are not in the store: it has {sorted(store.schema)}")
         self.obs_keys = list(obs_keys)
+        self._chunk = ActionChunkTransform(self.horizon, action_key=keys.ACTION, chunk_key=keys.ACTION_CHUNK,
+                                           pad_key=keys.ACTION_IS_PAD, done_key=keys.DONE)
         self._generator = torch.Generator()
         if seed is not None:
             self._generator.manual_seed(int(seed))
@@ -120,28 +122,6 @@ class ActionChunkSampler:
         """The batch for the given frame ``rows`` of the store (``[B]`` int64)."""
         rows = torch.as_tensor(rows, dtype=torch.int64)
         last = self._last[rows]  # [B] last row of each sampled frame's episode
-        window = rows[:, None] + torch.arange(self.horizon)  # [B, H] rows of a[t], ..., a[t+H-1]
-        pad = window > last[:, None]  # [B, H] past the episode's end
-        window = torch.minimum(window, last[:, None])  # [B, H] padding repeats the last action
-        # Only the sampled frames' observations are read from the memory map (one copy).
-        frames = self.store.frames.select(*self.obs_keys, keys.EPISODE, keys.STEP)[rows]
-        batch = frames.apply(lambda x: x.as_subclass(torch.Tensor))
-        batch.set(keys.ACTION, self._actions[rows])  # [B, action_dim]
-        batch.set(keys.ACTION_CHUNK, self._actions[window])  # [B, H, action_dim]
-        batch.set(keys.ACTION_IS_PAD, pad)  # [B, H]
-        episode = batch[keys.EPISODE].tolist()
-        batch.set(keys.INSTRUCTION, NonTensorStack(*[self._instruction[e] for e in episode], batch_size=[len(episode)]))
-        return batch
-
-    def reference_chunks(self, rows: torch.Tensor) -> TensorDict:
-        """The same chunks built by TorchRL's ``ActionChunkTransform`` over the episode windows.
-
-        Slower (it chunks every step of each window); :meth:`sample_at` must agree with it.
-        """
-        from torchrl.envs.transforms import ActionChunkTransform
-
-        rows = torch.as_tensor(rows, dtype=torch.int64)
-        last = self._last[rows]
         window = torch.minimum(rows[:, None] + torch.arange(self.horizon), last[:, None])  # [B, H]
         windows = TensorDict(
             {
@@ -150,10 +130,16 @@ class ActionChunkSampler:
             },
             batch_size=window.shape,
         )
-        chunked = ActionChunkTransform(self.horizon, action_key=keys.ACTION, chunk_key=keys.ACTION_CHUNK,
-                                       pad_key=keys.ACTION_IS_PAD, done_key=keys.DONE)(windows)
-        return TensorDict({keys.ACTION_CHUNK: chunked[keys.ACTION_CHUNK][:, 0],
-                           keys.ACTION_IS_PAD: chunked[keys.ACTION_IS_PAD][:, 0]}, batch_size=rows.shape)
+        windows = self._chunk(windows)  # chunks for every step of each window; the first is ours
+        # Only the sampled frames' observations are read from the memory map (one copy).
+        frames = self.store.frames.select(*self.obs_keys, keys.EPISODE, keys.STEP)[rows]
+        batch = frames.apply(lambda x: x.as_subclass(torch.Tensor))
+        batch.set(keys.ACTION, self._actions[rows])  # [B, action_dim]
+        batch.set(keys.ACTION_CHUNK, windows[keys.ACTION_CHUNK][:, 0])  # [B, H, action_dim]
+        batch.set(keys.ACTION_IS_PAD, windows[keys.ACTION_IS_PAD][:, 0])  # [B, H]
+        episode = batch[keys.EPISODE].tolist()
+        batch.set(keys.INSTRUCTION, NonTensorStack(*[self._instruction[e] for e in episode], batch_size=[len(episode)]))
+        return batch
 
     def __iter__(self) -> Iterator[TensorDict]:
         while True:

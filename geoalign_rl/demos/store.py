@@ -18,7 +18,7 @@ Frame ``t`` of an episode holds the observation before action ``t``, the action,
 that step under ``next`` (TorchRL's transition layout, without the next observation). Episodes are
 contiguous row ranges, in commit order. ``manifest.json`` holds the schema (key -> dtype, per-frame
 shape), the committed frame count, one record per episode (name, task, seed, success, length, first
-row, instruction, sha256 of its rows), every expert attempt (seed, success, so a resumed collection
+row, instruction, sha256 of its rows), every expert attempt (task, seed, success, reason: a resumed collection
 skips seeds already tried and the expert's success rate stays honest), free-form collection
 metadata, and a ``checksum``: sha256 of the canonical JSON of all of the above.
 
@@ -225,7 +225,7 @@ class DemoStore:
 
     @property
     def attempts(self) -> list[dict]:
-        """Every expert attempt recorded by collection: ``{"seed", "success", "reason"}``."""
+        """Every expert attempt recorded by collection: ``{"task", "seed", "success", "reason"}``."""
         return list(self.manifest.get("attempts", []))
 
     @property
@@ -370,10 +370,11 @@ class DemoWriter:
     def episodes(self) -> list[EpisodeInfo]:
         return [EpisodeInfo(**e) for e in self.manifest["episodes"]]
 
-    @property
-    def attempted_seeds(self) -> set[int]:
-        """Seeds already tried (committed episodes and recorded failed attempts)."""
-        return {int(a["seed"]) for a in self.manifest["attempts"]} | {e["seed"] for e in self.manifest["episodes"]}
+    def attempted_seeds(self, task: str | None = None) -> set[int]:
+        """Seeds already tried (committed episodes and recorded failed attempts), of ``task`` if given."""
+        attempts = [a for a in self.manifest["attempts"] if task is None or a.get("task") == task]
+        episodes = [e for e in self.manifest["episodes"] if task is None or e["task"] == task]
+        return {int(a["seed"]) for a in attempts} | {int(e["seed"]) for e in episodes}
 
     # -- writing ----------------------------------------------------------------------------
     def add_episode(
@@ -417,13 +418,14 @@ class DemoWriter:
         self.manifest["episodes"].append(dataclasses.asdict(info))
         self.manifest["num_frames"] = start + length
         if record_attempt:
-            self.manifest["attempts"].append({"seed": int(seed), "success": bool(success), "reason": ""})
+            self.manifest["attempts"].append({"task": str(task), "seed": int(seed), "success": bool(success), "reason": ""})
         self._commit()
         return info
 
-    def record_attempt(self, seed: int, success: bool, reason: str = "") -> None:
+    def record_attempt(self, task: str, seed: int, success: bool, reason: str = "") -> None:
         """Records an expert attempt that produced no episode (e.g. a failed plan), durably."""
-        self.manifest["attempts"].append({"seed": int(seed), "success": bool(success), "reason": str(reason)})
+        self.manifest["attempts"].append({"task": str(task), "seed": int(seed), "success": bool(success),
+                                          "reason": str(reason)})
         self._commit()
 
     def _check_schema(self, columns: dict[str, torch.Tensor]) -> dict[str, dict]:

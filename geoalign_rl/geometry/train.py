@@ -262,5 +262,4 @@ def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.
     finally:
         bar.close()
         logf.close()
-    checkpoint()
-    return run / "post_trained.pth"
+    return run / "post_trained.pth"  # the last step validated and checkpointed

@@ -72,7 +72,7 @@ def tiny_config(**overrides: Any) -> GeoAlignConfig:
         horizon=4,
         replan_every=2,
         d_v=16,
-        gep={"image_size": 28, "d_g": 16},
+        gep={"image_size": 28, "d_g": 16, "precision": "float32"},
         aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
         semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
                   "instruction_backend": "hashing", "instruction_dim": 32},
@@ -227,17 +227,20 @@ class GeoAlignActor(TensorDictSequential):
         """The stages that run before the head (what the training loss runs before ``head.velocity``)."""
         return [m for name, m in self.module.items() if name not in ("head", "postprocess")]
 
-    def parameter_groups(self) -> list[dict[str, Any]]:
-        """AdamW parameter groups: everything trainable at ``lr``; the unfrozen GEP backbone at ``gep_lr``."""
+    def parameter_groups(self, lr: float | None = None) -> list[dict[str, Any]]:
+        """AdamW parameter groups: everything trainable at ``lr`` (default ``config.lr``); the unfrozen
+        GEP backbone at ``lr * config.gep_lr / config.lr``. Frozen parameters are left out."""
         cfg = self.config
+        lr = cfg.lr if lr is None else lr
         backbone: list[nn.Parameter] = []
         if "gep" in self.module:
             backbone = self.stage("gep").encoder.parameter_groups()["backbone"]
         ids = {id(p) for p in backbone}
         rest = [p for p in self.parameters() if p.requires_grad and id(p) not in ids]
-        groups = [{"name": "policy", "params": rest, "lr": cfg.lr, "weight_decay": cfg.weight_decay}]
+        groups = [{"name": "policy", "params": rest, "lr": lr, "weight_decay": cfg.weight_decay}]
         if backbone:
-            groups.append({"name": "gep_backbone", "params": backbone, "lr": cfg.gep_lr, "weight_decay": cfg.weight_decay})
+            groups.append({"name": "gep_backbone", "params": backbone, "lr": lr * cfg.gep_lr / cfg.lr,
+                           "weight_decay": cfg.weight_decay})
         return groups
 
 

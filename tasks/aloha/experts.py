@@ -52,6 +52,12 @@ __all__ = [
     "get_expert",
     "EXPERTS",
     "top_down_quat",
+    "face_yaw",
+    "heading",
+    "gripper_opening",
+    "pick",
+    "place",
+    "ring_pinch",
 ]
 
 SIDES = ("left", "right")
@@ -151,10 +157,6 @@ class ArmScript:
         """Stays in place for ``dt`` seconds (moving the gripper to ``gripper`` if given)."""
         return self.move(dt, gripper=gripper)
 
-    def wait_until(self, t: float) -> "ArmScript":
-        """Stays in place until time ``t`` (no-op if the script is already past it)."""
-        return self.hold(t - self.duration) if t > self.duration else self
-
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         """``(xyz, quat, gripper)`` at time ``t`` (the last waypoint after the end)."""
         wps = self.waypoints
@@ -173,6 +175,8 @@ class EndEffectorSim:
         task_id: an ``aloha/<name>`` task id.
     """
 
+    TARGET_UPDATES = 5  # mocap target updates per control step (every 10 ms at 20 Hz)
+
     def __init__(self, task_id: str):
         import mujoco
 
@@ -188,9 +192,18 @@ class EndEffectorSim:
             # weld: gripper pose = mocap pose * (relpos, relquat)
             self._mocap_of_side[side] = int(model.body_mocapid[b1])
             self._rel[side] = (model.eq_data[w, 3:6].copy(), model.eq_data[w, 6:10].copy())
+        # qpos addresses of the arm joints and actuators of the fingers, by name
+        arm_joints = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
+        actuator_of_joint = {int(model.actuator_trnid[i, 0]): i for i in range(model.nu)}
+        self._qpos_arm = {
+            side: [int(model.joint(f"vx300s_{side}/{j}").qposadr[0]) for j in arm_joints] for side in SIDES
+        }
+        self._ctrl_fingers = {
+            side: [actuator_of_joint[model.joint(f"vx300s_{side}/{f}").id] for f in ("left_finger", "right_finger")]
+            for side in SIDES
+        }
         self.n_substeps = self.env.n_substeps
         self.dt = self.n_substeps * model.opt.timestep
-        self._mujoco = mujoco
 
     @property
     def physics(self):
@@ -226,30 +239,32 @@ class EndEffectorSim:
         """
         from geoalign_rl.envs.aloha import unnormalize_gripper
 
-        env, data = self.env, self.physics.data
+        data = self.physics.data
         scripts = dict(scripts)
         for side in SIDES:
             if side not in scripts:
                 scripts[side] = ArmScript(*self.tcp_pose(side), gripper=CLOSED)
         duration = max(s.duration for s in scripts.values()) + extra_time
         steps = int(np.ceil(duration / self.dt))
+        chunks = np.diff(np.linspace(0, self.n_substeps, self.TARGET_UPDATES + 1).round().astype(int))
         timestep = self.physics.model.opt.timestep
         actions = np.zeros((steps, 14))
         for t in range(steps):
-            grippers = {}
-            for k in range(self.n_substeps):
-                time = t * self.dt + (k + 1) * timestep
+            grippers, done = {}, 0
+            for chunk in chunks:  # targets move TARGET_UPDATES times per control step
+                done += int(chunk)
+                time = t * self.dt + done * timestep
                 for side, script in scripts.items():
                     xyz, quat, grippers[side] = script.at(time)
                     self._set_target(side, xyz, quat)
                     finger = float(unnormalize_gripper(grippers[side]))
-                    data.ctrl[env._ctrl_finger[side]] = (finger, -finger)
-                self.physics.step()
+                    data.ctrl[self._ctrl_fingers[side]] = (finger, -finger)
+                self.physics.step(int(chunk))
             for i, side in enumerate(SIDES):
-                actions[t, 7 * i : 7 * i + 6] = data.qpos[env._qpos_arm[side]]
+                actions[t, 7 * i : 7 * i + 6] = data.qpos[self._qpos_arm[side]]
                 actions[t, 7 * i + 6] = grippers[side]
         self.physics.forward()
-        return actions, env.task.evaluate(self.physics)
+        return actions, self.env.task.evaluate(self.physics)
 
     def close(self) -> None:
         self.env.close()
@@ -336,6 +351,16 @@ def get_expert(task_id: str) -> ScriptedExpert:
 
 
 # -- shared motions ---------------------------------------------------------------------------------
+def face_yaw(heading: float, object_yaw: float) -> float:
+    """The gripper yaw closest to ``heading`` that pinches a box of yaw ``object_yaw`` across two faces.
+
+    >>> round(face_yaw(0.0, 1.4), 4)  # a box turned by 1.4 rad is pinched at 1.4 - pi / 2
+    -0.1708
+    """
+    k = np.round((heading - object_yaw) / (np.pi / 2))
+    return float(object_yaw + k * np.pi / 2)
+
+
 def pick(script: ArmScript, xyz: Sequence[float], yaw: float, *, above: float = 0.08, t_move: float = 1.5,
          pitch: float = np.pi / 2) -> ArmScript:
     """Appends: open above ``xyz``, go down, close, lift back up."""

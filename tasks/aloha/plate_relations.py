@@ -11,7 +11,7 @@ Relations are read in the frame of a person facing the robots from the open side
 Example:
     >>> from geoalign_rl.envs import make_env
     >>> env = make_env("aloha/plate_top", image_size=16, cameras=("cam_high",))
-    >>> env.set_seed(0); td = env.reset()
+    >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["in_region"]
     (False, False)
     >>> env.close()
@@ -23,11 +23,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from geoalign_rl.tasks.aloha._suite import SPAWN_CLEARANCE, GeometryTask, yaw_quat
+from geoalign_rl.tasks.aloha._suite import SPAWN_CLEARANCE, GeometryTask, quat_yaw, yaw_quat
 from geoalign_rl.tasks.aloha.base import register_aloha_task
-from geoalign_rl.tasks.aloha.experts import ArmScript, ScriptedExpert, pick, place, register_expert
+from geoalign_rl.tasks.aloha.experts import ArmScript, ScriptedExpert, face_yaw, pick, place, register_expert
 from geoalign_rl.tasks.aloha.objects import BLOCK_HALF, PLATE, cube_body, plate_body
-from geoalign_rl.tasks.aloha.transparent_bottle import face_yaw
 
 __all__ = ["PlateRelation", "PlateRelationExpert", "RELATIONS", "NEAR_BAND"]
 
@@ -40,7 +39,7 @@ RELATIONS: dict[str, tuple[float, float] | None] = {
     "top": None,
 }
 NEAR_BAND = 0.12  # m beyond the rim: how far "in front of the plate" (etc.) reaches
-PLACE_GAP = 0.05  # m from the rim to the block centre where the expert puts it
+PLACE_GAP = 0.06  # m from the rim to the block centre where the expert puts it (a turned block clears the rim)
 
 
 class PlateRelation(GeometryTask):
@@ -132,8 +131,6 @@ class PlateRelationExpert(ScriptedExpert):
     """Picks the block top-down with the arm nearer to the pick-and-place path and sets it at the target."""
 
     def plan(self, sim) -> dict[str, ArmScript]:
-        from geoalign_rl.tasks.aloha._suite import quat_yaw
-
         physics, task = sim.physics, sim.env.task
         block = physics.body_pos("block")
         target = task.target(physics.body_pos("plate"))

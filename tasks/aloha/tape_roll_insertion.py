@@ -3,7 +3,7 @@
 Example:
     >>> from geoalign_rl.envs import make_env
     >>> env = make_env("aloha/tape_roll_insertion", image_size=16, cameras=("cam_high",))
-    >>> env.set_seed(0); td = env.reset()
+    >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["inside_opening"]
     (False, False)
     >>> env.close()

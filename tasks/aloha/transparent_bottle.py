@@ -3,7 +3,7 @@
 Example:
     >>> from geoalign_rl.envs import make_env
     >>> env = make_env("aloha/transparent_bottle", image_size=16, cameras=("cam_high",))
-    >>> env.set_seed(0); td = env.reset()
+    >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["cube_inside"]
     (False, False)
     >>> env.close()
@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from geoalign_rl.tasks.aloha._suite import SPAWN_CLEARANCE, GeometryTask, yaw_quat
+from geoalign_rl.tasks.aloha._suite import SPAWN_CLEARANCE, GeometryTask, quat_yaw, yaw_quat
 from geoalign_rl.tasks.aloha.base import register_aloha_task
-from geoalign_rl.tasks.aloha.experts import ArmScript, ScriptedExpert, pick, place, register_expert
+from geoalign_rl.tasks.aloha.experts import ArmScript, ScriptedExpert, face_yaw, pick, place, register_expert
 from geoalign_rl.tasks.aloha.objects import BOTTLE, ICE_CUBE_HALF, ICE_RGBA, bottle_body, cube_body
 
 __all__ = ["TransparentBottle", "TransparentBottleExpert"]
@@ -92,19 +92,11 @@ class TransparentBottle(GeometryTask):
         return float(1.0 - np.tanh(10.0 * d))
 
 
-def face_yaw(heading: float, object_yaw: float) -> float:
-    """The gripper yaw closest to ``heading`` that pinches a box of yaw ``object_yaw`` across two faces."""
-    k = np.round((heading - object_yaw) / (np.pi / 2))
-    return float(object_yaw + k * np.pi / 2)
-
-
 @register_expert("aloha/transparent_bottle")
 class TransparentBottleExpert(ScriptedExpert):
     """Picks the cube top-down with the arm on its side, lifts it above the mouth, drops it in."""
 
     def plan(self, sim) -> dict[str, ArmScript]:
-        from geoalign_rl.tasks.aloha._suite import quat_yaw
-
         physics = sim.physics
         cube = physics.body_pos("ice_cube")
         bottle = physics.body_pos("bottle")

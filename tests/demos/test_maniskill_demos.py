@@ -16,7 +16,7 @@ import torch
 from geoalign_rl import keys
 from geoalign_rl.cli import main
 from geoalign_rl.demos import ActionChunkSampler, DemoStore
-from geoalign_rl.demos.collect import CollectConfig, collect
+from geoalign_rl.demos.collection import CollectConfig, collect
 from geoalign_rl.demos.stats import compute_stats
 from geoalign_rl.demos.validate import validate_store
 
@@ -105,3 +105,20 @@ def test_cli_collect_all_cameras_interrupt_and_resume(tmp_path):
     assert store.cameras == ["base_camera", "hand_camera"]
     assert store.frames[keys.image_key("hand_camera")].shape[1:] == (3, 128, 128)
     assert [e.seed for e in store.episodes] == [5, 6, 7]
+
+
+@pytest.mark.slow
+def test_cli_import_of_a_planner_file(tmp_path, capsys):
+    from geoalign_rl.tasks.maniskill.experts import MotionPlanningExpert
+
+    run = MotionPlanningExpert("PickCube-v1", timeout_s=300).run([0, 1], tmp_path / "plans", "plans")
+    out = tmp_path / "store"
+    args = ["demos", "import", str(run.traj_path), "--out", str(out), "--cameras", "base_camera", "--image-size", "64"]
+    assert main(args) == 0
+    assert "2 episodes imported, 0 dropped" in capsys.readouterr().out
+    store = DemoStore(out)
+    assert [e.seed for e in store.episodes] == [0, 1]
+    assert store.episode_info(0).extra["source_control_mode"] == "pd_joint_pos"
+    assert sorted(p.name for p in (tmp_path / "plans").iterdir()) == ["plans.h5", "plans.json"]  # nothing added
+    assert main(args) == 0
+    assert "0 episodes imported, 0 dropped, 2 already in the store" in capsys.readouterr().out

@@ -43,15 +43,6 @@ def test_chunks_are_the_next_16_actions_padded_at_episode_ends(store):
         assert torch.equal(batch[keys.STATE][row], torch.tensor([float(t), -float(t)]))
 
 
-def test_chunks_match_torchrl_action_chunk_transform(store):
-    sampler = ActionChunkSampler(store, horizon=16, seed=0)
-    rows = torch.arange(store.num_frames)
-    mine, ref = sampler.sample_at(rows), sampler.reference_chunks(rows)
-    assert torch.equal(mine[keys.ACTION_CHUNK], ref[keys.ACTION_CHUNK])
-    assert torch.equal(mine[keys.ACTION_IS_PAD], ref[keys.ACTION_IS_PAD])
-    assert ref[keys.ACTION_IS_PAD].any()
-
-
 def test_sampling_is_uniform_over_frames_and_reproducible(store):
     a = ActionChunkSampler(store, batch_size=4000, seed=1, obs_keys=[keys.STATE]).sample()
     b = ActionChunkSampler(store, batch_size=4000, seed=1, obs_keys=[keys.STATE]).sample()

@@ -59,7 +59,8 @@ def test_interrupted_episode_is_dropped_and_collection_resumes(tmp_path, episode
         f.write(b"\x00" * 123)
     assert DemoStore(tmp_path).num_frames == 11  # readers see only committed rows
     with DemoWriter(tmp_path) as w:
-        assert w.attempted_seeds == {10, 11}
+        assert w.attempted_seeds() == {10, 11} == w.attempted_seeds("toy/task")
+        assert w.attempted_seeds("other/task") == set()
         w.add_episode(episode_factory(4, offset=7), task="toy/task", seed=12, success=True, instruction="")
     store = DemoStore(tmp_path)
     assert store.num_episodes == 3 and store.num_frames == 15

@@ -110,6 +110,19 @@ def test_control_mode_and_an_added_camera():
         env.close()
 
 
+def test_random_policy_evaluation_two_cameras_four_episodes(env):
+    from geoalign_rl.evaluation import evaluate, summarize
+
+    budget, env.max_episode_steps = env.max_episode_steps, 3  # a short budget keeps it fast
+    try:
+        records = evaluate(env, None, num_episodes=4, seed=0)
+    finally:
+        env.max_episode_steps = budget
+    assert [r.seed for r in records] == [0, 1, 2, 3] and all(r.steps <= 3 for r in records)
+    assert {r.task for r in records} == {"maniskill/PickCube-v1"}
+    assert summarize(records)["episodes"] == 4
+
+
 def test_bad_settings_are_clear_errors():
     with pytest.raises(ConfigError, match="control_mode"):
         ManiSkillConfig(control_mode="pd_magic")

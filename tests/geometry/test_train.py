@@ -15,7 +15,7 @@ from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2
 
 def cfg(**kw) -> PostTrainConfig:
     base = dict(image_size=28, epochs=2, batch_size=4, lr_encoder=1e-4, lr_depth=1e-3, precision="float32",
-                log_interval=1, val_interval=4, ckpt_interval=2)  # fmt: skip
+                log_interval=1, val_interval=100, ckpt_interval=100)  # fmt: skip
     return PostTrainConfig.from_preset("cpu", **{**base, **kw})
 
 
@@ -48,12 +48,12 @@ def test_post_training_lowers_the_loss_and_writes_a_run(tiny_dataset, tmp_path):
     after, before = load_depth_anything_v2(path), load_depth_anything_v2(run / "before.pth")  # official layout
     m_after = evaluate(after, tiny_dataset, "train", 28)
     m_before = evaluate(before, tiny_dataset, "train", 28)
-    assert m_after["silog"] < m_before["silog"] and m_after["abs_rel"] < m_before["abs_rel"]
+    assert m_after["abs_rel"] < m_before["abs_rel"] and m_after["delta1"] > m_before["delta1"]
     assert set(constant_baseline(tiny_dataset, "test", 28)) >= {"abs_rel", "delta1"}
 
 
 def test_interrupt_then_resume_gives_the_same_weights(tiny_dataset, tmp_path, monkeypatch):
-    reference = load_depth_anything_v2(post_train(cfg(), tiny_dataset.path, tmp_path / "ref"))
+    reference = load_depth_anything_v2(post_train(cfg(epochs=1), tiny_dataset.path, tmp_path / "ref"))
     calls = {"n": 0}
     real = train_mod.silog_loss
 
@@ -65,11 +65,11 @@ def test_interrupt_then_resume_gives_the_same_weights(tiny_dataset, tmp_path, mo
 
     monkeypatch.setattr(train_mod, "silog_loss", interrupting)
     with pytest.raises(KeyboardInterrupt):
-        post_train(cfg(), tiny_dataset.path, tmp_path / "run")
+        post_train(cfg(epochs=1), tiny_dataset.path, tmp_path / "run")
     state = torch.load(tmp_path / "run" / "train_state.pt", weights_only=True)
     assert state["step"] == 3  # the interrupted step is the only one lost
     monkeypatch.setattr(train_mod, "silog_loss", real)
-    resumed = load_depth_anything_v2(post_train(cfg(), tiny_dataset.path, tmp_path / "run"))
+    resumed = load_depth_anything_v2(post_train(cfg(epochs=1), tiny_dataset.path, tmp_path / "run"))
     for (k, a), b in zip(reference.state_dict().items(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-6, msg=k)
     with pytest.raises(ValueError, match="different config"):

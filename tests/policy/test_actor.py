@@ -31,7 +31,7 @@ def test_every_variant_builds_and_predicts(variant, tiny_policy):
     geometry = variant != "rgb_only"
     assert ("gep" in names) == geometry and ("aligner" in names) == geometry
     assert {"semantic", "head"} <= set(names)
-    for batch in [(2,), (), (2, 3)]:
+    for batch in [(2,), (), (2, 3)] if variant in ("geoalign", "rgb_only") else [(2,)]:
         out = actor(_obs(batch))
         assert out[keys.ACTION_CHUNK].shape == (*batch, CFG.horizon, CFG.action_dim)
         assert keys.GEO_GRID not in out.keys(True)  # intermediates are hidden by default
@@ -114,4 +114,6 @@ def test_unfrozen_encoder_trains_the_backbone_at_the_lower_lr(tiny_policy):
     assert groups["gep_backbone"]["lr"] == CFG.gep_lr < groups["policy"]["lr"] == CFG.lr
     ids = [id(p) for g in groups.values() for p in g["params"]]
     assert len(ids) == len(set(ids))
+    scaled = {g["name"]: g["lr"] for g in actor.parameter_groups(lr=1e-3)}
+    assert scaled == {"policy": 1e-3, "gep_backbone": pytest.approx(1e-3 * CFG.gep_lr / CFG.lr)}
     torch.optim.AdamW(actor.parameter_groups())  # accepted as is

@@ -39,10 +39,10 @@ class _CountingActor(torch.nn.Module):
 def test_every_variant_runs_in_a_collector(variant, tiny_policy):
     policy = ReplanningPolicy(tiny_policy(variant))
     env = _env((2,))
-    collector = Collector(env, policy, frames_per_batch=8, total_frames=8)
+    collector = Collector(env, policy, frames_per_batch=6, total_frames=6)
     for batch in collector:
-        assert batch[keys.ACTION].shape == (2, 4, 3)
-        assert batch[keys.ACTION_CHUNK].shape == (2, 4, 4, 3)
+        assert batch[keys.ACTION].shape == (2, 3, 3)
+        assert batch[keys.ACTION_CHUNK].shape == (2, 3, 4, 3)
         assert torch.isfinite(batch[keys.ACTION]).all()
     collector.shutdown()
 

@@ -58,7 +58,7 @@ def test_overfitting_a_tiny_batch_drives_the_loss_down(tiny_policy):
     actor = tiny_policy()
     loss_fn = FlowMatchingLoss(actor)
     batch = _batch(n=2)
-    opt = torch.optim.AdamW(actor.parameter_groups(), lr=3e-3)
+    opt = torch.optim.AdamW(actor.parameter_groups(lr=3e-3))
     losses = []
     for _ in range(40):
         loss_fn.generator = torch.Generator().manual_seed(0)  # the same noise and flow times every step

@@ -129,8 +129,8 @@ def test_tape_roll_success_needs_the_inner_opening():
 
 @pytest.mark.parametrize("relation", ["front", "behind", "left", "right", "top"])
 def test_plate_relation_regions(relation):
+    from geoalign_rl.tasks.aloha import plate_relations
     from geoalign_rl.tasks.aloha.objects import BLOCK_HALF
-    from geoalign_rl.tasks.aloha.plate_relations import RELATIONS
 
     env = _env(f"aloha/plate_{relation}")
     try:
@@ -141,12 +141,12 @@ def test_plate_relation_regions(relation):
         physics.set_free_pose("block/joint", task.target(plate) + [0, 0, 0.004])
         info = _settle(env)
         assert info["success"], info
-        for other in RELATIONS:  # the block put where another relation wants it fails this one
+        for other in plate_relations.RELATIONS:  # the block put where another relation wants it fails this one
             if other == relation:
                 continue
             physics.set_free_pose("plate/joint", plate)
-            other_target = type(task).__mro__[1].target(type("T", (), {"relation": other})(), plate)
-            physics.set_free_pose("block/joint", other_target + [0, 0, 0.004])
+            other_task = getattr(plate_relations, f"Plate{other.capitalize()}")()
+            physics.set_free_pose("block/joint", other_task.target(plate) + [0, 0, 0.004])
             info = _settle(env)
             assert not info["success"], (other, info)
         physics.set_free_pose("block/joint", plate + [0.3, 0.3, BLOCK_HALF])  # far away

@@ -47,3 +47,16 @@ def test_registration_rules():
         TaskSpec("a", "toy", "x", ("c",), 5, "joint", factory)
     with pytest.raises(ValueError, match="max_episode_steps"):
         TaskSpec("toy/b", "toy", "x", ("c",), 0, "joint", factory)
+
+
+def test_cli_tasks_list_prints_every_task(capsys):
+    from geoalign_rl.cli import main
+
+    assert main(["tasks", "list", "--suite", "aloha"]) == 0
+    out = capsys.readouterr().out
+    for spec in list_tasks("aloha"):
+        assert spec.id in out and spec.instruction in out
+    assert "maniskill/" not in out
+    assert main(["tasks", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "maniskill/PlugCharger-v1  budget=400" in out and "cameras=base_camera,hand_camera" in out

@@ -11,8 +11,8 @@ from torchrl.envs import EnvBase
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
 from geoalign_rl.demos import DemoStore
-from geoalign_rl.demos import collect as collect_module
-from geoalign_rl.demos.collect import CollectConfig, collect, register_policy_expert
+from geoalign_rl.demos import collection as collect_module
+from geoalign_rl.demos.collection import CollectConfig, collect, register_policy_expert
 from geoalign_rl.demos.validate import validate_store
 from geoalign_rl.tasks import registry
 

@@ -1,8 +1,8 @@
 """Collecting demonstrations with a task's expert into a store, resumably.
 
 :func:`collect` tops a store up to ``num`` successful demonstrations of one task. It tries seeds
-``seed, seed + 1, ...`` in rounds, skipping every seed the store already tried (committed or
-failed), so an interrupted collection resumes where it stopped and the expert's success rate over
+``seed, seed + 1, ...`` in rounds, skipping every seed the store already tried for that task
+(committed or failed), so an interrupted collection resumes where it stopped and the expert's success rate over
 all attempts stays in the manifest.
 
 Experts by task:
@@ -49,7 +49,7 @@ from geoalign_rl.progress import get_logger
 
 __all__ = ["CollectConfig", "CollectReport", "collect", "register_policy_expert", "DATA_REGIMES"]
 
-log = get_logger("geoalign_rl.demos.collect")
+log = get_logger("geoalign_rl.demos.collection")
 
 # Demonstrations per task. "paper": the real-robot data regime of the paper's evaluation appendix
 # ("The first three tasks use 40 collected training trajectories each, and the five plate-relative
@@ -152,11 +152,11 @@ def collect(config: CollectConfig, out: str | os.PathLike) -> CollectReport:
     spec = get_task(config.task)  # a clear KeyError for an unknown task
     out = Path(out)
     with DemoWriter(out, metadata={"collect": config.to_dict()}) as writer:
-        before = _successes(writer)
+        before = _successes(writer, config.task)
     seed = config.seed
     while True:
         with DemoWriter(out) as writer:
-            have, attempted = _successes(writer), writer.attempted_seeds
+            have, attempted = _successes(writer, config.task), writer.attempted_seeds(config.task)
         if have >= config.num or len(attempted) >= config.max_attempts:
             break
         # never more seeds than demonstrations still needed: each seed gives at most one
@@ -169,15 +169,15 @@ def collect(config: CollectConfig, out: str | os.PathLike) -> CollectReport:
         log.info("%s: %d/%d demonstrations, trying seeds %d..%d", config.task, have, config.num, seeds[0], seeds[-1])
         _collect_round(spec, config, seeds, out)
     with DemoWriter(out) as writer:
-        have, tried = _successes(writer), len(writer.attempted_seeds)
+        have, tried = _successes(writer, config.task), len(writer.attempted_seeds(config.task))
     if have < config.num:
         log.warning("%s: only %d/%d demonstrations after %d attempts (max_attempts=%d)",
                     config.task, have, config.num, tried, config.max_attempts)
     return CollectReport(root=out, episodes=have, attempts=tried, added=have - before)
 
 
-def _successes(writer: DemoWriter) -> int:
-    return sum(e.success for e in writer.episodes)
+def _successes(writer: DemoWriter, task: str) -> int:
+    return sum(e.success and e.task == task for e in writer.episodes)
 
 
 def _collect_round(spec, config: CollectConfig, seeds: list[int], out: Path) -> int:
@@ -213,7 +213,7 @@ def _collect_with_planner(expert, config: CollectConfig, seeds: list[int], out: 
         with DemoWriter(out) as writer:
             for attempt in run.attempts:
                 if not attempt.success:
-                    writer.record_attempt(attempt.seed, False, attempt.reason)
+                    writer.record_attempt(config.task, attempt.seed, False, attempt.reason)
         if run.traj_path is None:
             return 0
         overrides = config.env_overrides()
@@ -237,11 +237,11 @@ def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], 
             for seed in seeds:
                 actions, info = expert.joint_trajectory(seed)
                 if not bool(info.get("success", True)):
-                    writer.record_attempt(seed, False, "the scripted run did not solve the task")
+                    writer.record_attempt(config.task, seed, False, "the scripted run did not solve the task")
                     continue
                 frames, success = record_episode(env, seed, actions=torch.as_tensor(actions, dtype=torch.float32))
                 if not success:
-                    writer.record_attempt(seed, False, "replaying the scripted actions did not solve the task")
+                    writer.record_attempt(config.task, seed, False, "replaying the scripted actions did not solve the task")
                     continue
                 writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
                                    extra={"source": "scripted", "expert": type(expert).__name__})
@@ -264,7 +264,7 @@ def _collect_with_policy(config: CollectConfig, seeds: list[int], out: Path) -> 
             for seed in seeds:
                 frames, success = record_episode(env, seed, policy=policy, stop_on_success=False)
                 if not success:
-                    writer.record_attempt(seed, False, "scripted expert did not solve the task")
+                    writer.record_attempt(config.task, seed, False, "scripted expert did not solve the task")
                     continue
                 writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
                                    extra={"source": "scripted"})
