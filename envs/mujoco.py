@@ -302,11 +302,12 @@ class MujocoEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(keys.ACTION).detach().cpu().to(torch.float64).numpy().reshape(-1)
         self._apply_action(action)
-        diverged_before = self._divergence_count()
+        data = self.physics.data
+        count, expected_time = self._divergence_count(), data.time + self.n_substeps * self.physics.model.opt.timestep
         self.physics.step(self.n_substeps)
         self._elapsed += 1
-        # MuJoCo resets the state when the physics diverges: the episode cannot go on.
-        diverged = self._divergence_count() > diverged_before
+        # MuJoCo resets the state (time included) when the physics diverges: the episode cannot go on.
+        diverged = self._divergence_count() != count or data.time < expected_time - 1e-9
         info = self._evaluate()
         info["physics_diverged"] = diverged
         self._last_info = info
@@ -325,7 +326,7 @@ class MujocoEnv(EnvBase):
         return out
 
     def _divergence_count(self) -> int:
-        """How many times MuJoCo found bad qpos/qvel/qacc (and reset the state) since the reset."""
+        """MuJoCo's bad qpos/qvel/qacc warning counters (its auto-reset zeroes them, then counts 1)."""
         w, warning = self.physics._mujoco.mjtWarning, self.physics.data.warning
         return sum(int(warning[k].number) for k in (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC))
 

@@ -28,6 +28,12 @@ _EXPORTS = {
     "DemoStore": "geoalign_rl.demos.store",
     "DemoWriter": "geoalign_rl.demos.store",
     "ActionChunkSampler": "geoalign_rl.demos.sampling",
+    "make_env": "geoalign_rl.envs",
+    "make_batched_env": "geoalign_rl.envs",
+    "evaluate": "geoalign_rl.evaluation",
+    "EpisodeRecord": "geoalign_rl.evaluation",
+    "get_task": "geoalign_rl.tasks.registry",
+    "list_tasks": "geoalign_rl.tasks.registry",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -341,11 +341,14 @@ class DemoWriter:
             self._lock.close()
             raise DemoStoreError(f"{self.root} is being written by another process (lock {self.root / '.lock'})") from None
         if (self.root / MANIFEST).exists():
-            self.manifest = _read_manifest(self.root)
-            if self.manifest.get("checksum") != _manifest_checksum(self.manifest):
+            try:
+                self.manifest = _read_manifest(self.root)
+                if self.manifest.get("checksum") != _manifest_checksum(self.manifest):
+                    raise DemoStoreError(f"{self.root / MANIFEST} checksum mismatch: refusing to append to a damaged store")
+                self._truncate_uncommitted()
+            except BaseException:
                 self.close()
-                raise DemoStoreError(f"{self.root / MANIFEST} checksum mismatch: refusing to append to a damaged store")
-            self._truncate_uncommitted()
+                raise
         else:
             self.manifest = {
                 "format": FORMAT,
@@ -470,7 +473,6 @@ class DemoWriter:
             need = n * _row_bytes(spec)
             size = path.stat().st_size if path.is_file() else -1
             if size < need:
-                self.close()
                 raise DemoStoreError(f"{path} holds {max(size, 0)} bytes, fewer than the {need} committed: the store is damaged")
             if size > need:
                 with open(path, "r+b") as f:

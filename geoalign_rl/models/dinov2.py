@@ -20,7 +20,6 @@ Example:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
@@ -202,8 +201,3 @@ class DINOv2(nn.Module):
         linear = 2 * n * d * (3 * d + d + 2 * mlp_ratio * d)  # qkv, proj, fc1, fc2
         attention = 2 * 2 * n * n * d  # q @ k^T and attn @ v over all heads
         return float(linear + attention)
-
-    @staticmethod
-    def grid(size: int, patch_size: int = 14) -> int:
-        """Patch-grid side for an image side ``size``."""
-        return math.floor(size / patch_size)

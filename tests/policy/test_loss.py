@@ -54,10 +54,13 @@ def test_loss_is_the_masked_mean_over_unpadded_steps(tiny_policy):
 
 
 def test_overfitting_a_tiny_batch_drives_the_loss_down(tiny_policy):
+    # the frozen-GEP training path: features are computed once and read from the batch
     torch.manual_seed(0)
-    actor = tiny_policy()
-    loss_fn = FlowMatchingLoss(actor)
+    actor = tiny_policy(use_cached_features=True)
     batch = _batch(n=2)
+    batch[keys.GEP_FEATURES] = actor.stage("gep").encoder.features(torch.stack(
+        [batch[keys.image_key(c)] for c in CFG.camera_names], dim=1))
+    loss_fn = FlowMatchingLoss(actor)
     opt = torch.optim.AdamW(actor.parameter_groups(lr=3e-3))
     losses = []
     for _ in range(40):
