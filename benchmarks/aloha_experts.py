@@ -108,6 +108,7 @@ def main(argv=None) -> None:
         fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(args.out)) or ".", suffix=".tmp")
         with os.fdopen(fd, "w") as f:
             json.dump({"args": vars(args), "results": results}, f, indent=1)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, args.out)
 
 

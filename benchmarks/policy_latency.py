@@ -56,46 +56,78 @@ def observation(config: GeoAlignConfig, device: torch.device) -> TensorDict:
     return td.to(device)
 
 
-def time_variant(preset: str, variant: str, calls: int, warmup: int, device: torch.device) -> dict:
-    """Builds one variant, runs ``warmup`` untimed calls, then times ``calls`` calls (ms each)."""
+def build_variants(preset: str, variants: list[str], device: torch.device) -> dict:
+    """The actors of ``variants`` at ``preset``, sharing every stage that is identical across them.
+
+    Only ``geoalign`` is allocated in full; the other variants are built on the meta device and
+    take ``geoalign``'s stages where their architecture is the same (all of them except the
+    aligner of ``no_state_queries`` / ``no_spatial_query``, which is materialized and initialized
+    on its own; ``rgb_only`` shares the flow-matching model inside its head stage). Latency does not depend on weight
+    values, and sharing keeps all six paper-preset variants (about 5 GB each unshared) in memory at
+    once, so that they can be timed round-robin.
+    """
     config = GeoAlignConfig.from_preset(preset, semantic={"instruction_backend": "hashing"})
-    t0 = time.perf_counter()
-    actor = make_policy(config, variant=variant).to(device).eval()
-    build_s = time.perf_counter() - t0
-    params = sum(p.numel() for p in actor.parameters())
-    td = observation(config, device)
-    times = []
+    with torch.device(device):
+        reference = make_policy(config, variant="geoalign").eval()
+    actors = {}
+    for v in variants:
+        if v == "geoalign":
+            actors[v] = reference
+            continue
+        with torch.device("meta"):
+            actor = make_policy(config, variant=v)
+        for name in list(actor.module.keys()):
+            if name == "aligner" and config.query_source(v) != config.query_source("geoalign"):
+                stage = actor.module[name].to_empty(device=device)
+                for m in stage.modules():
+                    if hasattr(m, "reset_parameters"):
+                        m.reset_parameters()
+                stage.module.aligner.initialize_weights()
+            elif actor.module[name].in_keys == reference.module[name].in_keys:
+                actor.module[name] = reference.module[name]
+            elif name == "head":  # rgb_only's head reads no geometry tokens: share the model only
+                actor.stage("head").head = reference.stage("head").head
+            else:
+                raise RuntimeError(f"stage {name!r} of {v!r} cannot be shared with geoalign's")
+        actors[v] = actor.eval()
+    return actors
+
+
+def time_round_robin(actors: dict, config_of: GeoAlignConfig, calls: int, warmup: int, device: torch.device) -> dict:
+    """``warmup`` untimed rounds, then ``calls`` rounds of one timed call per variant (ms)."""
+    td = observation(config_of, device)
+    times: dict[str, list[float]] = {v: [] for v in actors}
     with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for i in range(warmup + calls):
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            t = time.perf_counter()
-            actor(td.clone())
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            if i >= warmup:
-                times.append(1000 * (time.perf_counter() - t))
-    del actor, td
-    gc.collect()
-    if device.type == "cuda":
-        torch.cuda.empty_cache()
-    return {
-        "params": params,
-        "build_s": build_s,
-        "median": statistics.median(times),
-        "mean": statistics.fmean(times),
-        "std": statistics.stdev(times) if len(times) > 1 else 0.0,
-        "calls": len(times),
-    }
+            for v, actor in actors.items():
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                t = time.perf_counter()
+                actor(td.clone())
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                if i >= warmup:
+                    times[v].append(1000 * (time.perf_counter() - t))
+    out = {}
+    for v, ts in times.items():
+        out[v] = {
+            "params": sum(p.numel() for p in actors[v].parameters()),
+            "median": statistics.median(ts),
+            "mean": statistics.fmean(ts),
+            "std": statistics.stdev(ts) if len(ts) > 1 else 0.0,
+            "min": min(ts),
+            "calls": len(ts),
+        }
+    return out
 
 
 def fmt(r: dict) -> str:
     hz = 1000.0 / r["median"]
-    return f"{r['median']:.1f} ({r['mean']:.1f} ± {r['std']:.1f}) / {hz:.2f} Hz"
+    return f"{r['median']:.1f} ({r['mean']:.1f} ± {r['std']:.1f}; min {r['min']:.1f}) / {hz:.2f} Hz"
 
 
 def table(results: dict, presets: list[str]) -> str:
-    head = "| Method | Geo | Query | " + " | ".join(f"{p} preset: median ms (mean ± std) / Hz" for p in presets) + " |"
+    head = "| Method | Geo | Query | " + " | ".join(f"{p} preset: median ms (mean ± std; min) / Hz" for p in presets) + " |"
     lines = [head, "|" + "---|" * (3 + len(presets))]
     for v in ORDER:
         if not any((p, v) in results for p in presets):
@@ -105,10 +137,10 @@ def table(results: dict, presets: list[str]) -> str:
         cells = [fmt(results[(p, v)]) if (p, v) in results else "–" for p in presets]
         lines.append(f"| {LABELS[v]} | {geo} | {query} | " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("| Preset | Variant | Parameters | Timed calls | Build s |")
-    lines.append("|---|---|---|---|---|")
+    lines.append("| Preset | Variant | Parameters | Timed calls |")
+    lines.append("|---|---|---|---|")
     for (p, v), r in results.items():
-        lines.append(f"| {p} | {v} | {r['params'] / 1e6:.1f} M | {r['calls']} | {r['build_s']:.1f} |")
+        lines.append(f"| {p} | {v} | {r['params'] / 1e6:.1f} M | {r['calls']} |")
     return "\n".join(lines)
 
 
@@ -132,13 +164,18 @@ def main() -> None:
         if v not in VARIANTS:
             raise SystemExit(f"unknown variant {v!r}: expected some of {VARIANTS}")
     results = {}
-    # Presets alternate inside each variant so that load drift on a shared machine hits both columns.
-    for v in variants:
-        for p in presets:
-            calls = args.paper_calls if p == "paper" else args.cpu_calls
-            r = time_variant(p, v, calls, args.warmup, device)
+    for p in presets:
+        calls = args.paper_calls if p == "paper" else args.cpu_calls
+        t0 = time.perf_counter()
+        actors = build_variants(p, variants, device)
+        print(f"{p}: built {len(actors)} variants in {time.perf_counter() - t0:.1f} s", flush=True)
+        for v, r in time_round_robin(actors, actors[variants[0]].config, calls, args.warmup, device).items():
             results[(p, v)] = r
             print(f"{p:6s} {v:18s} {fmt(r)}  [{r['params'] / 1e6:.1f} M params]", flush=True)
+        del actors
+        gc.collect()
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
     gpu = torch.cuda.get_device_name(device) if device.type == "cuda" else None
     header = (
         f"Machine: {gpu or platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores visible, "

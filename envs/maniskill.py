@@ -276,8 +276,8 @@ class ManiSkillWrapper(_EnvWrapper):
             if self.camera_params:
                 param = obs["sensor_param"][cam]
                 extrinsic = torch.eye(4)
-                extrinsic[:3] = param["extrinsic_cv"][0]
-                calib[cam] = {"intrinsic": param["intrinsic_cv"][0].float(), "extrinsic": extrinsic}
+                extrinsic[:3] = param["extrinsic_cv"][0].cpu()
+                calib[cam] = {"intrinsic": param["intrinsic_cv"][0].float().cpu(), "extrinsic": extrinsic}
         state = [obs["agent"]["qpos"][0]]
         if self._has_tcp:
             state.append(self._env.unwrapped.agent.tcp.pose.raw_pose[0])

@@ -217,11 +217,21 @@ class MujocoEnv(EnvBase):
         if h > model.vis.global_.offheight or w > model.vis.global_.offwidth:
             model.vis.global_.offheight = max(h, model.vis.global_.offheight)
             model.vis.global_.offwidth = max(w, model.vis.global_.offwidth)
-        self._renderer = mujoco.Renderer(model, h, w)
-        self._depth_renderer = None
-        if self.config.depth:
-            self._depth_renderer = mujoco.Renderer(model, h, w)
-            self._depth_renderer.enable_depth_rendering()
+        self._renderer = self._depth_renderer = None
+        try:
+            self._renderer = mujoco.Renderer(model, h, w)
+            if self.config.depth:
+                self._depth_renderer = mujoco.Renderer(model, h, w)
+                self._depth_renderer.enable_depth_rendering()
+        except Exception as error:  # mujoco.FatalError: no OpenGL context
+            import os
+
+            raise RuntimeError(
+                f"MuJoCo cannot render offscreen with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({error}). "
+                "MuJoCo reads MUJOCO_GL when it is first imported (and `import torchrl` imports it): "
+                "import geoalign_rl first, or export MUJOCO_GL=egl (or osmesa) before starting Python; "
+                "`geoalign doctor` shows which backends work here"
+            ) from error
         self._elapsed = 0
         self._next_seed: int | None = None
         self._episode_seed = -1

@@ -9,6 +9,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, SerialEnv
+from torchrl.envs.utils import check_env_specs
 
 from geoalign_rl import keys
 from geoalign_rl.envs import make_batched_env, make_env
@@ -99,6 +100,7 @@ def test_parallel_env_evaluation_and_attributes():
     env = make_batched_env("aloha/transfer_cube", 2, image_size=16, cameras=("cam_high",), max_episode_steps=3)
     try:
         assert env.camera_names == ("cam_high",) and env.action_dim == 14 and env.batch_size == (2,)
+        check_env_specs(env)
         records = evaluate(env, None, num_episodes=3, seed=0)
         assert [(r.seed, r.steps) for r in records] == [(0, 3), (1, 3), (2, 3)]
     finally:

@@ -9,7 +9,9 @@ CPU. :class:`SemanticEncoder` is the interface any replacement implements:
 * the constructor takes ``(config, num_views, d_v)``; register a new class with
   :func:`register_semantic_encoder` and select it with ``SemanticConfig.kind``.
 
-The default :class:`CompactSemanticEncoder` trains from scratch: a ViT-style patch tokenizer shared
+The default :class:`CompactSemanticEncoder` trains from scratch: each view is center-cropped to a
+square and resized (the paper's VLM preprocessing: short side 256, crop 244, resize 224), then a
+ViT-style patch tokenizer shared
 across views, learned 2-D position and view embeddings, ``num_instruction_tokens`` tokens projected
 from a frozen sentence embedding (see :mod:`geoalign_rl.models.instruction_encoder`), and a few
 pre-norm transformer layers over the joint sequence.
@@ -59,6 +61,7 @@ class SemanticConfig(PresetConfig):
     # Image tokenizer.
     image_size: int = 56  # square input of the tokenizer; views are resized to it
     patch_size: int = 14  # ViT patch side
+    crop_fraction: float = 1.0  # central square crop, as a fraction of the short side, before resizing
     width_layers: int = 2  # pre-norm transformer layers over [image tokens; instruction tokens]
     num_heads: int = 4  # attention heads of those layers
     # Instruction.
@@ -69,7 +72,8 @@ class SemanticConfig(PresetConfig):
     PRESETS: ClassVar[dict] = {
         # 224x224 VLM input (paper Table "Training and deployment"); the Eagle-2B VLM itself is not
         # reproduced: a compact tokenizer at d_v = 2048 takes its place.
-        "paper": {"image_size": 224, "patch_size": 14, "width_layers": 2, "num_heads": 16},
+        # short side -> 256, center crop 244, resize 224: a central crop of 244/256 of the short side.
+        "paper": {"image_size": 224, "patch_size": 14, "crop_fraction": 244 / 256, "width_layers": 2, "num_heads": 16},
         "cpu": {"image_size": 56, "patch_size": 14, "width_layers": 1, "num_heads": 4},
     }
 
@@ -77,6 +81,7 @@ class SemanticConfig(PresetConfig):
         check(self.kind in SEMANTIC_ENCODERS, "kind", self.kind, f"one of {sorted(SEMANTIC_ENCODERS)}")
         check(self.patch_size >= 1 and self.image_size % self.patch_size == 0, "image_size", self.image_size,
               f"a positive multiple of patch_size={self.patch_size}")
+        check(0.0 < self.crop_fraction <= 1.0, "crop_fraction", self.crop_fraction, "a fraction in (0, 1]")
         check(self.width_layers >= 0, "width_layers", self.width_layers, ">= 0")
         check(self.num_heads >= 1, "num_heads", self.num_heads, "at least 1")
         check(self.instruction_backend in INSTRUCTION_BACKENDS, "instruction_backend", self.instruction_backend,
@@ -131,6 +136,10 @@ class CompactSemanticEncoder(SemanticEncoder):
             raise ValueError(f"got {V} views: the semantic encoder was built for {self.num_views}")
         S = self.config.image_size
         x = images.flatten(0, 1).float() / 255.0  # [B*V, 3, H, W]
+        H, W = x.shape[-2:]
+        side = int(round(min(H, W) * self.config.crop_fraction))
+        top, left = (H - side) // 2, (W - side) // 2
+        x = x[..., top : top + side, left : left + side]  # [B*V, 3, side, side] central square
         if x.shape[-2:] != (S, S):
             x = F.interpolate(x, size=(S, S), mode="bilinear", align_corners=False, antialias=True)  # [B*V, 3, S, S]
         x = (x - self.mean) / self.std  # [B*V, 3, S, S]

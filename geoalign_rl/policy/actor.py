@@ -227,6 +227,13 @@ class GeoAlignActor(TensorDictSequential):
         """The stages that run before the head (what the training loss runs before ``head.velocity``)."""
         return [m for name, m in self.module.items() if name not in ("head", "postprocess")]
 
+    def parameter_counts(self) -> dict[str, int]:
+        """Parameters per stage, plus ``total`` and ``trainable`` (works on the meta device)."""
+        counts = {name: sum(p.numel() for p in m.parameters()) for name, m in self.module.items()}
+        counts["total"] = sum(p.numel() for p in self.parameters())
+        counts["trainable"] = sum(p.numel() for g in self.parameter_groups() for p in g["params"])
+        return counts
+
     def parameter_groups(self, lr: float | None = None) -> list[dict[str, Any]]:
         """AdamW parameter groups: everything trainable at ``lr`` (default ``config.lr``); the unfrozen
         GEP backbone at ``lr * config.gep_lr / config.lr``. Frozen parameters are left out."""

@@ -15,9 +15,8 @@ A task is one file with one :class:`AlohaTask` subclass, decorated with :func:`r
 Write the docstring with **Task Description / Randomizations / Success Conditions**, as ManiSkill does.
 The env is :class:`geoalign_rl.envs.aloha.AlohaEnv`; ``physics`` is a
 :class:`geoalign_rl.envs.mujoco.MujocoPhysics` (``physics.model``, ``physics.data``, ``contacts()``,
-``set_free_pose()``, ...). A state-only variant of the env is one override away:
-``make_env("aloha/<name>", control_mode="ee_mocap")`` gives the mocap end-effector sim for
-scripted experts.
+``set_free_pose()``, ...). The end-effector (mocap) variant of every task is one override away:
+``make_env("aloha/<name>", control_mode="ee_mocap")``, for scripted experts.
 
 Example:
     >>> from geoalign_rl.tasks.registry import get_task

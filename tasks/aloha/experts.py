@@ -11,9 +11,10 @@ the task's own success decides whether the demonstration counts.
 model's reference configuration): the mocap body sits 13.5 cm out along the gripper link's x axis,
 between the fingertips (the *TCP*), and the right weld turns the gripper by 180 deg about z. The
 experts command the TCP and the gripper-link orientation; :class:`EndEffectorSim` converts them to
-mocap targets through the welds' relative poses, so nothing here depends on that offset being 13.5 cm.
-(At reset, :class:`~geoalign_rl.envs.aloha.AlohaEnv` puts the mocap bodies on the gripper links,
-which the weld offset would yank by 13.5 cm; :meth:`EndEffectorSim.reset` puts them back on the TCP.)
+mocap targets through the welds' relative poses read from ``model.eq_data`` (as
+:meth:`~geoalign_rl.envs.aloha.AlohaEnv.tcp_pose` does), so nothing here depends on that offset
+being 13.5 cm. It sets the mocap bodies itself, between physics substeps, rather than through
+``env.step``: the targets move five times per control step, and no camera is rendered.
 
 **Replay.** Action ``t`` of the demonstration is the arm joint positions the end-effector sim
 reached at the end of step ``t`` plus the gripper command, so the joint env's position actuators
@@ -210,7 +211,7 @@ class EndEffectorSim:
         return self.env.physics
 
     def reset(self, seed: int):
-        """Resets the episode of ``seed`` (the same scene as the joint env's) with the mocaps on the TCPs."""
+        """Resets the episode of ``seed`` (the same scene as the joint env's), the mocaps held on the TCPs."""
         self.env.reset(self.env.full_done_spec.zero().update({keys.SEED: torch.tensor([seed])}))
         for side in SIDES:
             xyz, quat = self.tcp_pose(side)

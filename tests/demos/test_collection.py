@@ -81,6 +81,10 @@ def test_presets_and_checks():
     with pytest.raises(ConfigError, match="task='PickCube'"):
         CollectConfig(task="PickCube", num=1)
     assert CollectConfig.from_dict(CollectConfig(task="a/b", num=2, cameras=["x"]).to_dict()).cameras == ("x",)
+    # the paper's regime names registered tasks: 3 x 40 + 5 x 10 demonstrations
+    regime = collect_module.DATA_REGIMES["paper"]
+    assert all(registry.get_task(t).suite == "aloha" for t in regime)
+    assert sorted(regime.values()) == [10] * 5 + [40] * 3
 
 
 def test_scripted_expert_collects_only_successes_and_resumes(toy_task, tmp_path):
@@ -127,3 +131,17 @@ def test_aloha_scripted_expert_five_demos_read_back_and_sample(tmp_path):
     assert ep[keys.depth_key("cam_high")].dtype == torch.float32
     batch = ActionChunkSampler(store, horizon=16, batch_size=4, seed=0).sample()
     assert batch[keys.ACTION_CHUNK].shape == (4, 16, 14) and batch[keys.ACTION_IS_PAD].shape == (4, 16)
+
+
+def test_cli_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
+    from geoalign_rl.cli import main
+
+    out = tmp_path / "store"
+    assert main(["demos", "collect", "--task", "maniskill/PickCub-v1", "--out", str(out)]) == 2
+    assert "close matches: ['maniskill/PickCube-v1'" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["demos", "collect", "--task", "maniskill/PickCube-v1", "--out", str(out), "--preset", "paper"]) == 2
+    assert "data regime" in capsys.readouterr().err
+    assert main(["demos", "import", str(tmp_path / "x.h5"), "--out", str(out)]) == 2
+    assert main(["demos", "info", str(out)]) == 1
+    assert "not a demonstration store" in capsys.readouterr().err

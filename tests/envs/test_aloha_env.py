@@ -51,6 +51,13 @@ def test_control_rate_is_configurable():
         make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), control_hz=33.0)
 
 
+def test_paper_preset_serves_224_pixel_views():
+    env = make_env("aloha/transfer_cube", preset="paper", cameras=("cam_high",))
+    assert env.image_size == (224, 224) and env.n_substeps == 25
+    assert env.reset()[keys.image_key("cam_high")].shape == (3, 224, 224)
+    env.close()
+
+
 def test_initial_state_is_the_start_pose(env):
     td = env.reset()
     state = td[keys.STATE].numpy()
@@ -149,6 +156,16 @@ def test_divergence_truncates_the_episode(env):
     out = env.step(td.set(keys.ACTION, td[keys.STATE]))["next"]
     assert bool(out[keys.TRUNCATED]) and not bool(out[keys.TERMINATED])
     assert env.last_info["physics_diverged"]
+
+
+def test_policy_expectations_are_checked_against_the_env(env):
+    from geoalign_rl.envs import check_env_compatible
+
+    check_env_compatible(env, cameras=env.camera_names, image_size=(48, 64), state_dim=14, action_dim=14)
+    with pytest.raises(ConfigError, match=r"cameras \('cam_high',\) but the env serves \('cam_high', 'cam_left_wrist'"):
+        check_env_compatible(env, cameras=("cam_high",))
+    with pytest.raises(ConfigError, match="state_dim 16 but the env serves 14"):
+        check_env_compatible(env, state_dim=16)
 
 
 def test_unknown_camera_is_a_clear_error():

@@ -123,6 +123,25 @@ def test_random_policy_evaluation_two_cameras_four_episodes(env):
     assert summarize(records)["episodes"] == 4
 
 
+def test_wrapper_on_a_raw_maniskill_env():
+    import gymnasium as gym
+
+    from geoalign_rl.envs.maniskill import ManiSkillWrapper
+
+    raw = gym.make("PushCube-v1", obs_mode="rgb", sim_backend="cpu", render_backend="sapien_cpu",
+                   sensor_configs=dict(width=32, height=32))
+    env = ManiSkillWrapper(raw, instruction="push it")
+    try:
+        check_env_specs(env)
+        assert env.camera_names == ("base_camera",) and env.max_episode_steps == 50
+        with pytest.raises(ConfigError, match="hand_camera needs robot_uids='panda_wristcam'"):
+            ManiSkillWrapper(raw, cameras=("base_camera", "hand_camera"))
+        with pytest.raises(ConfigError, match="depth=True needs an obs_mode with depth"):
+            ManiSkillWrapper(raw, depth=True)
+    finally:
+        env.close()
+
+
 def test_bad_settings_are_clear_errors():
     with pytest.raises(ConfigError, match="control_mode"):
         ManiSkillConfig(control_mode="pd_magic")

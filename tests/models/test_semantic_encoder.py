@@ -84,3 +84,16 @@ def test_minilm_embeds_offline_with_meaning():
     assert e.shape == (3, 384)
     sim = e @ e.T
     assert sim[0, 1] > sim[0, 2]  # paraphrases are closer than unrelated instructions
+
+
+def test_views_are_center_cropped_before_resizing():
+    torch.manual_seed(0)
+    enc = build_semantic_encoder(CFG.replace(crop_fraction=0.5), num_views=2, d_v=8).eval()
+    images = torch.randint(0, 256, (1, 2, 3, 56, 70), dtype=torch.uint8)
+    other = images.clone()
+    other[..., :14, :] = 0  # outside the central 28x28 square
+    other[..., :, :21] = 255
+    text = torch.randn(1, 16)
+    torch.testing.assert_close(enc(images, text)[0], enc(other, text)[0])
+    with pytest.raises(ValueError, match="crop_fraction"):
+        SemanticConfig(crop_fraction=0.0)

@@ -24,9 +24,10 @@ def test_presets_compose_component_presets():
 def test_paper_preset_builds_on_meta_and_reports_its_size():
     with torch.device("meta"):
         actor = make_policy("paper")
-    n = sum(p.numel() for p in actor.parameters())
-    head = sum(p.numel() for p in actor.stage("head").parameters())
-    assert 1.0e9 < n < 1.5e9 and head > 1.0e9  # 32-layer DiT at width 1536 dominates
+    counts = actor.parameter_counts()
+    assert counts["total"] == sum(p.numel() for p in actor.parameters())
+    assert 1.0e9 < counts["total"] < 1.5e9 and counts["head"] > 1.0e9  # 32-layer DiT at width 1536 dominates
+    assert counts["total"] - counts["trainable"] == sum(p.numel() for p in actor.stage("gep").encoder.backbone.parameters())
     assert all(p.is_meta for p in actor.parameters())
 
 
