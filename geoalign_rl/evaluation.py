@@ -25,8 +25,9 @@ Example:
 
 from __future__ import annotations
 
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
@@ -41,7 +42,7 @@ from geoalign_rl import keys
 from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.progress import get_logger
 
-__all__ = ["EpisodeRecord", "EvaluationConfig", "EpisodeSchedule", "evaluate", "summarize"]
+__all__ = ["EpisodeRecord", "EvaluationConfig", "EpisodeSchedule", "evaluate", "evaluate_to_log", "summarize"]
 
 log = get_logger(__name__)
 
@@ -88,9 +89,18 @@ class EpisodeSchedule(Transform):
     package read. Every reset and step output gets :data:`keys.WALL_CLOCK` (``time.monotonic()``).
     """
 
-    def __init__(self, first_seed: int = 0):
+    def __init__(self, first_seed: int = 0, seeds: Sequence[int] | None = None):
         super().__init__(in_keys=[], out_keys=[keys.WALL_CLOCK])
-        self.next_seed = int(first_seed)
+        # Explicit seeds are handed out in order; after them (or without them) seeds count up
+        # from past the largest one, so unscheduled episodes never reuse a scheduled seed.
+        self.queue = [int(s) for s in seeds] if seeds is not None else []
+        self.next_seed = max(self.queue) + 1 if self.queue else int(first_seed)
+
+    def _take_seed(self) -> int:
+        if self.queue:
+            return self.queue.pop(0)
+        self.next_seed += 1
+        return self.next_seed - 1
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         batch = self.parent.batch_size
@@ -100,8 +110,7 @@ class EpisodeSchedule(Transform):
         mask = torch.ones(batch.numel(), dtype=torch.bool) if mask is None else mask.reshape(batch.numel(), -1).any(-1)
         seeds = torch.full((batch.numel(), 1), -1, dtype=torch.int64)
         for i in torch.nonzero(mask).flatten().tolist():
-            seeds[i] = self.next_seed
-            self.next_seed += 1
+            seeds[i] = self._take_seed()
         tensordict.set(keys.SEED, seeds.reshape(*batch, 1))
         return tensordict
 
@@ -131,6 +140,8 @@ def evaluate(
     task: str | None = None,
     config: EvaluationConfig | None = None,
     exploration_type: ExplorationType = ExplorationType.DETERMINISTIC,
+    seeds: Sequence[int] | None = None,
+    on_record: Callable[[EpisodeRecord], None] | None = None,
 ) -> list[EpisodeRecord]:
     """Runs ``num_episodes`` episodes of ``policy`` on ``env``; one record per seed, in seed order.
 
@@ -143,6 +154,10 @@ def evaluate(
         task: the task id written in the records (default: the env's ``task_id`` attribute, or "").
         config: an :class:`EvaluationConfig` (default: its ``cpu`` preset).
         exploration_type: the exploration mode of the policy (deterministic by default).
+        seeds: run exactly these seeds instead of ``seed .. seed + num_episodes - 1`` (a resumed
+            evaluation passes the seeds its log lacks).
+        on_record: called with each record the moment its episode ends (e.g. to append it to an
+            :class:`~geoalign_rl.reporting.episode_log.EpisodeLog`).
     """
     from torchrl.collectors import Collector
 
@@ -151,10 +166,16 @@ def evaluate(
     config = config.replace(**overrides) if overrides else config
     if task is None:  # make_env / make_batched_env set task_id (batched envs raise on unknown names)
         task = str(env.__dict__.get("task_id", ""))
-    schedule = EpisodeSchedule(config.seed)
+    if seeds is not None:
+        seeds = [int(s) for s in seeds]
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"seeds={seeds} has duplicates: each episode seed must be run once")
+        if not seeds:
+            return []
+    schedule = EpisodeSchedule(config.seed, seeds)
     eval_env = TransformedEnv(env, schedule, auto_unwrap=False)
     num_envs = max(env.batch_size.numel(), 1)
-    wanted = set(range(config.seed, config.seed + config.num_episodes))
+    wanted = set(seeds) if seeds is not None else set(range(config.seed, config.seed + config.num_episodes))
     records: dict[int, EpisodeRecord] = {}
     collector = Collector(
         eval_env,
@@ -173,6 +194,8 @@ def evaluate(
                 if record.seed in wanted and record.seed not in records:
                     records[record.seed] = record
                     log.debug("episode %s", record)
+                    if on_record is not None:
+                        on_record(record)
             if len(records) == len(wanted):
                 break
     finally:
@@ -217,3 +240,45 @@ def summarize(records: list[EpisodeRecord]) -> dict[str, float]:
         "mean_steps": sum(r.steps for r in records) / n,
         "wall_time": sum(r.wall_time for r in records),
     }
+
+
+def evaluate_to_log(
+    env: EnvBase,
+    policy: Callable | None,
+    log_path: str | os.PathLike,
+    *,
+    task: str,
+    num_episodes: int,
+    seed: int = 0,
+    shard: tuple[int, int] = (0, 1),
+    extra: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Evaluates the seeds ``seed .. seed + num_episodes - 1`` of ``task`` that ``log_path`` lacks.
+
+    Each episode is appended to the :class:`~geoalign_rl.reporting.episode_log.EpisodeLog` the moment
+    it ends, so an interrupted evaluation resumes where it stopped and never counts an episode twice.
+    With ``shard=(i, n)`` only the seeds whose index is ``i`` modulo ``n`` run (their logs merge with
+    :func:`~geoalign_rl.reporting.episode_log.merge_logs`).
+
+    Args:
+        extra: fields added to every record (e.g. ``variant``, ``checkpoint``).
+
+    Returns:
+        This shard's records for ``task`` now in the log (old and new), in seed order.
+    """
+    from geoalign_rl.reporting.episode_log import EpisodeLog, shard_of
+
+    episode_log = EpisodeLog(log_path)
+    i, n = shard
+    scheduled = [s for k, s in enumerate(range(seed, seed + num_episodes)) if shard_of(k, n) == i]
+    done = episode_log.done_keys()
+    todo = [s for s in scheduled if (task, s) not in done]
+    if len(todo) < len(scheduled):
+        log.info("%s: %d of %d episodes already in %s", task, len(scheduled) - len(todo), len(scheduled), log_path)
+
+    def append(record: EpisodeRecord) -> None:
+        episode_log.append({**record.to_dict(), **(extra or {})})
+
+    evaluate(env, policy, seeds=todo, task=task, on_record=append)
+    wanted = set(scheduled)
+    return [r for r in episode_log.records() if r["task"] == task and int(r["seed"]) in wanted]

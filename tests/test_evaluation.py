@@ -111,3 +111,48 @@ def test_config_checks():
     assert EvaluationConfig.from_preset("paper").num_episodes == 20
     with pytest.raises(ValueError, match="num_episodes"):
         EvaluationConfig(num_episodes=0)
+
+
+def test_explicit_seeds_and_records_as_they_end():
+    """A resumed evaluation runs exactly the seeds its log lacks and hears of each episode at once."""
+    env = SerialEnv(2, SeedLengthEnv)
+    heard = []
+    records = evaluate(env, None, seeds=[3, 7, 4], task="toy", on_record=heard.append)
+    assert sorted(r.seed for r in records) == [3, 4, 7]
+    assert sorted(r.seed for r in heard) == [3, 4, 7] and len(heard) == 3
+    assert evaluate(env, None, seeds=[], task="toy") == []
+    with pytest.raises(ValueError, match="duplicates"):
+        evaluate(env, None, seeds=[1, 1], task="toy")
+
+
+class CrashingEnv(SeedLengthEnv):
+    """Raises KeyboardInterrupt (Ctrl-C) on its `at`-th step."""
+
+    at = 6
+
+    def _step(self, td):
+        if self.total_steps + 1 == self.at:
+            raise KeyboardInterrupt
+        return super()._step(td)
+
+
+def test_interrupted_evaluation_resumes_without_counting_twice(tmp_path):
+    from geoalign_rl.evaluation import evaluate_to_log
+    from geoalign_rl.reporting.episode_log import EpisodeLog, merge_logs
+
+    log = tmp_path / "episodes.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_to_log(CrashingEnv(), None, log, task="toy", num_episodes=6, seed=0)
+    partial = EpisodeLog(log).records()
+    assert 0 < len(partial) < 6
+    env = SeedLengthEnv()
+    records = evaluate_to_log(env, None, log, task="toy", num_episodes=6, seed=0, extra={"variant": "v"})
+    assert [r["seed"] for r in records] == list(range(6))
+    assert sorted(r["seed"] for r in EpisodeLog(log).records()) == list(range(6))  # once each
+    assert env.total_steps == sum(1 + s % 3 for s in range(len(partial), 6))  # finished ones not rerun
+
+    shards = [tmp_path / f"shard{i}.jsonl" for i in range(2)]
+    for i, path in enumerate(shards):
+        evaluate_to_log(SeedLengthEnv(), None, path, task="toy", num_episodes=6, seed=0, shard=(i, 2))
+    merged = merge_logs(shards)
+    assert [(r["seed"], r["success"], r["steps"]) for r in merged] == [(r["seed"], r["success"], r["steps"]) for r in records]

@@ -59,6 +59,7 @@ __all__ = [
     "pick",
     "place",
     "ring_pinch",
+    "ARM_BASES",
 ]
 
 SIDES = ("left", "right")

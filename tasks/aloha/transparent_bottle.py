@@ -17,7 +17,7 @@ import numpy as np
 
 from geoalign_rl.tasks.aloha._suite import SPAWN_CLEARANCE, GeometryTask, quat_yaw, yaw_quat
 from geoalign_rl.tasks.aloha.base import register_aloha_task
-from geoalign_rl.tasks.aloha.experts import ArmScript, ScriptedExpert, face_yaw, pick, place, register_expert
+from geoalign_rl.tasks.aloha.experts import ARM_BASES, ArmScript, ScriptedExpert, face_yaw, pick, place, register_expert
 from geoalign_rl.tasks.aloha.objects import BOTTLE, ICE_CUBE_HALF, ICE_RGBA, bottle_body, cube_body
 
 __all__ = ["TransparentBottle", "TransparentBottleExpert"]
@@ -92,15 +92,26 @@ class TransparentBottle(GeometryTask):
         return float(1.0 - np.tanh(10.0 * d))
 
 
+def in_the_way(obstacle: np.ndarray, base: np.ndarray, target: np.ndarray, clearance: float = 0.11) -> bool:
+    """Whether ``obstacle`` (x, y) stands within ``clearance`` of the table path from ``base`` to ``target``,
+    between them: there the gripper bar, which trails the fingers towards the arm, hits a 13 cm bottle."""
+    path = np.asarray(target[:2]) - base
+    s = float(np.clip((np.asarray(obstacle[:2]) - base) @ path / (path @ path), 0.0, 1.0))
+    return bool(s < 1.0 and np.linalg.norm(base + s * path - obstacle[:2]) < clearance)
+
+
 @register_expert("aloha/transparent_bottle")
 class TransparentBottleExpert(ScriptedExpert):
-    """Picks the cube top-down with the arm on its side, lifts it above the mouth, drops it in."""
+    """Picks the cube top-down with the arm on its side (the other arm when the bottle is in the way),
+    lifts it above the mouth, drops it in."""
 
     def plan(self, sim) -> dict[str, ArmScript]:
         physics = sim.physics
         cube = physics.body_pos("ice_cube")
         bottle = physics.body_pos("bottle")
         side = "left" if cube[0] < 0 else "right"
+        if in_the_way(bottle, ARM_BASES[side], cube):  # the gripper would hit the bottle going down
+            side = "right" if side == "left" else "left"
         heading = 0.0 if side == "left" else np.pi
         yaw = face_yaw(heading, quat_yaw(physics.body_quat("ice_cube")))
         script = ArmScript(*sim.tcp_pose(side))
