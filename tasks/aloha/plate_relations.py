@@ -39,6 +39,7 @@ RELATIONS: dict[str, tuple[float, float] | None] = {
     "top": None,
 }
 NEAR_BAND = 0.12  # m beyond the rim: how far "in front of the plate" (etc.) reaches
+CARRY_SPEED = 0.15  # m/s: faster carries shake the block out of the grasp in the joint-space replay
 PLACE_GAP = 0.06  # m from the rim to the block centre where the expert puts it (a turned block clears the rim)
 
 
@@ -139,7 +140,8 @@ class PlateRelationExpert(ScriptedExpert):
         tcp_below_top = 0.012  # the fingertips hold the block this far below its top face
         script = ArmScript(*sim.tcp_pose(side))
         pick(script, [block[0], block[1], 2 * BLOCK_HALF - tcp_below_top], yaw, above=0.1)
-        place(script, target + [0, 0, BLOCK_HALF - tcp_below_top + 0.004], above=0.08, retreat=0.1)
+        carry = max(1.5, np.linalg.norm(target[:2] - block[:2]) / CARRY_SPEED)
+        place(script, target + [0, 0, BLOCK_HALF - tcp_below_top + 0.004], above=0.08, retreat=0.1, t_move=carry)
         return {side: script}
 
 

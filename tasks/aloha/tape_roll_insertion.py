@@ -93,12 +93,12 @@ class TapeRollInsertion(GeometryTask):
 
 @register_expert("aloha/tape_roll_insertion")
 class TapeRollInsertionExpert(ScriptedExpert):
-    """Pinches the small roll's wall on the side facing the arm, lowers it into the big roll's opening."""
+    """Pinches the small roll's wall with the arm on its side, lowers it into the big roll's opening."""
 
     def plan(self, sim) -> dict[str, ArmScript]:
         physics = sim.physics
         small, big = physics.body_pos("small_roll"), physics.body_pos("big_roll")
-        side = "left" if small[0] + big[0] < 0 else "right"
+        side = "left" if small[0] < 0 else "right"  # the pinch needs the near arm; lowering reaches further
         script = ArmScript(*sim.tcp_pose(side))
         grasp_z = 0.022  # TCP height: the fingertips reach 3 mm above the table
         offset = ring_pinch(script, side, small, SMALL_TAPE_ROLL, grasp_z)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from geoalign_rl.geometry.dataset import RGBDWriter
 
@@ -28,3 +29,13 @@ def make_dataset(path, episodes: int = 6, frames: int = 4, size: int = 32, seed:
 @pytest.fixture
 def tiny_dataset(tmp_path):
     return make_dataset(tmp_path / "ds")
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny tensors gain nothing from intra-op threads, and on a shared CPU two threads ran the
+    training tests 5x slower than one; restore the setting afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
