@@ -34,7 +34,7 @@ from typing import Any, ClassVar
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Unbounded
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import Compose, EnvBase, InitTracker, TransformedEnv
 from torchrl.envs.transforms import Transform
 from torchrl.envs.utils import ExplorationType
 
@@ -146,8 +146,9 @@ def evaluate(
     """Runs ``num_episodes`` episodes of ``policy`` on ``env``; one record per seed, in seed order.
 
     Args:
-        env: a TorchRL env of this package, single or batched (``make_batched_env``). It is not
-            closed here.
+        env: a TorchRL env of this package, single or batched (``make_batched_env``), without
+            transforms of its own (the seed schedule must reach its reset); an ``InitTracker`` is
+            added here. It is not closed here.
         policy: a TensorDict policy (e.g. a ``TensorDictModule``); ``None`` samples random actions
             from the action spec.
         num_episodes, seed: override ``config``'s (episode k is reset with seed ``seed + k``).
@@ -173,7 +174,9 @@ def evaluate(
         if not seeds:
             return []
     schedule = EpisodeSchedule(config.seed, seeds)
-    eval_env = TransformedEnv(env, schedule, auto_unwrap=False)
+    # One Compose: a schedule on top of an already-transformed env would not reach the base env's
+    # reset. InitTracker marks first steps, which chunking policies (ReplanningPolicy) need.
+    eval_env = TransformedEnv(env, Compose(schedule, InitTracker()), auto_unwrap=False)
     num_envs = max(env.batch_size.numel(), 1)
     wanted = set(seeds) if seeds is not None else set(range(config.seed, config.seed + config.num_episodes))
     records: dict[int, EpisodeRecord] = {}

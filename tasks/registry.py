@@ -25,7 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["TaskSpec", "register_task", "get_task", "list_tasks", "SUITES"]
+__all__ = ["TaskSpec", "register_task", "get_task", "list_tasks", "suite_tasks", "SUITES", "BENCHMARK_SUITES"]
 
 # Built-in suites: suite name -> module that registers its tasks on import.
 SUITES = {"maniskill": "geoalign_rl.tasks.maniskill", "aloha": "geoalign_rl.tasks.aloha"}
@@ -99,3 +99,35 @@ def list_tasks(suite: str | None = None) -> list[TaskSpec]:
     if suite is not None and suite not in {s.suite for s in _REGISTRY.values()} | set(SUITES):
         raise KeyError(f"no suite {suite!r}: expected one of {sorted(SUITES)}")
     return [s for _, s in sorted(_REGISTRY.items()) if suite is None or s.suite == suite]
+
+
+# Named evaluation suites (task ids in the paper's table order) on top of the registry's suites.
+BENCHMARK_SUITES: dict[str, tuple[str, ...]] = {
+    # The paper's eight real-world ALOHA tasks (Table "Real-world ALOHA deployment"), in simulation.
+    "aloha_geometry": (
+        "aloha/clear_tape",
+        "aloha/transparent_bottle",
+        "aloha/tape_roll_insertion",
+        "aloha/plate_front",
+        "aloha/plate_behind",
+        "aloha/plate_left",
+        "aloha/plate_right",
+        "aloha/plate_top",
+    ),
+}
+
+
+def suite_tasks(name: str) -> list[str]:
+    """Task ids of suite ``name``: a benchmark suite (``aloha_geometry``) or a registry suite.
+
+    >>> suite_tasks("aloha_geometry")[:2]
+    ['aloha/clear_tape', 'aloha/transparent_bottle']
+    """
+    if name in BENCHMARK_SUITES:
+        for task_id in BENCHMARK_SUITES[name]:
+            get_task(task_id)  # fail early on a missing task
+        return list(BENCHMARK_SUITES[name])
+    try:
+        return [s.id for s in list_tasks(name)]
+    except KeyError:
+        raise KeyError(f"no suite {name!r}: expected one of {sorted({*BENCHMARK_SUITES, *SUITES})}") from None

@@ -107,7 +107,7 @@ def _train(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from geoalign_rl.geometry.dataset import RGBDDataset
     from geoalign_rl.geometry.metrics import format_table
-    from geoalign_rl.geometry.train import constant_baseline, evaluate
+    from geoalign_rl.geometry.train import constant_baseline, default_device, evaluate
     from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2
 
     ckpt = Path(args.ckpt)
@@ -121,8 +121,8 @@ def _eval(args: argparse.Namespace) -> int:
     ds = RGBDDataset(args.data)
     rows = {}
     if before is not None:
-        rows["before post-training"] = evaluate(load_depth_anything_v2(before), ds, args.split, size)
-    rows["post-trained"] = evaluate(load_depth_anything_v2(after), ds, args.split, size)
+        rows["before post-training"] = evaluate(load_depth_anything_v2(before).to(default_device()), ds, args.split, size)
+    rows["post-trained"] = evaluate(load_depth_anything_v2(after).to(default_device()), ds, args.split, size)
     rows["constant (train median)"] = constant_baseline(ds, args.split, size)
     n = rows["post-trained"]["images"]
     print(f"{args.split} split of {ds.path}: {n} images at {size}x{size}, per-image metrics on valid pixels, averaged\n")

@@ -27,7 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     group.set_defaults(func=None, _parser=group)
     psub = group.add_subparsers(dest="policy_command", metavar="ACTION")
     p = psub.add_parser("info", help="build the actor on the meta device and print its parameter counts per stage")
-    add_common(p, "preset", "variant", "ckpt", ckpt={"help": "checkpoint directory (its config replaces --preset)"})
+    add_common(p, "preset", "variant", "ckpt", ckpt={"help": "checkpoint directory (its config replaces --preset)"},
+               variant={"default": None, "help": "policy variant (default: geoalign, or the checkpoint's)"})
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_info)
 

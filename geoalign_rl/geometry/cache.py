@@ -53,8 +53,20 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def images_from_tensordict(path: str | os.PathLike, cameras: list[str] | None = None) -> tuple[torch.Tensor, list[str]]:
-    """Images ``[N, V, 3, H, W]`` (a lazy stack of memory-mapped per-camera tensors) from a memmapped TensorDict."""
+class _StackedViews:
+    """``[N, V, 3, H, W]`` view over per-camera ``[N, 3, H, W]`` tensors, stacked only per slice."""
+
+    def __init__(self, per_camera: list[torch.Tensor]):
+        self.per_camera = per_camera
+        self.shape = (per_camera[0].shape[0], len(per_camera), *per_camera[0].shape[1:])
+        self.ndim = 5
+
+    def __getitem__(self, idx) -> torch.Tensor:
+        return torch.stack([t[idx] for t in self.per_camera], dim=1)  # [n, V, 3, H, W]
+
+
+def images_from_tensordict(path: str | os.PathLike, cameras: list[str] | None = None) -> tuple[_StackedViews, list[str]]:
+    """Images ``[N, V, 3, H, W]`` from a memmapped TensorDict, read per slice (never all in memory)."""
     from tensordict import TensorDict
 
     td = TensorDict.load_memmap(str(path))
@@ -68,12 +80,12 @@ def images_from_tensordict(path: str | os.PathLike, cameras: list[str] | None = 
         raise KeyError(f"cameras {missing} are not in {str(path)!r}: expected some of {available}")
     per_cam = [image_td.get(c) for c in cameras]
     per_cam = [t.reshape(-1, *t.shape[-3:]) for t in per_cam]  # [N, 3, H, W] each
-    return torch.stack(per_cam, dim=1), cameras  # [N, V, 3, H, W]
+    return _StackedViews(per_cam), cameras
 
 
 def build_feature_cache(
     encoder: GEPEncoder,
-    images: torch.Tensor | np.ndarray,
+    images: torch.Tensor | np.ndarray | _StackedViews,
     out: str | os.PathLike,
     batch_size: int = 8,
     cameras: list[str] | None = None,

@@ -14,7 +14,7 @@ A run directory holds::
       train_state.pt     weights + optimizer + scheduler + step, for resuming (weights_only-safe)
       log.jsonl          one JSON line per logged step / validation
 
-Checkpoints are written atomically every ``ckpt_interval`` steps, at each validation, at the end
+Training runs on CUDA when torch sees a GPU, else on the CPU. Checkpoints are written atomically every ``ckpt_interval`` steps, at each validation, at the end
 and on Ctrl-C, so an interruption loses at most the last interval; running again with the same
 ``RUN`` resumes from ``train_state.pt``. The data order and flips depend only on ``seed``, the epoch
 and the step, so a resumed run sees the same batches as an uninterrupted one.
@@ -47,7 +47,7 @@ from geoalign_rl.geometry.preprocess import preprocess_depth, preprocess_images
 from geoalign_rl.models.depth_anything_v2 import DepthAnythingV2, load_depth_anything_v2, save_state_dict
 from geoalign_rl.progress import get_logger, progress
 
-__all__ = ["PostTrainConfig", "post_train", "evaluate", "load_batch", "constant_baseline"]
+__all__ = ["PostTrainConfig", "post_train", "evaluate", "load_batch", "constant_baseline", "default_device"]
 
 log = get_logger(__name__)
 
@@ -136,20 +136,26 @@ def _save_atomic(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def default_device() -> torch.device:
+    """CUDA when torch sees a GPU, else the CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
 @torch.no_grad()
 def evaluate(model: DepthAnythingV2, ds: RGBDDataset, split: str = "test", image_size: int = 518, batch_size: int = 8, precision: str = "float32") -> dict[str, float]:
-    """The paper's metrics table on ``split`` (per image on valid pixels, then averaged)."""
+    """The paper's metrics table on ``split`` (per image on valid pixels, then averaged), on the model's device."""
     frames = ds.frames(split)
     if frames.size == 0:
         raise ValueError(f"split {split!r} of {str(ds.path)!r} has no frames: render more episodes (val/test get 5% each)")
     was_training = model.training
     model.eval()
+    device = next(model.parameters()).device
     acc = MetricAccumulator()
     for start in range(0, frames.size, batch_size):
         images, depth = load_batch(ds, frames[start : start + batch_size], image_size)
-        with autocast_context(precision):
-            pred = model(images)
-        acc.update(pred.float(), depth)
+        with autocast_context(precision, device):
+            pred = model(images.to(device))
+        acc.update(pred.float().cpu(), depth)
     model.train(was_training)
     out = acc.compute()
     out["images"] = acc.images
@@ -190,6 +196,7 @@ def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.
     state_path = run / "train_state.pt"
     torch.manual_seed(cfg.seed)
     model = load_depth_anything_v2(init, max_depth=cfg.max_depth)
+    device = default_device()
     train_frames = ds.frames("train")
     if train_frames.size < cfg.batch_size:
         raise ValueError(f"{str(ds.path)!r} has {train_frames.size} training frames: expected at least batch_size={cfg.batch_size}")
@@ -203,12 +210,14 @@ def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.
         if state["config"] != cfg.to_dict():
             raise ValueError(f"{str(state_path)!r} was written with a different config: use a new run directory (or the same flags)")
         model.load_state_dict(state["model"], strict=True)
+        model.to(device)
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         step = int(state["step"])
         log.info("resuming %s at step %d/%d", run, step, total)
     else:
         save_state_dict(model, run / "before.pth")
+        model.to(device)
         (run / "config.json").write_text(json.dumps({**cfg.to_dict(), "data": str(data), "init": None if init is None else str(init)}, indent=1))
 
     def checkpoint() -> None:
@@ -227,12 +236,13 @@ def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.
             idx = order[k * cfg.batch_size : (k + 1) * cfg.batch_size]
             flip = np.random.default_rng([cfg.seed, 1_000_003, step]).random(idx.size) < cfg.hflip_prob
             images, depth = load_batch(ds, idx, cfg.image_size, flip)
+            images, depth = images.to(device), depth.to(device)
             mask = valid_mask(depth, cfg.min_depth, cfg.max_depth)
             if not mask.any():
                 step += 1
                 sched.step()
                 continue
-            with autocast_context(cfg.precision):
+            with autocast_context(cfg.precision, device):
                 pred = model(images)  # [B, S, S]
             loss = silog_loss(pred.float(), depth, mask, lam=cfg.silog_lambda)
             opt.zero_grad(set_to_none=True)

@@ -11,7 +11,11 @@ numpy 1.26 overlay first on ``PYTHONPATH`` (``<venv>/overlays/numpy1``, made by
 :func:`geoalign_rl.demos.import_maniskill` replays them in the project's env to render and store
 observations. Only successful demonstrations are kept; every attempt is counted.
 
-Success rates over 50 seeds are in ``tasks/README.md`` (``benchmarks/expert_success.py``).
+Success rates over 50 seeds are in ``tasks/README.md`` (``benchmarks/expert_success.py``): 88-100%
+for PickCube, StackCube, PushCube, PullCube and LiftPegUpright; **below the 80% bar** for the two
+insertion tasks, PegInsertionSide-v1 (58% after conversion to ``pd_ee_delta_pose``, 70% planned) and
+PlugCharger-v1 (34%, 56% planned), with their causes documented there. A collection simply tries
+more seeds for them (every attempt is counted in the store's manifest).
 
 Example:
     >>> sorted(PLANNER_TASKS)[:3]

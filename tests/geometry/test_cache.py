@@ -39,6 +39,7 @@ def test_cache_from_memmapped_tensordict_and_compatibility(tmp_path):
     td.memmap(str(tmp_path / "store"))
     images, cams = images_from_tensordict(tmp_path / "store")
     assert cams == ["base", "wrist"] and images.shape == (3, 2, 3, 28, 28)
+    assert torch.equal(images[1:3][:, 1], td.get(keys.image_key("wrist"))[1:3])
     enc = encoder()
     ckpt = save_state_dict(enc.backbone, tmp_path / "w.pth")
     enc = encoder(checkpoint=str(ckpt))

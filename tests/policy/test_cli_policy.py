@@ -16,6 +16,6 @@ def test_info_reports_the_paper_preset_size(capsys):
 
 def test_info_reads_a_checkpoint(tmp_path, capsys, tiny_policy):
     save_policy(tiny_policy("rgb_only"), tmp_path)
-    assert main(["policy", "info", "--ckpt", str(tmp_path), "--variant", "rgb_only"]) == 0
+    assert main(["policy", "info", "--ckpt", str(tmp_path)]) == 0  # the checkpoint's variant
     out = capsys.readouterr().out
     assert "variant rgb_only" in out and "gep" not in out

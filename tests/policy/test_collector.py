@@ -70,3 +70,11 @@ def test_partial_resets_replan_only_the_reset_sub_envs(tiny_policy):
     assert torch.equal(chunk[1, 2], chunk[1, 3]) and not torch.equal(chunk[0, 2], chunk[0, 3])
     with pytest.raises(ValueError, match="replan_every"):
         ReplanningPolicy(actor, replan_every=5)
+
+
+def test_unbatched_env_in_a_collector(tiny_policy):
+    collector = Collector(_env(), ReplanningPolicy(tiny_policy("rgb_only")), frames_per_batch=5, total_frames=5)
+    for batch in collector:
+        assert batch.batch_size == (5,) and batch[keys.ACTION].shape == (5, 3)
+        assert batch["is_init"].squeeze(-1).tolist() == [True, False, False, True, False]  # 3-step episodes
+    collector.shutdown()

@@ -1,0 +1,86 @@
+"""``geoalign eval``: evaluate a policy checkpoint on tasks or a suite, resumable and shardable."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from geoalign_rl.cli.common import add_common
+
+__all__ = ["register", "report"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="evaluate a policy checkpoint (or a random policy) on tasks or a suite",
+        description="Runs N episodes per task through a TorchRL collector with fixed seeds (seed .. seed+N-1, "
+        "shared across variants), appends one record per episode to OUT/episodes*.jsonl as it goes (a rerun "
+        "resumes; nothing is counted twice), then writes OUT/results.md (success with Wilson 95%% intervals) "
+        "and OUT/overview.png.",
+    )
+    add_common(p, "ckpt", "task", "episodes", "seed", "out", out={"required": True, "help": "evaluation directory"},
+               task={"action": "append", "help": "task id (repeatable)"}, episodes={"default": 20})
+    p.add_argument("--suite", help="a suite instead of --task: aloha_geometry, aloha, maniskill")
+    p.add_argument("--random", action="store_true", help="evaluate a uniformly random policy (no --ckpt)")
+    p.add_argument("--shard", default="0/1", help="run shard i of n (i/n); shards' logs merge in OUT")
+    p.add_argument("--replan-every", type=int, help="actions executed per predicted chunk (default: the policy's)")
+    p.add_argument("--max-steps", type=int, help="cap on steps per episode (default: the task's budget)")
+    p.add_argument("--label", help="name of this policy in the tables (default: its variant)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+    from geoalign_rl.envs import make_env
+    from geoalign_rl.evaluation import evaluate_to_log
+    from geoalign_rl.reporting.episode_log import parse_shard
+    from geoalign_rl.tasks.registry import suite_tasks
+
+    if bool(args.ckpt) == bool(args.random):
+        raise SystemExit("geoalign eval: give exactly one of --ckpt DIR or --random")
+    if bool(args.task) == bool(args.suite):
+        raise SystemExit("geoalign eval: give --task (repeatable) or --suite, not both or neither")
+    tasks = args.task or suite_tasks(args.suite)
+    shard = parse_shard(args.shard)
+    out = Path(args.out)
+    log_path = out / ("episodes.jsonl" if shard == (0, 1) else f"episodes.shard-{shard[0]}-of-{shard[1]}.jsonl")
+    policy, extra, overrides = None, {"variant": args.label or "random"}, {}
+    if args.ckpt:
+        from geoalign_rl.policy.checkpoint import load_policy
+        from geoalign_rl.policy.replanning import ReplanningPolicy
+
+        actor = load_policy(args.ckpt)
+        actor.eval()
+        policy = ReplanningPolicy(actor, args.replan_every)
+        cfg = actor.config
+        extra = {"variant": args.label or cfg.variant, "checkpoint": str(Path(args.ckpt).resolve())}
+        overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
+    if args.max_steps:
+        overrides["max_episode_steps"] = args.max_steps
+    for task in tasks:
+        env = make_env(task, **overrides)
+        try:
+            if policy is not None:
+                actor.config.check_env(env)
+            with torch.inference_mode():
+                evaluate_to_log(env, policy, log_path, task=task, num_episodes=args.episodes, seed=args.seed,
+                                shard=shard, extra=extra)
+        finally:
+            env.close()
+    print(report(out))
+    return 0
+
+
+def report(out: Path, row_order: list[str] | None = None) -> str:
+    """Merges every episode log in ``out``, writes ``results.md`` and ``overview.png``, returns the table."""
+    from geoalign_rl.reporting.episode_log import merge_logs
+    from geoalign_rl.reporting.success_table import bar_chart, markdown_table, summarize
+
+    records = merge_logs(sorted(Path(out).glob("episodes*.jsonl")))
+    summary = summarize(records)
+    table = markdown_table(summary, row_order=row_order)
+    text = f"# Evaluation\n\n{len(records)} episodes; success % [Wilson 95% interval].\n\n{table}\n"
+    (Path(out) / "results.md").write_text(text)
+    bar_chart(summary, Path(out) / "overview.png")
+    return table + f"\n\nlog: {Path(out)}/episodes*.jsonl  table: {Path(out)}/results.md  chart: {Path(out)}/overview.png"

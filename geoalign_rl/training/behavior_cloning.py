@@ -1,0 +1,157 @@
+"""Behaviour cloning of a GeoAlign policy on a demonstration store (``geoalign train``).
+
+:func:`train_policy` wires the pieces together once:
+
+* the policy config is the ``preset``'s with the store's cameras, image size, state and action
+  dimensions (so a store and a policy can never disagree), and the GEP checkpoints given;
+* the processor's normalization statistics are fitted on the store's successful episodes;
+* batches come from :class:`~geoalign_rl.demos.ActionChunkSampler` (16-step chunks with padding
+  masks) drawing from the trainer's generator, so a resumed run sees the same data order;
+* images get the paper's color jitter; frozen GEP features can come from a feature cache
+  (``geoalign geometry cache``) instead of running the encoder;
+* :class:`~geoalign_rl.training.trainer.Trainer` runs the loop (resumable, atomic checkpoints,
+  CSV metrics, loss plot), and the final weights are exported with
+  :func:`~geoalign_rl.policy.checkpoint.save_policy` to ``run_dir/policy``, the checkpoint every
+  variant is evaluated from (the selection rule: the last step).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from geoalign_rl import keys
+from geoalign_rl.config import ConfigError
+from geoalign_rl.progress import get_logger
+from geoalign_rl.training.augment import ColorJitter
+from geoalign_rl.training.config import TrainConfig
+from geoalign_rl.training.trainer import Trainer
+
+__all__ = ["train_policy", "policy_config_for_store"]
+
+log = get_logger(__name__)
+
+
+def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign", **overrides: Any):
+    """The ``preset``'s :class:`~geoalign_rl.policy.config.GeoAlignConfig`, fitted to ``store``'s data."""
+    from geoalign_rl.policy.config import GeoAlignConfig
+
+    cameras = tuple(overrides.pop("camera_names", None) or store.cameras)
+    missing = [c for c in cameras if c not in store.cameras]
+    if missing:
+        raise ConfigError(f"cameras {missing} are not in the demonstrations: they have {store.cameras}")
+    schema = store.schema
+    image_shape = schema["/".join((*keys.IMAGE, cameras[0]))]["shape"]  # [3, H, W]
+    state_dim = schema["/".join(keys.STATE)]["shape"][-1]
+    action_dim = schema[keys.ACTION]["shape"][-1]
+    return GeoAlignConfig.from_preset(
+        preset,
+        variant=variant,
+        camera_names=cameras,
+        image_size=(int(image_shape[1]), int(image_shape[2])),
+        state_dim=int(state_dim),
+        action_dim=int(action_dim),
+        **overrides,
+    )
+
+
+def train_policy(
+    demos: str | os.PathLike,
+    run_dir: str | os.PathLike,
+    *,
+    preset: str = "cpu",
+    variant: str = "geoalign",
+    train_config: TrainConfig | None = None,
+    feature_cache: str | os.PathLike | None = None,
+    show_progress: bool = True,
+    **policy_overrides: Any,
+) -> Path:
+    """Trains (or resumes) a policy on the demonstrations in ``demos``; returns the policy directory.
+
+    Args:
+        demos: a demonstration store directory (``geoalign demos collect``).
+        run_dir: the run directory (checkpoints, metrics, ``policy/``); rerunning resumes it.
+        preset: the policy and training preset (``cpu``, ``paper``; ``tiny`` for the training
+            config only, with the ``cpu`` policy).
+        variant: the policy variant.
+        train_config: overrides the preset's :class:`TrainConfig`.
+        feature_cache: a GEP feature cache of the same store, read instead of running the frozen
+            encoder (refused for ``unfrozen_encoder``).
+        policy_overrides: :class:`GeoAlignConfig` field overrides (e.g. ``gep_checkpoint``).
+    """
+    from geoalign_rl.demos import ActionChunkSampler, DemoStore
+    from geoalign_rl.policy.actor import make_policy
+    from geoalign_rl.policy.checkpoint import save_policy
+    from geoalign_rl.policy.loss import FlowMatchingLoss
+
+    run_dir = Path(run_dir)
+    store = DemoStore(demos)
+    policy_preset = "cpu" if preset == "tiny" else preset
+    config = policy_config_for_store(store, policy_preset, variant, **policy_overrides)
+    train_config = train_config or TrainConfig.from_preset(preset)
+    _pin_run_config(run_dir, {"policy": config.to_dict(), "train": train_config.to_dict(),
+                              "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")})
+
+    cache = None
+    if feature_cache is not None:
+        from geoalign_rl.geometry.cache import GEPFeatureCache
+
+        cache = GEPFeatureCache(feature_cache)
+        cache.check_compatible(config.resolved_gep())
+        if len(cache) != store.num_frames:
+            raise ConfigError(f"feature cache {feature_cache} has {len(cache)} frames: the store has {store.num_frames}")
+    actor = make_policy(config, use_cached_features=cache is not None)
+
+    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
+    sampler = ActionChunkSampler(store, horizon=config.horizon, batch_size=train_config.batch_size, obs_keys=obs_keys)
+    # Normalization statistics over every frame of the successful episodes (states and chunks only).
+    stats_sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=[keys.STATE])
+    everything = stats_sampler.sample_at(stats_sampler.rows)
+    actor.processor.fit(everything[keys.STATE], everything[keys.ACTION_CHUNK], everything[keys.ACTION_IS_PAD])
+    starts = torch.tensor([e.start for e in store.episodes])
+    jitter = ColorJitter(*train_config.color_jitter)
+
+    def sample(generator: torch.Generator, batch_size: int) -> TensorDictBase:
+        batch = sampler.sample(batch_size, generator=generator)
+        if cache is not None:  # the cached GEP features of the same frames (computed without jitter)
+            index = starts[batch[keys.EPISODE]] + batch[keys.STEP].reshape(-1)
+            batch.set(keys.GEP_FEATURES, cache[index.numpy()])
+        return batch
+
+    def augment(batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:
+        for cam in config.camera_names:
+            batch.set(keys.image_key(cam), jitter(batch.get(keys.image_key(cam)), generator=generator))
+        return batch
+
+    loss = FlowMatchingLoss(actor)
+    groups = actor.parameter_groups()
+    for group in groups:  # the training config owns the learning rates
+        group["lr"] = train_config.lr * (train_config.encoder_lr_scale if group.get("name") == "gep_backbone" else 1.0)
+        group["weight_decay"] = train_config.weight_decay
+    trainer = Trainer(loss, sample, train_config, run_dir, param_groups=groups, transform=augment,
+                      show_progress=show_progress)
+    result = trainer.train()
+    policy_dir = Path(save_policy(actor, run_dir / "policy"))
+    log.info("trained %s (%s) for %d steps, final loss %.4f: %s", variant, preset, result["step"], result["loss"], policy_dir)
+    return policy_dir
+
+
+def _pin_run_config(run_dir: Path, run: dict[str, Any]) -> None:
+    """Writes ``run.json`` on the first start; a resume with other settings is refused."""
+    path = run_dir / "run.json"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved != json.loads(json.dumps(run)):
+            changed = sorted(k for k in run if saved.get(k) != json.loads(json.dumps(run))[k])
+            raise ConfigError(f"{run_dir} holds a run with other settings ({changed} differ): "
+                              "use a new run directory, or the same settings to resume")
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(".run.json.tmp")
+    tmp.write_text(json.dumps(run, indent=2))
+    os.replace(tmp, path)
