@@ -8,7 +8,8 @@
 #      Vulkan driver the lavapipe step is skipped and the GPU path is left alone.
 #   2. .venv/ at the repository root with torch==2.13.0 (the local CPU wheel) and this project
 #      installed editable with its extras (GEOALIGN_EXTRAS, default "all").
-#   3. An overlay with numpy 1.26.4 in .venv/overlays/numpy1 for ManiSkill's mplib motion planners,
+#   3. The official depth-anything-v2 code (no weights), the parity reference of the GEP tests.
+#   4. An overlay with numpy 1.26.4 in .venv/overlays/numpy1 for ManiSkill's mplib motion planners,
 #      which segfault under numpy 2 (used only in their own subprocess; see tasks/README.md).
 set -euo pipefail
 
@@ -96,7 +97,19 @@ else
     echo "$want_stamp" > "$STAMP"
 fi
 
-# ---------------------------------------------------------------- 3. numpy 1.x overlay for mplib
+# ---------------------------------------------------------------- 3. reference code for tests
+# The official Depth Anything V2 code (code only, no weights) is the parity reference of the tests.
+# It declares Python >= 3.12 and imports cv2/torchvision at import time, so it is installed without
+# its dependencies and the tests stub those two modules (only its preprocessing uses them).
+if ! "$VENV/bin/python" -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('depth_anything_v2') is None)"; then
+    log "installing the official depth-anything-v2 code (test reference)"
+    WHEELS="$(mktemp -d)"
+    "$VENV/bin/python" -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 -d "$WHEELS" "depth-anything-v2==0.1.0"
+    "$VENV/bin/python" -m pip install -q --no-deps --ignore-requires-python "$WHEELS"/depth_anything_v2-*.whl
+    rm -rf "$WHEELS"
+fi
+
+# ---------------------------------------------------------------- 4. numpy 1.x overlay for mplib
 OVERLAY="$VENV/overlays/numpy1"
 if [ ! -f "$OVERLAY/numpy/__init__.py" ]; then
     log "installing the numpy 1.26.4 overlay for ManiSkill's motion planners"

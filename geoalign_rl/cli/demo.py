@@ -1,8 +1,26 @@
-"""``geoalign demo``: the main job on its embedded default, end to end."""
+"""``geoalign demo``: the main job on its embedded default, end to end, in one command.
+
+The default (under 30 minutes on a 2-core CPU machine):
+
+1. ``geoalign doctor``: the render paths this needs work here.
+2. ``geoalign demos collect``: scripted-expert demonstrations of one ALOHA geometry task
+   (``aloha/transparent_bottle`` by default), two cameras at 112x112, with depth.
+3. ``geoalign geometry render`` + ``train`` + ``eval``: a small robot-domain RGB-D set rendered from
+   the ALOHA scenes, a short SiLog post-training of the DA-V2-Small branch, and the held-out depth
+   metrics before and after.
+4. ``geoalign train``: a small GeoAlign policy (``cpu`` preset) on the post-trained GEP features.
+5. ``geoalign eval``: the policy in a TorchRL collector on fixed seeds, as a success table.
+
+Every stage is resumable: rerunning the command skips what is finished (demonstrations, the GEP run,
+the policy run, evaluated episodes). The stages are the ordinary subcommands, so a longer run is the
+same commands with bigger numbers (printed at the end).
+"""
 
 from __future__ import annotations
 
 import argparse
+import time
+from pathlib import Path
 
 from geoalign_rl.cli.common import add_common
 
@@ -12,20 +30,69 @@ __all__ = ["register"]
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="run the end-to-end demonstration on its embedded default",
-        description="Checks the machine, then runs every pipeline stage that exists on a small default.",
+        help="run the end-to-end demonstration on its embedded default (resumable)",
+        description="Collect demonstrations, post-train the GEP branch, train a GeoAlign policy, evaluate it.",
     )
-    add_common(p, "out", "seed", out={"default": "outputs/demo"})
+    add_common(p, "task", "out", "seed", "episodes", "num",
+               task={"default": "aloha/transparent_bottle"}, out={"default": Path("outputs/demo")},
+               episodes={"default": 10, "help": "evaluation episodes (default: 10)"},
+               num={"default": 12, "help": "demonstrations to collect (default: 12)"})
+    p.add_argument("--steps", type=int, default=400, help="policy training steps (default: 400)")
+    p.add_argument("--gep-epochs", type=int, default=1, help="GEP post-training epochs (default: 1)")
+    p.add_argument("--skip-doctor", action="store_true", help="do not run the doctor first")
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from geoalign_rl.doctor import format_table, run_checks
+def _stage(title: str) -> float:
+    print(f"\n=== {title}", flush=True)
+    return time.perf_counter()
 
-    rows = run_checks()
-    print(format_table(rows))
-    broken = [r.name for r in rows if r.required and not r.ok]
-    if broken:
-        print(f"\ncannot run the demo: broken required path(s) {broken}")
-        return 1
+
+def run(args: argparse.Namespace) -> int:
+    from geoalign_rl.cli import main
+
+    out = Path(args.out)
+    cameras = ["cam_high", "cam_right_wrist"]
+    timings: dict[str, float] = {}
+
+    def step(name: str, argv: list[str]) -> None:
+        t0 = _stage(f"{name}: geoalign {' '.join(argv)}")
+        code = main(argv)
+        timings[name] = time.perf_counter() - t0
+        if code:
+            raise SystemExit(f"demo stage {name!r} failed with exit code {code}")
+
+    if not args.skip_doctor:
+        step("doctor", ["doctor", "--only", "torch", "torchrl", "tensordict", "mujoco_egl", "mujoco_osmesa"])
+    demos = out / "demos"
+    step("demonstrations", ["demos", "collect", "--task", args.task, "--num", str(args.num), "--out", str(demos),
+                            "--seed", str(args.seed), "--cameras", *cameras, "--image-size", "112"])
+    rgbd, gep_run = out / "rgbd", out / "gep"
+    if not (rgbd / "meta.json").exists():
+        step("render RGB-D", ["geometry", "render", "--out", str(rgbd), "--source", "mujoco", "--episodes", "16",
+                              "--frames-per-episode", "6", "--size", "112", "112", "--seed", str(args.seed)])
+    step("GEP post-training", ["geometry", "train", "--data", str(rgbd), "--out", str(gep_run),
+                               "--epochs", str(args.gep_epochs)])
+    step("depth metrics", ["geometry", "eval", "--data", str(rgbd), "--ckpt", str(gep_run),
+                           "--json", str(out / "depth_metrics.json")])
+    policy_run = out / "policy_run"
+    step("policy training", ["train", "--demos", str(demos), "--out", str(policy_run), "--steps", str(args.steps),
+                             "--gep-checkpoint", str(gep_run / "post_trained.pth"),
+                             "--gep-base-checkpoint", str(gep_run / "before.pth")])
+    step("evaluation", ["eval", "--ckpt", str(policy_run / "policy"), "--task", args.task,
+                        "--episodes", str(args.episodes), "--seed", "1000", "--out", str(out / "eval")])
+    print("\n=== done")
+    for name, seconds in timings.items():
+        print(f"  {name:20s} {seconds / 60:6.1f} min")
+    print(f"""
+outputs in {out}/:
+  demos/              the demonstration store (geoalign demos info {demos})
+  gep/                GEP post-training run (post_trained.pth, before.pth); depth_metrics.json
+  policy_run/loss.png the policy's loss curve; policy_run/policy/ its checkpoint
+  eval/results.md     success with Wilson 95% intervals; eval/overview.png the bar chart
+
+This default is a smoke-scale run: {args.num} demonstrations, {args.steps} training steps and a
+one-epoch GEP post-training from random weights (no official DA-V2 file here), so expect a low
+success rate. The same commands at the cpu presets (geoalign train --preset cpu: 2,000 steps;
+geometry train --preset cpu: 6 epochs; 40 demonstrations) are what benchmarks/RESULTS.md reports.""")
     return 0

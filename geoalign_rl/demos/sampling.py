@@ -112,10 +112,20 @@ class ActionChunkSampler:
         """Number of frames that can be sampled."""
         return int(self._rows.numel())
 
-    def sample(self, batch_size: int | None = None) -> TensorDict:
-        """A batch of ``batch_size`` frames drawn uniformly (with replacement)."""
+    @property
+    def rows(self) -> torch.Tensor:
+        """The store rows that can be sampled, ``[len(self)]`` int64."""
+        return self._rows
+
+    def sample(self, batch_size: int | None = None, generator: torch.Generator | None = None) -> TensorDict:
+        """A batch of ``batch_size`` frames drawn uniformly (with replacement).
+
+        Args:
+            generator: draw from this generator instead of the sampler's own (a trainer that
+                checkpoints its generator resumes with the same data order).
+        """
         n = self.batch_size if batch_size is None else int(batch_size)
-        pick = torch.randint(len(self), (n,), generator=self._generator)
+        pick = torch.randint(len(self), (n,), generator=self._generator if generator is None else generator)
         return self.sample_at(self._rows[pick])
 
     def sample_at(self, rows: torch.Tensor) -> TensorDict:
