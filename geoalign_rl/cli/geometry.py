@@ -30,7 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     gsub = group.add_subparsers(dest="geometry_command", metavar="ACTION")
 
     p = gsub.add_parser("render", help="render an RGB-D dataset from ManiSkill and/or MuJoCo scenes")
-    add_common(p, "out", "preset", "episodes", "seed", out={"required": True, "help": "new dataset directory"})
+    add_common(p, "out", "preset", "episodes", "seed", out={"required": True, "help": "new dataset directory"},
+               episodes={"help": "scene randomizations to render (default: the preset's)"})
     p.add_argument("--source", choices=("mixed", "maniskill", "mujoco"), help="scenes (default: the preset's)")
     p.add_argument("--frames-per-episode", type=int, help="frames per episode (default: the preset's)")
     p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), help="camera image size (default: the preset's)")

@@ -80,7 +80,8 @@ class GeoAlignConfig(PresetConfig):
     # None = random initialization (tests and smoke runs).
     gep_checkpoint: str | None = None
     gep_base_checkpoint: str | None = None
-    # Optimization.
+    # Optimization defaults of actor.parameter_groups(); `geoalign train` takes lr, weight decay and
+    # the encoder's lr ratio from its TrainConfig instead.
     lr: float = 1e-4
     weight_decay: float = 1e-5
     gep_lr: float = 5e-6  # GEP backbone learning rate in unfrozen_encoder (paper post-training encoder LR)

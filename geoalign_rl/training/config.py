@@ -29,7 +29,9 @@ class TrainConfig(PresetConfig):
     betas: tuple[float, float] = (0.9, 0.999)
     warmup_ratio: float = 0.05  # linear warm-up over this fraction of steps, then cosine to 0
     grad_clip: float = 1.0  # max global grad norm (0 disables)
-    encoder_lr_scale: float = 0.1  # unfrozen_encoder variant: GEP encoder lr = lr * this
+    # unfrozen_encoder variant: GEP backbone lr = lr * this. 0.05 = the paper's post-training encoder
+    # lr (5e-6, Table "Geometry post-training configuration") over its policy lr (1e-4).
+    encoder_lr_scale: float = 0.05
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
 
     # Augmentation (paper: color jitter brightness 0.3, contrast 0.4, saturation 0.5, hue 0.08).

@@ -18,6 +18,13 @@ PegInsertionSide-v1    200     insert the peg into the hole of the box from the 
 PlugCharger-v1         400     plug the charger into the receptacle on the wall
 =====================  ======  ==============================================================
 
+Experts (``tasks/maniskill/experts.py``, ManiSkill's motion planners) and their success over 50
+seeds are in ``tasks/README.md``. Two are below the 80% bar, a documented defect with its cause
+there: **PegInsertionSide-v1 (58%) and PlugCharger-v1 (34%)**. The planned insertion runs to its
+end without the object inserted (millimetre clearance, no retries), and the conversion from the
+planner's ``pd_joint_pos`` to ``pd_ee_delta_pose`` loses more; collecting them with
+``--control-mode pd_joint_pos`` avoids the conversion loss.
+
 Example:
     >>> from geoalign_rl.tasks.registry import get_task
     >>> get_task("maniskill/PegInsertionSide-v1").max_episode_steps

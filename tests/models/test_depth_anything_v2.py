@@ -65,13 +65,21 @@ def seeded_state_dict(seed: int = 0) -> dict[str, torch.Tensor]:
 
 def official_model(max_depth: float | None):
     """The official DepthAnythingV2 ('vits'); ``max_depth`` turns it into the official metric variant."""
+    # Stubs only while the official modules import: left in sys.modules, a spec-less `torchvision`
+    # breaks every later `importlib.util.find_spec("torchvision")` (transformers, torchrl).
+    stubbed = []
     for name in ("cv2", "torchvision", "torchvision.transforms"):
         if name not in sys.modules:
             mod = types.ModuleType(name)
             mod.INTER_CUBIC, mod.INTER_AREA, mod.INTER_NEAREST, mod.Compose = 2, 3, 0, object
             sys.modules[name] = mod
+            stubbed.append(name)
     sys.modules["torchvision"].transforms = sys.modules["torchvision.transforms"]
-    from depth_anything_v2.dpt import DepthAnythingV2 as Official
+    try:
+        from depth_anything_v2.dpt import DepthAnythingV2 as Official
+    finally:
+        for name in stubbed:
+            del sys.modules[name]
 
     model = Official(encoder="vits", features=64, out_channels=[48, 96, 192, 384]).eval()
     if max_depth is not None:

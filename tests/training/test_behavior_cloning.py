@@ -1,0 +1,87 @@
+"""`geoalign train` + `geoalign eval` end to end on a tiny store: two variants, resume, nothing twice."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from geoalign_rl import keys
+from geoalign_rl.config import ConfigError
+from geoalign_rl.demos import DemoWriter
+from geoalign_rl.training.behavior_cloning import train_policy
+from geoalign_rl.training.config import TrainConfig
+
+CAMERAS = ("cam_high", "cam_right_wrist")
+TINY = dict(  # component overrides that make the cpu policy tiny
+    d_v=16,
+    gep={"image_size": 28, "d_g": 16, "precision": "float32"},
+    aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
+    semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
+              "instruction_backend": "hashing", "instruction_dim": 32},
+    head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """Three short ALOHA-shaped episodes (14-D state and action, two 28x28 cameras)."""
+    root = tmp_path_factory.mktemp("demos")
+    g = torch.Generator().manual_seed(0)
+    with DemoWriter(root) as writer:
+        for seed, T in enumerate((12, 9, 15)):
+            frames = {keys.STATE: torch.randn(T, 14, generator=g), keys.ACTION: torch.randn(T, 14, generator=g),
+                      ("next", keys.DONE): torch.arange(T).eq(T - 1).unsqueeze(-1)}
+            for cam in CAMERAS:
+                frames[keys.image_key(cam)] = torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8, generator=g)
+            writer.add_episode(TensorDict(frames, batch_size=[T]), task="aloha/plate_top", seed=seed,
+                               success=True, instruction="place the red block on top of the plate")
+    return root
+
+
+def config(steps):
+    return TrainConfig.from_preset("tiny", steps=steps, ckpt_every=2, log_every=1)
+
+
+@pytest.mark.parametrize("variant", ["rgb_only", "geoalign"])
+def test_train_resume_and_evaluate(store, tmp_path, variant):
+    from geoalign_rl.cli import main
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    run = tmp_path / "run"
+    policy_dir = train_policy(store, run, variant=variant, train_config=config(4), show_progress=False, **TINY)
+    actor = load_policy(policy_dir)
+    assert actor.config.variant == variant and actor.config.camera_names == CAMERAS
+    assert actor.processor.fitted
+    state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
+    assert state["step"] == 4
+
+    # Rerunning the finished run resumes it: no step is trained twice, the weights stay the same.
+    before = {k: v.clone() for k, v in actor.state_dict().items()}
+    train_policy(store, run, variant=variant, train_config=config(4), show_progress=False, **TINY)
+    after = load_policy(policy_dir).state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    with pytest.raises(ConfigError, match="other settings"):
+        train_policy(store, run, variant=variant, train_config=config(5), show_progress=False, **TINY)
+
+    # Evaluate 2 episodes in a collector, then again: the log keeps each episode once.
+    out = tmp_path / "eval"
+    argv = ["eval", "--ckpt", str(policy_dir), "--task", "aloha/plate_top", "--episodes", "2",
+            "--max-steps", "3", "--out", str(out)]
+    assert main(argv) == 0
+    assert main(argv) == 0
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    assert sorted(r["seed"] for r in records) == [0, 1]
+    assert all(r["variant"] == variant and r["steps"] == 3 for r in records)
+    assert f"| {variant} |" in (out / "results.md").read_text()
