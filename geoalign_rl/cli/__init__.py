@@ -16,7 +16,7 @@ import sys
 __all__ = ["main", "build_parser", "SUBCOMMANDS"]
 
 # Subcommand modules, in the order `geoalign --help` lists them.
-SUBCOMMANDS = ("doctor", "demo", "geometry", "demos", "tasks", "policy", "train", "eval")
+SUBCOMMANDS = ("doctor", "demo", "geometry", "demos", "tasks", "policy", "train", "eval", "ablate")
 
 
 def build_parser() -> argparse.ArgumentParser:

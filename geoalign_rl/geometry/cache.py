@@ -66,10 +66,16 @@ class _StackedViews:
 
 
 def images_from_tensordict(path: str | os.PathLike, cameras: list[str] | None = None) -> tuple[_StackedViews, list[str]]:
-    """Images ``[N, V, 3, H, W]`` from a memmapped TensorDict, read per slice (never all in memory)."""
+    """Images ``[N, V, 3, H, W]`` from a demonstration store (``geoalign demos collect``) or a memmapped
+    TensorDict, read per slice (never all in memory). Frame ``i`` is the store's row ``i``."""
     from tensordict import TensorDict
 
-    td = TensorDict.load_memmap(str(path))
+    from geoalign_rl.demos.store import MANIFEST, DemoStore
+
+    if (Path(path) / MANIFEST).is_file():
+        td = DemoStore(path).frames
+    else:
+        td = TensorDict.load_memmap(str(path))
     if keys.IMAGE not in td.keys(include_nested=True):
         raise KeyError(f"{str(path)!r} has no {keys.IMAGE} entry: expected a demonstration store with camera images")
     image_td = td.get(keys.IMAGE)

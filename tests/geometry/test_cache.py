@@ -52,3 +52,21 @@ def test_cache_from_memmapped_tensordict_and_compatibility(tmp_path):
         cache.check_compatible(enc.config.replace(checkpoint=None))
     with pytest.raises(KeyError, match="cameras"):
         images_from_tensordict(tmp_path / "store", ["top"])
+
+
+def test_cache_from_a_demonstration_store(tmp_path):
+    from geoalign_rl.demos import DemoStore, DemoWriter
+
+    with DemoWriter(tmp_path / "demos") as writer:
+        for seed, T in enumerate((3, 2)):
+            frames = TensorDict({keys.STATE: torch.zeros(T, 2), keys.ACTION: torch.zeros(T, 1),
+                                 keys.image_key("cam_b"): torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8),
+                                 keys.image_key("cam_a"): torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8),
+                                 ("next", keys.DONE): torch.arange(T).eq(T - 1).unsqueeze(-1)}, batch_size=[T])
+            writer.add_episode(frames, task="toy", seed=seed, success=True, instruction="go")
+    images, cams = images_from_tensordict(tmp_path / "demos", ["cam_b", "cam_a"])
+    assert cams == ["cam_b", "cam_a"] and images.shape == (5, 2, 3, 28, 28)
+    store = DemoStore(tmp_path / "demos")
+    assert torch.equal(images[3:5][:, 0], store.frames[keys.image_key("cam_b")][3:5])  # row i = store row i
+    cache = build_feature_cache(encoder(), images, tmp_path / "c", cameras=cams)
+    assert len(cache) == store.num_frames

@@ -1,0 +1,326 @@
+"""The controlled ablation (``geoalign ablate``): six variants, one protocol, the paper's tables.
+
+Only the variant differs between the six runs. They share the demonstrations, GEP post-training
+run, training preset, steps, batch, augmentation and seed. Every run is evaluated from its last
+checkpoint, on the same evaluation seeds of every task, through the same collector. The stages
+all live under one output directory, and each one resumes when the command is rerun:
+
+    OUT/demos/            one multi-task store, the paper's data regime (40/40/40 + 10 x 5)
+    OUT/rgbd/, OUT/gep/   robot-domain RGB-D frames; SiLog post-training (before.pth, post_trained.pth)
+    OUT/cache/<weights>/  GEP feature caches of the store (frozen variants read them)
+    OUT/runs/<variant>/   resumable training runs; runs/<variant>/policy is the evaluated checkpoint
+    OUT/eval/episodes.<variant>.jsonl   append-only episode logs
+    OUT/RESULTS.md        ablation table, runtime table, depth table, settings and wall times
+
+There is one known difference from "only the variant differs". The frozen variants read cached GEP
+features, which were computed from frames without color jitter. ``rgb_only`` has no GEP input, and
+``unfrozen_encoder`` runs its GEP on the jittered frames. The semantic path sees jittered frames in
+every variant. ``use_feature_cache=False`` removes the difference, at the cost of running the
+encoder at every training step.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+from geoalign_rl import keys
+from geoalign_rl.config import PresetConfig, check
+from geoalign_rl.progress import get_logger
+
+__all__ = ["AblationConfig", "run_ablation", "PAPER_ORDER", "LABELS"]
+
+log = get_logger(__name__)
+
+# Rows of the paper's ablation table (Table "LIBERO ablations"), in its order.
+PAPER_ORDER = ("rgb_only", "no_post_training", "no_spatial_query", "no_state_queries", "unfrozen_encoder", "geoalign")
+LABELS = {
+    "rgb_only": "RGB-only backbone",
+    "no_post_training": "w/o post-training",
+    "no_spatial_query": "w/o spatial querying",
+    "no_state_queries": "w/o state queries",
+    "unfrozen_encoder": "w/ unfrozen encoder",
+    "geoalign": "GeoAlign",
+}
+
+
+@dataclass
+class AblationConfig(PresetConfig):
+    """What the ablation trains and evaluates (everything but the variant is shared)."""
+
+    # Tasks and variants.
+    suite: str = "aloha_geometry"  # a suite of geoalign_rl.tasks.registry.suite_tasks
+    tasks: tuple[str, ...] | None = None  # a subset of the suite's tasks (None: all of them)
+    variants: tuple[str, ...] = PAPER_ORDER
+    # Demonstrations: the paper's data regime, or the same count for every task.
+    regime: str | None = "paper"
+    num_demos: int | None = None
+    demo_seed: int = 0
+    cameras: tuple[str, ...] = ("cam_high", "cam_right_wrist")
+    image_size: int = 112
+    # GEP post-training on rendered robot-domain RGB-D (init: the official DA-V2 file if you have it).
+    gep_render_episodes: int = 60
+    gep_frames_per_episode: int = 6
+    gep_epochs: int = 6
+    gep_image_size: int = 112
+    gep_init: str | None = None
+    # Policy training (the TrainConfig preset; steps overrides its step count).
+    train_preset: str = "cpu"
+    steps: int | None = None
+    use_feature_cache: bool = True
+    policy_overrides: dict[str, Any] = field(default_factory=dict)  # GeoAlignConfig field overrides
+    # Evaluation: episodes per task on seeds eval_seed .. eval_seed + episodes - 1.
+    episodes: int = 20
+    eval_seed: int = 1000
+    max_steps: int | None = None  # cap on steps per episode (None: each task's budget)
+    latency_calls: int = 20  # timed chunk predictions per variant for the runtime table
+
+    PRESETS: ClassVar[dict] = {
+        # The paper's ALOHA protocol: its data regime and 20 trials per task (evaluation appendix),
+        # three views at 224 (training configuration table) and the paper training preset.
+        "paper": {"cameras": ("cam_high", "cam_left_wrist", "cam_right_wrist"), "image_size": 224,
+                  "train_preset": "paper", "gep_image_size": 518, "gep_render_episodes": 2000,
+                  "gep_frames_per_episode": 16, "gep_epochs": 8},
+        # This machine: two views at 112, the cpu training preset (2,000 steps), 20 trials per task.
+        "cpu": {},
+    }
+
+    def __post_init__(self):
+        from geoalign_rl.policy.config import VARIANTS
+
+        self.variants = tuple(self.variants)
+        self.cameras = tuple(self.cameras)
+        if self.tasks is not None:
+            self.tasks = tuple(self.tasks)
+        bad = [v for v in self.variants if v not in VARIANTS]
+        check(not bad and len(set(self.variants)) == len(self.variants), "variants", self.variants,
+              f"distinct names among {VARIANTS}")
+        check(self.regime is not None or (self.num_demos or 0) > 0, "num_demos", self.num_demos,
+              "a positive count when regime is None")
+        check(self.episodes > 0, "episodes", self.episodes, "a positive number of episodes per task")
+        check(self.latency_calls > 0, "latency_calls", self.latency_calls, "a positive number of calls")
+
+    def task_ids(self) -> list[str]:
+        from geoalign_rl.tasks.registry import suite_tasks
+
+        tasks = suite_tasks(self.suite)
+        if self.tasks is None:
+            return tasks
+        missing = [t for t in self.tasks if t not in tasks]
+        if missing:
+            raise ValueError(f"tasks {missing} are not in suite {self.suite!r}: expected some of {tasks}")
+        return list(self.tasks)
+
+
+class _Timings:
+    """Wall seconds per stage, added up over resumed invocations (``OUT/timings.json``)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.seconds: dict[str, float] = json.loads(path.read_text()) if path.exists() else {}
+
+    def add(self, stage: str, seconds: float) -> None:
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
+        tmp = self.path.with_name(".timings.json.tmp")
+        tmp.write_text(json.dumps(self.seconds, indent=1))
+        os.replace(tmp, self.path)
+
+
+def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: bool = True) -> Path:
+    """Runs (or resumes) every stage of the ablation; returns the path of ``RESULTS.md``."""
+    from geoalign_rl.demos import CollectConfig, DemoStore, collect
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store, train_policy
+    from geoalign_rl.training.config import TrainConfig
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _pin(out / "ablation.json", config.to_dict())
+    timings = _Timings(out / "timings.json")
+    tasks = config.task_ids()
+
+    t0 = time.perf_counter()
+    for task in tasks:
+        collect(CollectConfig(task=task, num=config.num_demos, regime=None if config.num_demos else config.regime,
+                              seed=config.demo_seed, cameras=config.cameras, image_size=config.image_size,
+                              depth=False), out / "demos")
+    timings.add("demonstrations", time.perf_counter() - t0)
+    store = DemoStore(out / "demos")
+
+    t0 = time.perf_counter()
+    gep = _post_train_gep(config, out)
+    timings.add("gep post-training", time.perf_counter() - t0)
+    weights = {"post_trained": str(gep / "post_trained.pth"), "base": str(gep / "before.pth")}
+
+    records_dir = out / "eval"
+    latency: dict[str, list[float]] = {}
+    for variant in config.variants:
+        t0 = time.perf_counter()
+        overrides = dict(config.policy_overrides, gep_checkpoint=weights["post_trained"],
+                         gep_base_checkpoint=weights["base"])
+        cache = None
+        if config.use_feature_cache and variant not in ("rgb_only", "unfrozen_encoder"):
+            policy_cfg = policy_config_for_store(store, _policy_preset(config), variant, **dict(overrides))
+            cache = _feature_cache(store, policy_cfg, out / "cache" / ("base" if variant == "no_post_training" else "post_trained"))
+        steps = {"steps": config.steps} if config.steps else {}
+        policy_dir = train_policy(out / "demos", out / "runs" / variant, preset=config.train_preset, variant=variant,
+                                  train_config=TrainConfig.from_preset(config.train_preset, **steps),
+                                  feature_cache=cache, show_progress=show_progress, **overrides)
+        timings.add(f"train {variant}", time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        latency[variant] = _evaluate_variant(config, policy_dir, tasks, records_dir / f"episodes.{variant}.jsonl")
+        timings.add(f"eval {variant}", time.perf_counter() - t0)
+    return _write_results(config, out, tasks, latency, timings)
+
+
+def _policy_preset(config: AblationConfig) -> str:
+    return "paper" if config.train_preset == "paper" else "cpu"
+
+
+def _post_train_gep(config: AblationConfig, out: Path) -> Path:
+    from geoalign_rl.geometry.render import RenderConfig, render_dataset
+    from geoalign_rl.geometry.train import PostTrainConfig, post_train
+
+    rgbd, run = out / "rgbd", out / "gep"
+    if not (rgbd / "meta.json").exists():
+        render_dataset(RenderConfig.from_preset("cpu", source="mujoco", episodes=config.gep_render_episodes,
+                                                frames_per_episode=config.gep_frames_per_episode,
+                                                width=max(config.gep_image_size, 112), height=max(config.gep_image_size, 112)), rgbd)
+    preset = "paper" if config.train_preset == "paper" else "cpu"
+    post_train(PostTrainConfig.from_preset(preset, epochs=config.gep_epochs, image_size=config.gep_image_size),
+               rgbd, run, init=config.gep_init)
+    metrics = run / "depth_metrics.json"
+    if not metrics.exists():
+        from geoalign_rl.geometry.dataset import RGBDDataset
+        from geoalign_rl.geometry.train import constant_baseline, default_device, evaluate
+        from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2
+
+        ds, size = RGBDDataset(rgbd), config.gep_image_size
+        rows = {
+            "before post-training": evaluate(load_depth_anything_v2(run / "before.pth").to(default_device()), ds, "test", size),
+            "post-trained": evaluate(load_depth_anything_v2(run / "post_trained.pth").to(default_device()), ds, "test", size),
+            "constant (train median)": constant_baseline(ds, "test", size),
+        }
+        tmp = metrics.with_name(".depth_metrics.json.tmp")
+        tmp.write_text(json.dumps(rows, indent=1))
+        os.replace(tmp, metrics)
+    return run
+
+
+def _feature_cache(store, policy_cfg, path: Path) -> Path:
+    from geoalign_rl.geometry.cache import build_feature_cache, images_from_tensordict
+    from geoalign_rl.models.gep_encoder import GEPEncoder
+
+    if not (path / "meta.json").exists():
+        encoder = GEPEncoder(policy_cfg.resolved_gep())
+        images, cameras = images_from_tensordict(store.root, list(policy_cfg.camera_names))
+        build_feature_cache(encoder, images, path, cameras=cameras)
+    return path
+
+
+def _evaluate_variant(config: AblationConfig, policy_dir: Path, tasks: list[str], log_path: Path) -> list[float]:
+    """Evaluates one checkpoint on every task (resumable); returns its chunk latencies in ms."""
+    import torch
+    from tensordict import TensorDict
+
+    from geoalign_rl.envs import make_env
+    from geoalign_rl.evaluation import evaluate_to_log
+    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.policy.replanning import ReplanningPolicy
+
+    actor = load_policy(policy_dir)
+    actor.eval()
+    overrides: dict[str, Any] = {"cameras": actor.config.camera_names, "image_size": actor.config.image_size}
+    if config.max_steps:
+        overrides["max_episode_steps"] = config.max_steps
+    latencies: list[float] = []
+    for task in tasks:
+        env = make_env(task, **overrides)
+        try:
+            actor.config.check_env(env)
+            with torch.inference_mode():
+                evaluate_to_log(env, ReplanningPolicy(actor), log_path, task=task, num_episodes=config.episodes,
+                                seed=config.eval_seed, extra={"variant": actor.config.variant})
+                if task == tasks[0]:  # runtime table: one observation -> one chunk, batch 1
+                    obs = env.reset(TensorDict({keys.SEED: torch.tensor([config.eval_seed])}, []))
+                    actor(obs.clone())  # warm-up
+                    for _ in range(config.latency_calls):
+                        t = time.perf_counter()
+                        actor(obs.clone())
+                        latencies.append(1000 * (time.perf_counter() - t))
+        finally:
+            env.close()
+    return latencies
+
+
+def _write_results(config: AblationConfig, out: Path, tasks: list[str], latency: dict[str, list[float]], timings: _Timings) -> Path:
+    import platform
+
+    import torch
+
+    from geoalign_rl.geometry.metrics import format_table
+    from geoalign_rl.reporting.episode_log import merge_logs
+    from geoalign_rl.reporting.success_table import bar_chart, markdown_table, summarize
+
+    records = []  # one log per variant: episodes are keyed by (task, seed) within a variant
+    for variant in config.variants:
+        path = out / "eval" / f"episodes.{variant}.jsonl"
+        records += merge_logs([path]) if path.exists() else []
+    for r in records:
+        r["variant"] = LABELS[r["variant"]]
+    summary = summarize(records)
+    rows = [LABELS[v] for v in PAPER_ORDER if v in config.variants]
+    bar_chart(summary, out / "ablation.png", highlight=LABELS["geoalign"], title=f"Ablation on {config.suite}")
+    runtime = ["| Variant | ms per action chunk (median) | Hz |", "| --- | ---: | ---: |"]
+    for v in [v for v in PAPER_ORDER if v in latency]:
+        ms = statistics.median(latency[v])
+        runtime.append(f"| {LABELS[v]} | {ms:.1f} | {1000 / ms:.1f} |")
+    depth = json.loads((out / "gep" / "depth_metrics.json").read_text())
+    wall = "\n".join(f"| {k} | {v / 60:.1f} |" for k, v in timings.seconds.items())
+    text = f"""# Controlled ablation: {config.suite}
+
+Command: `geoalign ablate --suite {config.suite} --out {out}` (settings in `{out}/ablation.json`).
+Machine: {platform.machine()}, {os.cpu_count()} CPU cores, torch {torch.__version__}, {"CUDA" if torch.cuda.is_available() else "no GPU"}.
+Tasks: {len(tasks)}; {config.episodes} evaluation episodes per task on seeds {config.eval_seed}..{config.eval_seed + config.episodes - 1}, shared by every variant.
+Every variant is evaluated from its last checkpoint. Success is in percent, with the Wilson 95% interval in brackets.
+
+{markdown_table(summary, row_order=rows)}
+
+## Runtime (batch 1, {config.latency_calls} timed chunk predictions, this machine)
+
+{chr(10).join(runtime)}
+
+## GEP post-training: held-out depth metrics
+
+{format_table(depth)}
+
+## Wall time per stage (minutes, summed over resumed runs)
+
+| stage | minutes |
+| --- | ---: |
+{wall}
+"""
+    path = out / "RESULTS.md"
+    tmp = path.with_name(".RESULTS.md.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def _pin(path: Path, values: dict[str, Any]) -> None:
+    """Writes the settings on the first run; a rerun with other settings is refused."""
+    values = json.loads(json.dumps(values))
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved != values:
+            changed = sorted(k for k in set(saved) | set(values) if saved.get(k) != values.get(k))
+            raise ValueError(f"{path.parent} holds an ablation with other settings ({changed} differ): "
+                             "use a new --out, or the same settings to resume")
+        return
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(values, indent=2))
+    os.replace(tmp, path)

@@ -1,0 +1,56 @@
+"""`geoalign ablate` end to end at toy scale: two variants, every stage, a resume that redoes nothing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from geoalign_rl.ablation import AblationConfig, run_ablation
+
+TINY_POLICY = dict(
+    d_v=16,
+    gep={"image_size": 28, "d_g": 16, "precision": "float32"},
+    aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
+    semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
+              "instruction_backend": "hashing", "instruction_dim": 32},
+    head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def toy_config(**kw):
+    values = dict(
+        tasks=("aloha/plate_top",), variants=("rgb_only", "no_post_training"), regime=None, num_demos=2,
+        image_size=28, gep_render_episodes=20, gep_frames_per_episode=1, gep_epochs=1, gep_image_size=28,
+        train_preset="tiny", steps=2, policy_overrides=TINY_POLICY, episodes=2, max_steps=3, latency_calls=2)
+    return AblationConfig.from_preset("cpu", **{**values, **kw})
+
+
+def test_ablation_runs_every_stage_and_resumes(tmp_path):
+    results = run_ablation(toy_config(), tmp_path, show_progress=False)
+    text = results.read_text()
+    assert "| RGB-only backbone | " in text and "| w/o post-training | " in text
+    assert "ms per action chunk" in text and "post-trained" in text
+    assert (tmp_path / "cache" / "base" / "meta.json").exists()  # no_post_training read the base weights' cache
+    assert not (tmp_path / "cache" / "post_trained").exists()  # no variant here used it
+    for variant in ("rgb_only", "no_post_training"):
+        lines = (tmp_path / "eval" / f"episodes.{variant}.jsonl").read_text().splitlines()
+        assert sorted(json.loads(l)["seed"] for l in lines) == [1000, 1001]
+        assert torch.load(tmp_path / "runs" / variant / "checkpoints" / "last.pt", weights_only=True)["step"] == 2
+    mtime = (tmp_path / "runs" / "rgb_only" / "checkpoints" / "last.pt").stat().st_mtime
+
+    run_ablation(toy_config(), tmp_path, show_progress=False)  # resume: nothing retrained or re-evaluated
+    assert (tmp_path / "runs" / "rgb_only" / "checkpoints" / "last.pt").stat().st_mtime == mtime
+    lines = (tmp_path / "eval" / "episodes.rgb_only.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    with pytest.raises(ValueError, match="other settings"):
+        run_ablation(toy_config(episodes=3), tmp_path, show_progress=False)
