@@ -29,16 +29,9 @@ from geoalign_rl.rendering import configure_rendering
 
 configure_rendering()
 
-SUITE = (
-    "aloha/clear_tape",
-    "aloha/transparent_bottle",
-    "aloha/tape_roll_insertion",
-    "aloha/plate_front",
-    "aloha/plate_behind",
-    "aloha/plate_left",
-    "aloha/plate_right",
-    "aloha/plate_top",
-)
+from geoalign_rl.tasks.registry import BENCHMARK_SUITES  # noqa: E402
+
+SUITE = tuple(BENCHMARK_SUITES["aloha_geometry"])  # the paper's eight tasks
 
 
 def run_task(task_id: str, seeds: range) -> dict:

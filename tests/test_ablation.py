@@ -8,15 +8,9 @@ import pytest
 import torch
 
 from geoalign_rl.ablation import AblationConfig, run_ablation
+from geoalign_rl.policy.actor import TINY_COMPONENTS
 
-TINY_POLICY = dict(
-    d_v=16,
-    gep={"image_size": 28, "d_g": 16, "precision": "float32"},
-    aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
-    semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
-              "instruction_backend": "hashing", "instruction_dim": 32},
-    head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
-)
+TINY_POLICY = TINY_COMPONENTS  # the tiny test policy's component sizes
 
 
 @pytest.fixture(autouse=True)

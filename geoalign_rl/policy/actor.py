@@ -57,9 +57,21 @@ from geoalign_rl.models.state_query_aligner import StateQueryAligner
 from geoalign_rl.policy.config import VARIANTS, GeoAlignConfig
 from geoalign_rl.policy.processor import PolicyProcessor
 
-__all__ = ["make_policy", "GeoAlignActor", "tiny_config", "GEPStage", "AlignerStage", "SemanticStage", "HeadStage"]
+__all__ = ["make_policy", "GeoAlignActor", "tiny_config", "TINY_COMPONENTS", "GEPStage", "AlignerStage", "SemanticStage", "HeadStage"]
 
 _DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN, ExplorationType.MEDIAN)
+
+
+# Component sizes of the tiny test policy (28x28 GEP/semantic input, widths of 16): overrides of the
+# cpu preset that keep every stage but make it cheap. tiny_config() adds a toy interface to them.
+TINY_COMPONENTS: dict[str, Any] = dict(
+    d_v=16,
+    gep={"image_size": 28, "d_g": 16, "precision": "float32"},
+    aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
+    semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
+              "instruction_backend": "hashing", "instruction_dim": 32},
+    head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
+)
 
 
 def tiny_config(**overrides: Any) -> GeoAlignConfig:
@@ -71,12 +83,7 @@ def tiny_config(**overrides: Any) -> GeoAlignConfig:
         action_dim=3,
         horizon=4,
         replan_every=2,
-        d_v=16,
-        gep={"image_size": 28, "d_g": 16, "precision": "float32"},
-        aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
-        semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
-                  "instruction_backend": "hashing", "instruction_dim": 32},
-        head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
+        **{k: dict(v) if isinstance(v, dict) else v for k, v in TINY_COMPONENTS.items()},
         processor={"relative_action_dims": (0, 1)},
     )
     for name, value in overrides.items():

@@ -9,18 +9,9 @@ import torch
 
 from geoalign_rl import keys
 from geoalign_rl.envs import make_env
-from geoalign_rl.tasks.registry import get_task
+from geoalign_rl.tasks.registry import BENCHMARK_SUITES, get_task
 
-SUITE = (
-    "aloha/clear_tape",
-    "aloha/transparent_bottle",
-    "aloha/tape_roll_insertion",
-    "aloha/plate_front",
-    "aloha/plate_behind",
-    "aloha/plate_left",
-    "aloha/plate_right",
-    "aloha/plate_top",
-)
+SUITE = tuple(BENCHMARK_SUITES["aloha_geometry"])  # the paper's eight tasks
 CAMERAS = ("cam_high", "cam_left_wrist", "cam_right_wrist")
 
 

@@ -11,18 +11,12 @@ from tensordict import TensorDict
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
 from geoalign_rl.demos import DemoWriter
+from geoalign_rl.policy.actor import TINY_COMPONENTS
 from geoalign_rl.training.behavior_cloning import train_policy
 from geoalign_rl.training.config import TrainConfig
 
 CAMERAS = ("cam_high", "cam_right_wrist")
-TINY = dict(  # component overrides that make the cpu policy tiny
-    d_v=16,
-    gep={"image_size": 28, "d_g": 16, "precision": "float32"},
-    aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
-    semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
-              "instruction_backend": "hashing", "instruction_dim": 32},
-    head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
-)
+TINY = TINY_COMPONENTS  # the tiny test policy's component sizes
 
 
 @pytest.fixture(autouse=True)
