@@ -33,12 +33,15 @@ from geoalign_rl import keys
 from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.progress import get_logger
 
-__all__ = ["AblationConfig", "run_ablation", "PAPER_ORDER", "LABELS"]
+__all__ = ["AblationConfig", "run_ablation", "PAPER_ORDER", "RUN_ORDER", "LABELS"]
 
 log = get_logger(__name__)
 
 # Rows of the paper's ablation table (Table "LIBERO ablations"), in its order.
 PAPER_ORDER = ("rgb_only", "no_post_training", "no_spatial_query", "no_state_queries", "unfrozen_encoder", "geoalign")
+# Order the runs are made in: the main comparison (RGB-only vs GeoAlign) first, the slowest
+# (the unfrozen encoder trains the GEP backbone) last.
+RUN_ORDER = ("rgb_only", "geoalign", "no_state_queries", "no_spatial_query", "no_post_training", "unfrozen_encoder")
 LABELS = {
     "rgb_only": "RGB-only backbone",
     "no_post_training": "w/o post-training",
@@ -56,7 +59,7 @@ class AblationConfig(PresetConfig):
     # Tasks and variants.
     suite: str = "aloha_geometry"  # a suite of geoalign_rl.tasks.registry.suite_tasks
     tasks: tuple[str, ...] | None = None  # a subset of the suite's tasks (None: all of them)
-    variants: tuple[str, ...] = PAPER_ORDER
+    variants: tuple[str, ...] = RUN_ORDER  # run order; the tables use the paper's order
     # Demonstrations: the paper's data regime, or the same count for every task.
     regime: str | None = "paper"
     num_demos: int | None = None

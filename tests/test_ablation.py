@@ -13,14 +13,6 @@ from geoalign_rl.policy.actor import TINY_COMPONENTS
 TINY_POLICY = TINY_COMPONENTS  # the tiny test policy's component sizes
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def toy_config(**kw):
     values = dict(
         tasks=("aloha/plate_top",), variants=("rgb_only", "no_post_training"), regime=None, num_demos=2,

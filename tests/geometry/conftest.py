@@ -31,11 +31,3 @@ def tiny_dataset(tmp_path):
     return make_dataset(tmp_path / "ds")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny tensors gain nothing from intra-op threads, and on a shared CPU two threads ran the
-    training tests 5x slower than one; restore the setting afterwards."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)

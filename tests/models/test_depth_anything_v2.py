@@ -39,15 +39,6 @@ NEEDS_OFFICIAL = pytest.mark.skipif(
 TOL = 1e-4  # max abs difference, float32 CPU (issue 3)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny inputs gain nothing from intra-op threads; on a shared CPU two threads were many times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def seeded_state_dict(seed: int = 0) -> dict[str, torch.Tensor]:
     """A random checkpoint in the official layout, independent of any model's init code."""
     g = torch.Generator().manual_seed(seed)

@@ -11,15 +11,6 @@ from geoalign_rl.models.depth_anything_v2 import save_state_dict
 from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder, sincos_pos_embed_2d
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny inputs gain nothing from intra-op threads; on a shared CPU two threads were many times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def tiny(**kw) -> GEPEncoder:
     torch.manual_seed(0)
     return GEPEncoder(GEPConfig.from_preset("cpu", image_size=28, precision="float32", **kw))

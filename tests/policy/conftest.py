@@ -25,11 +25,3 @@ def tiny_policy():
     return build
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models gain nothing from intra-op threads, and on a shared, loaded CPU the thread
-    hand-off dominates (a tiny training step measured 1.5 s with 2 threads, 0.03 s with 1)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)

@@ -19,14 +19,6 @@ CAMERAS = ("cam_high", "cam_right_wrist")
 TINY = TINY_COMPONENTS  # the tiny test policy's component sizes
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     """Three short ALOHA-shaped episodes (14-D state and action, two 28x28 cameras)."""
