@@ -16,7 +16,7 @@ import sys
 __all__ = ["main", "build_parser", "SUBCOMMANDS"]
 
 # Subcommand modules, in the order `geoalign --help` lists them.
-SUBCOMMANDS = ("doctor", "demo", "geometry", "demos", "tasks", "policy", "train", "eval", "ablate")
+SUBCOMMANDS = ("doctor", "demo", "geometry", "demos", "tasks", "policy", "train", "eval", "ablate", "figures")
 
 
 def build_parser() -> argparse.ArgumentParser:

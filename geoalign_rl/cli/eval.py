@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--replan-every", type=int, help="actions executed per predicted chunk (default: the policy's)")
     p.add_argument("--max-steps", type=int, help="cap on steps per episode (default: the task's budget)")
     p.add_argument("--label", help="name of this policy in the tables (default: its variant)")
+    p.add_argument("--record", type=int, default=0, metavar="N",
+                   help="also write rerun recordings of the first N seeds of each task to OUT/recordings/ "
+                   "(extra rollouts with the same seeds, measured depth on, run after the evaluation; needs --ckpt)")
     p.set_defaults(func=run)
 
 
@@ -58,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
     if args.max_steps:
         overrides["max_episode_steps"] = args.max_steps
+    if args.record and not args.ckpt:
+        raise SystemExit("geoalign eval: --record needs --ckpt (a random policy has no intermediates to record)")
     for task in tasks:
         env = make_env(task, **overrides)
         try:
@@ -68,8 +73,35 @@ def run(args: argparse.Namespace) -> int:
                                 shard=shard, extra=extra)
         finally:
             env.close()
+        if args.record and shard[0] == 0:  # shard 0 records, so shards never write the same file
+            _record(args, task, overrides, out / "recordings")
     print(report(out))
     return 0
+
+
+def _record(args: argparse.Namespace, task: str, overrides: dict, folder: Path) -> None:
+    """Re-runs the first ``--record`` seeds of ``task`` with an intermediates-keeping actor, as recordings.
+
+    Separate rollouts (not the evaluated ones): the collector keeps only the chunk, not the attention,
+    and recording adds measured depth to the observation. The policy is deterministic, so with the same
+    seed they are the evaluated episodes, unless the env's own randomness depends on the extra depth render.
+    """
+    import torch
+    from geoalign_rl.diagnostics.recording import record_episode
+    from geoalign_rl.envs import make_env
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    actor = load_policy(args.ckpt, keep_intermediates=True)
+    actor.eval()
+    env = make_env(task, depth=True, **overrides)
+    try:
+        for seed in range(args.seed, args.seed + min(args.record, args.episodes)):
+            path = folder / f"{task.replace('/', '_')}_seed{seed}.rrd"
+            with torch.inference_mode():
+                rec = record_episode(env, actor, path, seed=seed, replan_every=args.replan_every)
+            print(f"recording: {rec.path} ({rec.steps} steps, success={rec.success})")
+    finally:
+        env.close()
 
 
 def report(out: Path, row_order: list[str] | None = None) -> str:
