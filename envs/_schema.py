@@ -29,12 +29,13 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
 
-__all__ = ["observation_spec", "done_spec", "reward_spec", "check_env_compatible", "as_image_size", "hwc_to_chw"]
+__all__ = ["observation_spec", "done_spec", "reward_spec", "check_env_compatible", "as_image_size", "hwc_to_chw", "reset_seed"]
 
 
 def as_image_size(size: int | Sequence[int]) -> tuple[int, int]:
@@ -146,3 +147,25 @@ def check_env_compatible(
         problems.append(f"action_dim {action_dim} but the env serves {env.action_dim}")
     if problems:
         raise ConfigError(f"{who} expects " + "; ".join(problems))
+
+
+def reset_seed(tensordict: TensorDictBase | None, next_seed: int | None) -> tuple[int | None, int | None]:
+    """The seed of the episode a reset starts, and the ``next_seed`` after it.
+
+    A non-negative ``keys.SEED`` in the reset tensordict wins (the evaluation schedule sets it);
+    otherwise the seed given to ``env.set_seed`` counts up by one per reset; otherwise ``None``.
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> reset_seed(TensorDict({keys.SEED: torch.tensor([7])}, []), 3)
+    (7, 3)
+    >>> reset_seed(None, 3), reset_seed(TensorDict({keys.SEED: torch.tensor([-1])}, []), None)
+    ((3, 4), (None, None))
+    """
+    seed = None
+    if tensordict is not None and keys.SEED in tensordict.keys():
+        seed = int(tensordict.get(keys.SEED).reshape(-1)[0])
+        seed = None if seed < 0 else seed
+    if seed is None and next_seed is not None:
+        seed, next_seed = next_seed, next_seed + 1
+    return seed, next_seed

@@ -58,7 +58,7 @@ from torchrl.envs import EnvBase
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import as_image_size, done_spec, hwc_to_chw, observation_spec, reward_spec
+from geoalign_rl.envs._schema import as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
 from geoalign_rl.progress import get_logger
 
 __all__ = ["MujocoConfig", "MujocoEnv", "MujocoPhysics", "fast_render_settings"]
@@ -291,12 +291,7 @@ class MujocoEnv(EnvBase):
         self._next_seed = None if seed is None else int(seed)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        seed = None
-        if tensordict is not None and keys.SEED in tensordict.keys():
-            seed = int(tensordict.get(keys.SEED).reshape(-1)[0])
-            seed = None if seed < 0 else seed
-        if seed is None and self._next_seed is not None:
-            seed, self._next_seed = self._next_seed, self._next_seed + 1
+        seed, self._next_seed = reset_seed(tensordict, self._next_seed)
         self._episode_seed = -1 if seed is None else seed
         physics = self.physics
         physics._mujoco.mj_resetData(physics.model, physics.data)
