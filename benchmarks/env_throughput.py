@@ -33,6 +33,16 @@ from geoalign_rl import keys
 from geoalign_rl.envs import make_batched_env, make_env
 
 
+
+def _time_wrapped(env, seed: int, actions) -> float:
+    """Seconds for the wrapped env to step through ``actions`` after a reset with ``seed``."""
+    env.set_seed(seed)
+    td = env.reset()
+    t = time.perf_counter()
+    for a in actions:
+        td = env.step(td.set(keys.ACTION, a))["next"]
+    return time.perf_counter() - t
+
 def _median_rate(times: list[float], steps: int) -> float:
     return steps / statistics.median(times)
 
@@ -49,12 +59,7 @@ def maniskill_overhead(steps: int, repeats: int, image_size: int) -> dict:
             raw.step(a.reshape(1, -1))
         raw_t.append(time.perf_counter() - t)
 
-        env.set_seed(r)
-        td = env.reset()
-        t = time.perf_counter()
-        for a in actions[r]:
-            td = env.step(td.set(keys.ACTION, a))["next"]
-        wrapped_t.append(time.perf_counter() - t)
+        wrapped_t.append(_time_wrapped(env, r, actions[r]))
     env.close()
     return _row("maniskill/PickCube-v1", env.camera_names, image_size, steps, raw_t, wrapped_t)
 
@@ -83,12 +88,7 @@ def aloha_overhead(steps: int, repeats: int, image_size: int) -> dict:
             env._reward(env._evaluate())  # the task logic any env step runs
         raw_t.append(time.perf_counter() - t)
 
-        env.set_seed(r)
-        td = env.reset()
-        t = time.perf_counter()
-        for a in actions[r]:
-            td = env.step(td.set(keys.ACTION, a))["next"]
-        wrapped_t.append(time.perf_counter() - t)
+        wrapped_t.append(_time_wrapped(env, r, actions[r]))
     renderer.close()
     env.close()
     return _row("aloha/transfer_cube", env.camera_names, image_size, steps, raw_t, wrapped_t)

@@ -35,7 +35,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
 
-__all__ = ["observation_spec", "done_spec", "reward_spec", "check_env_compatible", "as_image_size", "hwc_to_chw", "reset_seed"]
+__all__ = ["observation_spec", "done_spec", "reward_spec", "check_env_compatible", "as_image_size", "hwc_to_chw", "reset_seed", "action_spec"]
 
 
 def as_image_size(size: int | Sequence[int]) -> tuple[int, int]:
@@ -169,3 +169,10 @@ def reset_seed(tensordict: TensorDictBase | None, next_seed: int | None) -> tupl
     if seed is None and next_seed is not None:
         seed, next_seed = next_seed, next_seed + 1
     return seed, next_seed
+
+
+def action_spec(low, high) -> Bounded:
+    """A float32 box action spec ``[action_dim]`` from per-dimension bounds."""
+    low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
+    high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
+    return Bounded(low=low, high=high, shape=(low.shape[0],), dtype=torch.float32)

@@ -43,12 +43,11 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded
 from torchrl.envs.common import _EnvWrapper
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
+from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
 
 __all__ = ["ManiSkillWrapper", "ManiSkillEnv", "ManiSkillConfig", "CameraPose", "CONTROL_MODES"]
 
@@ -200,12 +199,7 @@ class ManiSkillWrapper(_EnvWrapper):
         self.state_layout = joints + (_TCP_LAYOUT if self._has_tcp else ())
         space = base.single_action_space
         self.action_dim = int(np.prod(space.shape))
-        self.action_spec = Bounded(
-            low=torch.as_tensor(space.low, dtype=torch.float32),
-            high=torch.as_tensor(space.high, dtype=torch.float32),
-            shape=(self.action_dim,),
-            dtype=torch.float32,
-        )
+        self.action_spec = action_spec(space.low, space.high)
         self.observation_spec = observation_spec(
             self.camera_names,
             self.image_size,

@@ -53,12 +53,11 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded
 from torchrl.envs import EnvBase
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
+from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
 from geoalign_rl.progress import get_logger
 
 __all__ = ["MujocoConfig", "MujocoEnv", "MujocoPhysics", "fast_render_settings"]
@@ -239,12 +238,7 @@ class MujocoEnv(EnvBase):
 
         low, high = self._action_bounds()
         self.action_dim = int(low.shape[0])
-        self.action_spec = Bounded(
-            low=torch.as_tensor(low, dtype=torch.float32),
-            high=torch.as_tensor(high, dtype=torch.float32),
-            shape=(self.action_dim,),
-            dtype=torch.float32,
-        )
+        self.action_spec = action_spec(low, high)
         self.observation_spec = observation_spec(
             self.camera_names,
             self.image_size,
