@@ -1,4 +1,4 @@
-"""Simulator adapters (ManiSkill, MuJoCo/ALOHA) as TorchRL environments, built from task ids.
+"""Simulator adapters (ManiSkill, MuJoCo/ALOHA, LIBERO) as TorchRL environments, built from task ids.
 
 This folder is installed as ``geoalign_rl.envs`` (see the package mapping in pyproject.toml); it
 is never a top-level ``envs`` module.
@@ -45,6 +45,8 @@ __all__ = [
     "MujocoConfig",
     "AlohaEnv",
     "AlohaConfig",
+    "LiberoEnv",
+    "LiberoConfig",
 ]
 
 # The attributes every env of this package exposes (batched envs copy them from a sub-env).
@@ -59,6 +61,8 @@ _LAZY = {
     "MujocoConfig": "geoalign_rl.envs.mujoco",
     "AlohaEnv": "geoalign_rl.envs.aloha",
     "AlohaConfig": "geoalign_rl.envs.aloha",
+    "LiberoEnv": "geoalign_rl.envs.libero",
+    "LiberoConfig": "geoalign_rl.envs.libero",
 }
 
 
@@ -74,12 +78,14 @@ def make_env(task_id: str, **overrides: Any):
     """The TorchRL env of registered task ``task_id`` with ``overrides`` applied.
 
     Args:
-        task_id: ``maniskill/<EnvId>`` or ``aloha/<name>`` (see ``geoalign tasks list``).
+        task_id: ``maniskill/<EnvId>``, ``aloha/<name>`` or ``libero_<suite>/<name>`` (see
+            ``geoalign tasks list``; LIBERO needs the ``libero`` extra).
         **overrides: env settings: ``cameras``, ``image_size`` (int or ``(H, W)``), ``depth``,
             ``camera_params``, ``max_episode_steps``, ``control_mode``, ``preset`` (``cpu`` or
             ``paper``), and the simulator's own config fields
             (:class:`~geoalign_rl.envs.maniskill.ManiSkillConfig`,
-            :class:`~geoalign_rl.envs.aloha.AlohaConfig`).
+            :class:`~geoalign_rl.envs.aloha.AlohaConfig`,
+            :class:`~geoalign_rl.envs.libero.LiberoConfig`).
     """
     from geoalign_rl.tasks.registry import get_task
 

@@ -34,6 +34,9 @@ _EXPORTS = {
     "EpisodeRecord": "geoalign_rl.evaluation",
     "get_task": "geoalign_rl.tasks.registry",
     "list_tasks": "geoalign_rl.tasks.registry",
+    "FinetuneConfig": "geoalign_rl.finetune.config",
+    "DSRLTrainer": "geoalign_rl.finetune.dsrl",
+    "load_finetuned_policy": "geoalign_rl.finetune.dsrl",
 }
 
 __all__ = ["__version__", *_EXPORTS]

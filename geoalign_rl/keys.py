@@ -73,6 +73,13 @@ __all__ = [
     "FLOW_NOISE",
     "STATE_NORMALIZED",
     "ACTION_CHUNK_NORMALIZED",
+    "LATENT_OBSERVATION",
+    "LATENT_ACTION",
+    "EPISODE_RETURN",
+    "LOSS_NOISE",
+    "LOSS_TIME",
+    "LOSS_STATE_KEEP",
+    "LOSS_MASK_MEAN",
     "image_key",
     "depth_key",
     "intrinsic_key",
@@ -116,6 +123,17 @@ INSTRUCTION_EMBEDDING = (POLICY, "instruction_embedding")  # [d_text] cached sen
 FLOW_NOISE = (POLICY, "flow_noise")  # [H, action_dim] initial noise of the flow sampler
 STATE_NORMALIZED = (POLICY, "state_normalized")  # [state_dim] state after the preprocessor
 ACTION_CHUNK_NORMALIZED = (POLICY, "action_chunk_normalized")  # [H, action_dim] head output before the postprocessor
+
+# -- RL fine-tuning in the flow's noise space (geoalign_rl.finetune) ----------------------------
+LATENT_OBSERVATION = "latent_observation"  # float32 [D]: the noise policy's input, pooled frozen-policy features
+LATENT_ACTION = "latent_action"  # float32 [H * action_dim]: the flow's initial noise chosen by the noise policy
+EPISODE_RETURN = "episode_reward"  # float32 [1]: running sum of the per-step rewards (TorchRL's RewardSum)
+# Per-sample randomness of the flow-matching loss, drawn once for the global batch
+# (FlowMatchingLoss.draw_sample_randomness) so that slicing it over ranks or micro-batches changes nothing.
+LOSS_NOISE = (POLICY, "loss_noise")  # [H, action_dim] eps of x_tau = (1 - tau) eps + tau A
+LOSS_TIME = (POLICY, "loss_time")  # [] flow time tau
+LOSS_STATE_KEEP = (POLICY, "loss_state_keep")  # [] bool, False where state dropout zeroes the head's state token
+LOSS_MASK_MEAN = (POLICY, "loss_mask_mean")  # [] unpadded loss entries per sample, averaged over the global batch
 
 
 def image_key(camera: str) -> tuple[str, ...]:

@@ -1,7 +1,7 @@
 """The task registry: one :class:`TaskSpec` per task id, read by :func:`geoalign_rl.envs.make_env`.
 
-Task ids are ``<suite>/<name>``: ``maniskill/<EnvId>`` (``tasks/maniskill/``) and ``aloha/<name>``
-(``tasks/aloha/``). Suites register their tasks when imported; :func:`get_task` and
+Task ids are ``<suite>/<name>``: ``maniskill/<EnvId>`` (``tasks/maniskill/``), ``aloha/<name>``
+(``tasks/aloha/``) and ``libero_spatial/<name>``, ``libero_object/...``, ... (``tasks/libero/``). Suites register their tasks when imported; :func:`get_task` and
 :func:`list_tasks` import the built-in suites first, so a lookup never misses a task because its
 module was not imported yet.
 
@@ -27,8 +27,12 @@ from typing import Any
 
 __all__ = ["TaskSpec", "register_task", "get_task", "list_tasks", "suite_tasks", "SUITES", "BENCHMARK_SUITES"]
 
-# Built-in suites: suite name -> module that registers its tasks on import.
-SUITES = {"maniskill": "geoalign_rl.tasks.maniskill", "aloha": "geoalign_rl.tasks.aloha"}
+# Built-in suites: suite name -> module that registers its tasks on import (one suite per LIBERO suite).
+SUITES = {
+    "maniskill": "geoalign_rl.tasks.maniskill",
+    "aloha": "geoalign_rl.tasks.aloha",
+    **{s: "geoalign_rl.tasks.libero" for s in ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")},
+}
 
 
 @dataclass(frozen=True)
@@ -42,7 +46,7 @@ class TaskSpec:
     """
 
     id: str  # "<suite>/<name>"
-    suite: str  # "maniskill" or "aloha"
+    suite: str  # a key of SUITES: "maniskill", "aloha", "libero_spatial", ...
     instruction: str  # the language instruction served with every step
     cameras: tuple[str, ...]  # default cameras, in the order they are served
     max_episode_steps: int  # episode budget (truncated afterwards)
@@ -118,11 +122,12 @@ BENCHMARK_SUITES: dict[str, tuple[str, ...]] = {
 
 
 def suite_tasks(name: str) -> list[str]:
-    """Task ids of suite ``name``: a benchmark suite (``aloha_geometry``) or a registry suite.
+    """Task ids of suite ``name``: a benchmark suite (``aloha_geometry``, ``libero_all``) or a registry suite.
 
     >>> suite_tasks("aloha_geometry")[:2]
     ['aloha/clear_tape', 'aloha/transparent_bottle']
     """
+    _load_suites()  # suite modules may add benchmark suites (tasks/libero adds libero_all, ...)
     if name in BENCHMARK_SUITES:
         for task_id in BENCHMARK_SUITES[name]:
             get_task(task_id)  # fail early on a missing task

@@ -32,3 +32,32 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "cam_right_wrist"),
+                             task="aloha/plate_top"):
+    """Writes random ALOHA-shaped episodes (14-D state and action, 28x28 uint8 cameras) to a store at ``root``.
+
+    With the tiny policy's horizon 16 most of their chunks are padded, which the training tests rely on.
+    """
+    from tensordict import TensorDict
+
+    from geoalign_rl import keys
+    from geoalign_rl.demos import DemoWriter
+
+    g = torch.Generator().manual_seed(0)
+    with DemoWriter(root) as writer:
+        for seed, T in enumerate(lengths):
+            frames = {keys.STATE: torch.randn(T, 14, generator=g), keys.ACTION: torch.randn(T, 14, generator=g),
+                      ("next", keys.DONE): torch.arange(T).eq(T - 1).unsqueeze(-1)}
+            for cam in cameras:
+                frames[keys.image_key(cam)] = torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8, generator=g)
+            writer.add_episode(TensorDict(frames, batch_size=[T]), task=task, seed=seed, success=True,
+                               instruction="place the red block on top of the plate")
+    return root
+
+
+@pytest.fixture(scope="session")
+def aloha_shaped_store(tmp_path_factory):
+    """Three short random ALOHA-shaped episodes (lengths 12, 9, 15; cameras cam_high, cam_right_wrist)."""
+    return write_aloha_shaped_store(tmp_path_factory.mktemp("demos"))

@@ -16,7 +16,7 @@ import sys
 __all__ = ["main", "build_parser", "SUBCOMMANDS"]
 
 # Subcommand modules, in the order `geoalign --help` lists them.
-SUBCOMMANDS = ("doctor", "demo", "geometry", "demos", "tasks", "policy", "train", "eval", "ablate", "figures")
+SUBCOMMANDS = ("doctor", "demo", "geometry", "demos", "tasks", "policy", "train", "finetune", "eval", "ablate", "figures")
 
 
 def build_parser() -> argparse.ArgumentParser:

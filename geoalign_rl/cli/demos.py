@@ -3,7 +3,8 @@
 * ``geoalign demos collect --task ID --num N --out DIR --seed S``: run the task's expert until the
   store at DIR holds N successful demonstrations (resumes an interrupted collection).
 * ``geoalign demos import FILE.h5 --out DIR``: replay a ManiSkill trajectory file in the task's
-  env to render every camera and depth, and store the successful episodes.
+  env to render every camera and depth, and store the successful episodes;
+  ``geoalign demos import --format libero FILES_demo.hdf5 --out DIR`` reads LIBERO demo files.
 * ``geoalign demos info DIR``: episodes and how many succeeded, lengths, expert attempts,
   state/action statistics (``--json`` for the raw summary).
 * ``geoalign demos validate DIR``: report corrupt or inconsistent episodes by name (exit code 1).
@@ -40,12 +41,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_env_flags(c)
     c.set_defaults(func=_clean_errors(run_collect))
 
-    i = actions.add_parser("import", help="replay ManiSkill .h5/.json trajectories into a store",
-                           description="Replays each episode of a ManiSkill trajectory file in the task's env "
-                           "(rendering every camera and depth) and stores the ones that end in success.")
-    i.add_argument("traj", type=Path, help="ManiSkill trajectory .h5 (its .json next to it)")
+    i = actions.add_parser("import", help="import ManiSkill trajectories or LIBERO demo files into a store",
+                           description="ManiSkill (--format maniskill, default): replays each episode of a trajectory "
+                           "file in the task's env (rendering every camera and depth) and stores the ones that end in "
+                           "success. LIBERO (--format libero): reads the demos of LIBERO *_demo.hdf5 files (robomimic "
+                           "layout) without a simulator: images turned right side up and resized, the env's 8-D state.")
+    i.add_argument("traj", type=Path, nargs="+", help="ManiSkill trajectory .h5 (its .json next to it), or LIBERO *_demo.hdf5 files")
+    i.add_argument("--format", choices=("maniskill", "libero"), default="maniskill", help="file format (default maniskill)")
+    i.add_argument("--image-flip", choices=("vertical", "rotate180"), default="vertical",
+                   help="LIBERO: turn images as the env will (vertical: right side up; rotate180: OpenVLA's)")
     add_common(i, "out", "task", out={"required": True},
-               task={"help": "task id (default: maniskill/<env_id of the file>)"})
+               task={"help": "task id (default: maniskill/<env_id of the file>, or <suite>/<name> of a LIBERO file name)"})
     i.add_argument("--keep-failed", action="store_true", help="also store episodes that do not end in success")
     _add_env_flags(i)
     i.set_defaults(func=_clean_errors(run_import))
@@ -118,6 +124,16 @@ def run_collect(args: argparse.Namespace) -> int:
 def run_import(args: argparse.Namespace) -> int:
     from geoalign_rl.rendering import configure_rendering
 
+    if args.format == "libero":
+        from geoalign_rl.demos.libero_hdf5 import import_libero_hdf5
+
+        report = import_libero_hdf5(args.traj, args.out, task_id=args.task, image_size=args.image_size or 128,
+                                    image_flip=args.image_flip, cameras=tuple(args.cameras or ("agentview", "robot0_eye_in_hand")))
+        print(f"{args.out}: {len(report.committed)} LIBERO demos imported, {len(report.skipped)} already in the store")
+        return 0
+    if len(args.traj) != 1:
+        raise SystemExit(f"geoalign demos import: give one ManiSkill trajectory file, got {len(args.traj)}")
+    args.traj = args.traj[0]
     configure_rendering()
     from geoalign_rl.demos.maniskill_import import import_maniskill
 

@@ -21,9 +21,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_common(p, "ckpt", "task", "episodes", "seed", "out", out={"required": True, "help": "evaluation directory"},
                task={"action": "append", "help": "task id (repeatable)"}, episodes={"default": 20})
-    p.add_argument("--suite", help="a suite instead of --task: aloha_geometry, aloha, maniskill")
+    p.add_argument("--suite", help="a suite instead of --task: aloha_geometry, aloha, maniskill, libero_spatial, "
+                   "libero_object, libero_goal, libero_10, libero_all (the paper's 40 LIBERO tasks), libero_90")
     p.add_argument("--random", action="store_true", help="evaluate a uniformly random policy (no --ckpt)")
+    p.add_argument("--finetuned", type=Path, metavar="RUN",
+                   help="evaluate a `geoalign finetune` run instead of --ckpt: its base policy driven by the learned "
+                   "noise policy (deterministic mean), chunks executed as in training unless --replan-every")
     p.add_argument("--shard", default="0/1", help="run shard i of n (i/n); shards' logs merge in OUT")
+    p.add_argument("--workers", type=int, default=1,
+                   help="run N shards at once on --engine (default 1: this process only); the report is merged once")
+    p.add_argument("--engine", choices=("ray", "slurm"), default="ray",
+                   help="with --workers: Ray tasks (local, or the cluster at --ray-address / RAY_ADDRESS) or a "
+                   "Slurm job array through submitit (logs in OUT/slurm)")
+    p.add_argument("--ray-address", help="a running Ray cluster (e.g. auto); default: a local Ray instance")
+    p.add_argument("--slurm-partition", help="Slurm partition of the job array")
+    p.add_argument("--slurm-timeout-min", type=int, help="Slurm time limit per shard job, in minutes")
     p.add_argument("--replan-every", type=int, help="actions executed per predicted chunk (default: the policy's)")
     p.add_argument("--max-steps", type=int, help="cap on steps per episode (default: the task's budget)")
     p.add_argument("--label", help="name of this policy in the tables (default: its variant)")
@@ -40,10 +52,17 @@ def run(args: argparse.Namespace) -> int:
     from geoalign_rl.reporting.episode_log import parse_shard
     from geoalign_rl.tasks.registry import suite_tasks
 
-    if bool(args.ckpt) == bool(args.random):
-        raise SystemExit("geoalign eval: give exactly one of --ckpt DIR or --random")
+    if sum(map(bool, (args.ckpt, args.random, args.finetuned))) != 1:
+        raise SystemExit("geoalign eval: give exactly one of --ckpt DIR, --finetuned RUN or --random")
     if bool(args.task) == bool(args.suite):
         raise SystemExit("geoalign eval: give --task (repeatable) or --suite, not both or neither")
+    if args.workers > 1:  # every shard runs this function with --shard i/n on the engine
+        from geoalign_rl.distributed_evaluation import evaluate_sharded
+
+        print(evaluate_sharded(args))
+        return 0
+    if args.workers < 1:
+        raise SystemExit(f"geoalign eval: --workers {args.workers} is invalid: expected at least 1")
     tasks = args.task or suite_tasks(args.suite)
     shard = parse_shard(args.shard)
     out = Path(args.out)
@@ -58,6 +77,15 @@ def run(args: argparse.Namespace) -> int:
         policy = ReplanningPolicy(actor, args.replan_every)
         cfg = actor.config
         extra = {"variant": args.label or cfg.variant, "checkpoint": str(Path(args.ckpt).resolve())}
+        overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
+    if args.finetuned:
+        from geoalign_rl.finetune.dsrl import load_finetuned_policy
+        from geoalign_rl.policy.replanning import ReplanningPolicy
+
+        actor = load_finetuned_policy(args.finetuned)
+        policy = ReplanningPolicy(actor, args.replan_every or actor.execute_steps)
+        cfg = actor.config
+        extra = {"variant": args.label or f"{cfg.variant}+dsrl", "checkpoint": str(Path(args.finetuned).resolve())}
         overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
     if args.max_steps:
         overrides["max_episode_steps"] = args.max_steps
@@ -75,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
             env.close()
         if args.record and shard[0] == 0:  # shard 0 records, so shards never write the same file
             _record(args, task, overrides, out / "recordings")
-    print(report(out))
+    if not getattr(args, "shard_worker", False):  # a shard of --workers N: the driver reports once
+        print(report(out))
     return 0
 
 
@@ -113,6 +142,12 @@ def report(out: Path, row_order: list[str] | None = None) -> str:
     summary = summarize(records)
     table = markdown_table(summary, row_order=row_order)
     text = f"# Evaluation\n\n{len(records)} episodes; success % [Wilson 95% interval].\n\n{table}\n"
+    from geoalign_rl.tasks.libero import libero_table
+
+    by_suite = libero_table(records)  # the paper's LIBERO layout, when LIBERO tasks were evaluated
+    if by_suite:
+        text += f"\n## LIBERO by suite\n\n{by_suite}\n"
+        table += f"\n\nLIBERO by suite:\n{by_suite}"
     (Path(out) / "results.md").write_text(text)
     bar_chart(summary, Path(out) / "overview.png")
     return table + f"\n\nlog: {Path(out)}/episodes*.jsonl  table: {Path(out)}/results.md  chart: {Path(out)}/overview.png"

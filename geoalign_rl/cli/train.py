@@ -1,4 +1,8 @@
-"""``geoalign train``: behaviour cloning of a policy on a demonstration store (resumable)."""
+"""``geoalign train``: behaviour cloning of a policy on a demonstration store (resumable).
+
+Under ``torchrun`` (``torchrun --nproc-per-node N -m geoalign_rl.cli train ...``) every process
+trains its share of the same global batch (DDP, or FSDP2 with ``--strategy fsdp``).
+"""
 
 from __future__ import annotations
 
@@ -15,7 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "train",
         help="train a GeoAlign policy (any variant) on demonstrations; rerun to resume",
         description="Behaviour cloning with the flow-matching loss. The run directory holds resumable "
-        "checkpoints, metrics (scalars/*.csv), loss.png and, at the end, the policy checkpoint policy/.",
+        "checkpoints, metrics (scalars/*.csv), loss.png and, at the end, the policy checkpoint policy/. "
+        "Under torchrun (torchrun --nproc-per-node N -m geoalign_rl.cli train ...) the processes share the "
+        "global batch: same weights as one process, checkpoints written once and resumable at any world size.",
     )
     p.add_argument("--demos", type=Path, required=True, help="demonstration store (geoalign demos collect)")
     add_common(p, "out", "preset", "variant", "seed", out={"required": True, "help": "run directory"},
@@ -25,19 +31,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gep-checkpoint", type=str, help="post-trained GEP weights (geoalign geometry train)")
     p.add_argument("--gep-base-checkpoint", type=str, help="GEP weights before post-training (no_post_training)")
     p.add_argument("--feature-cache", type=Path, help="GEP feature cache of the same store (geoalign geometry cache)")
+    p.add_argument("--strategy", choices=("ddp", "fsdp"),
+                   help="data parallelism under torchrun: ddp (replicated) or fsdp (FSDP2, sharded); "
+                   "default: the preset's (fsdp for paper, ddp otherwise)")
+    p.add_argument("--grad-accum", type=int, help="micro-batches per optimizer step on each rank (default 1)")
+    p.add_argument("--precision", choices=("float32", "bfloat16"), help="default: the preset's (bfloat16 for paper)")
+    p.add_argument("--device", choices=("auto", "cuda", "cpu"), default="auto",
+                   help="under torchrun: one GPU per process with NCCL (auto, when CUDA is available) or CPU with "
+                   "gloo; without torchrun, cuda trains on one GPU (auto keeps the default path)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from geoalign_rl.training.behavior_cloning import train_policy
     from geoalign_rl.training.config import TrainConfig
+    from geoalign_rl.training.distributed import destroy_distributed, init_distributed, launched_by_torchrun
 
-    overrides = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size), ("seed", args.seed)) if v is not None}
-    train_config = TrainConfig.from_preset(args.preset, **overrides)
+    given = (("steps", args.steps), ("batch_size", args.batch_size), ("seed", args.seed), ("strategy", args.strategy),
+             ("grad_accum", args.grad_accum), ("precision", args.precision))
+    train_config = TrainConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     policy_overrides = {k: v for k, v in (("gep_checkpoint", args.gep_checkpoint),
                                           ("gep_base_checkpoint", args.gep_base_checkpoint)) if v}
-    policy_dir = train_policy(args.demos, args.out, preset=args.preset, variant=args.variant,
-                              train_config=train_config, feature_cache=args.feature_cache, **policy_overrides)
-    print(f"policy checkpoint: {policy_dir}")
-    print(f"loss curve: {Path(args.out) / 'loss.png'}")
+    ctx = init_distributed(args.device) if launched_by_torchrun() or args.device != "auto" else None
+    try:
+        policy_dir = train_policy(args.demos, args.out, preset=args.preset, variant=args.variant,
+                                  train_config=train_config, feature_cache=args.feature_cache, distributed=ctx,
+                                  **policy_overrides)
+    finally:
+        destroy_distributed()
+    if ctx is None or ctx.is_main:
+        print(f"policy checkpoint: {policy_dir}")
+        print(f"loss curve: {Path(args.out) / 'loss.png'}")
     return 0

@@ -149,13 +149,19 @@ class FlowMatchingHead(nn.Module):
         state: torch.Tensor,
         context: torch.Tensor,
         context_mask: torch.Tensor | None = None,
+        state_keep: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Velocity ``v_theta(x_tau, s, C, tau)`` on the action positions; ``t`` are integer buckets ``[B]``."""
+        """Velocity ``v_theta(x_tau, s, C, tau)`` on the action positions; ``t`` are integer buckets ``[B]``.
+
+        In training, state dropout zeroes the state token where ``state_keep [B]`` (bool) is False;
+        without ``state_keep`` it is drawn here from the global RNG.
+        """
         B = x.shape[0]
         s = self.state_encoder(state)[:, None]  # [B, 1, D]
         if self.training and self.config.state_dropout > 0:
-            keep = torch.rand(B, 1, 1, device=s.device) >= self.config.state_dropout  # [B, 1, 1]
-            s = s * keep  # [B, 1, D] dropped state tokens are zeros
+            if state_keep is None:
+                state_keep = torch.rand(B, device=s.device) >= self.config.state_dropout  # [B]
+            s = s * state_keep.to(s.device).reshape(B, 1, 1)  # [B, 1, D] dropped state tokens are zeros
         f = self.future_tokens.expand(B, -1, -1)  # [B, F, D]
         a = self.action_encoder(x, t) + self.action_pos  # [B, H, D]
         tokens = torch.cat([s, f, a], dim=1)  # [B, 1 + F + H, D]

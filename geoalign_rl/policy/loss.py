@@ -7,6 +7,12 @@ with the action mask: ``sum(m (v - v*)^2) / sum(m)``. ``A`` is the dataset's abs
 through the actor's processor (relative deltas where configured, normalized); ``m`` is
 ``~action_is_pad`` when the batch has it.
 
+The per-sample randomness (``eps``, ``tau``, the state-dropout draw) comes from the global RNG (or
+``generator``), unless the batch already holds it: :meth:`FlowMatchingLoss.draw_sample_randomness`
+draws it for a whole global batch from a generator, together with the mask normalizer, so that any
+slice of that batch (a rank's share, a micro-batch) computes its part of the same loss. Data-parallel
+training that averages the slices' gradients then matches one process on the whole batch.
+
 Example:
     >>> import torch
     >>> from tensordict import TensorDict
@@ -109,11 +115,67 @@ class FlowMatchingLoss(LossModule):
             None if geo is None else geo.reshape(-1, *geo.shape[-2:]),
         )  # [N, L, d_v], [N, L]
         N, device = a.shape[0], a.device
-        eps = sample_noise(a.shape, generator=self.generator).to(device)  # [N, H, A]
-        tau = sample_beta_time(N, alpha=cfg.beta_alpha, beta=cfg.beta_beta, s=cfg.beta_s, generator=self.generator).to(device)  # [N]
+        eps = tensordict.get(keys.LOSS_NOISE, None)
+        tau = tensordict.get(keys.LOSS_TIME, None)
+        keep = tensordict.get(keys.LOSS_STATE_KEEP, None)
+        if eps is None:
+            eps = sample_noise(a.shape, generator=self.generator)
+        if tau is None:
+            tau = sample_beta_time(N, alpha=cfg.beta_alpha, beta=cfg.beta_beta, s=cfg.beta_s, generator=self.generator)
+        eps, tau = eps.reshape(a.shape).to(device), tau.reshape(N).to(device)  # [N, H, A], [N]
+        drawn = {} if keep is None else {"state_keep": keep.reshape(N)}  # [N]
         x = interpolate(eps, a, tau)  # [N, H, A]
-        v = head_stage.head.velocity(x, discretize_time(tau, cfg.num_buckets), s, c, m)  # [N, H, A]
+        v = head_stage.head.velocity(x, discretize_time(tau, cfg.num_buckets), s, c, m, **drawn)  # [N, H, A]
         pad = tensordict.get(self.tensor_keys.action_is_pad, None)
         mask = None if pad is None else ~pad.reshape(N, -1)  # [N, H]
-        loss = masked_flow_loss(v, target_velocity(eps, a), mask)
+        mask_mean = tensordict.get(keys.LOSS_MASK_MEAN, None)
+        if mask_mean is None:
+            loss = masked_flow_loss(v, target_velocity(eps, a), mask)
+        else:  # normalized by the global batch's mask count, scaled to this slice's size
+            err = (v - target_velocity(eps, a)) ** 2  # [N, H, A]
+            if mask is not None:
+                err = err * mask.unsqueeze(-1).to(err.dtype)  # [N, H, A]
+            loss = err.sum() / (mask_mean.reshape(-1)[0].to(err.dtype) * N)
         return TensorDict({"loss_flow": loss}, batch_size=[])
+
+    @torch.no_grad()
+    def draw_sample_randomness(self, batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:
+        """Writes the loss's per-sample randomness for the whole ``batch [N]`` into it, from ``generator``.
+
+        Sets :data:`~geoalign_rl.keys.LOSS_NOISE`, :data:`~geoalign_rl.keys.LOSS_TIME`,
+        :data:`~geoalign_rl.keys.LOSS_STATE_KEEP` and :data:`~geoalign_rl.keys.LOSS_MASK_MEAN` (the
+        number of unpadded entries per sample of this batch, the loss normalizer of every slice).
+        The loss of any slice ``batch[i:j]`` is then its share of the loss of ``batch``: the mean of
+        the slices' losses, weighted by their sizes, is the whole batch's loss.
+
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from geoalign_rl import keys
+        >>> from geoalign_rl.policy.actor import make_policy, tiny_config
+        >>> cfg = tiny_config()
+        >>> loss_fn = FlowMatchingLoss(make_policy(cfg))
+        >>> batch = TensorDict({keys.image_key(c): torch.zeros(4, 3, 28, 28, dtype=torch.uint8) for c in cfg.camera_names}, [4])
+        >>> batch[keys.STATE] = torch.zeros(4, cfg.state_dim)
+        >>> batch[keys.INSTRUCTION] = "pick the cube"
+        >>> batch[keys.ACTION_CHUNK] = torch.randn(4, cfg.horizon, cfg.action_dim)
+        >>> batch = loss_fn.draw_sample_randomness(batch, torch.Generator().manual_seed(0))
+        >>> whole = loss_fn(batch)["loss_flow"]
+        >>> halves = (loss_fn(batch[:2])["loss_flow"] + loss_fn(batch[2:])["loss_flow"]) / 2
+        >>> torch.allclose(whole, halves)
+        True
+        """
+        if batch.batch_dims != 1:
+            raise ValueError(f"draw_sample_randomness needs a batch with one batch dim, got batch_size={batch.batch_size}")
+        cfg = self.actor_network.config
+        head = cfg.head
+        N, H, A = batch.batch_size[0], cfg.horizon, cfg.action_dim
+        batch.set(keys.LOSS_NOISE, sample_noise((N, H, A), generator=generator))
+        batch.set(keys.LOSS_TIME, sample_beta_time(N, alpha=head.beta_alpha, beta=head.beta_beta, s=head.beta_s,
+                                                   generator=generator))
+        batch.set(keys.LOSS_STATE_KEEP, torch.rand(N, generator=generator) >= head.state_dropout)
+        pad = batch.get(self.tensor_keys.action_is_pad, None)
+        entries = torch.tensor(float(N * H * A)) if pad is None else (~pad.reshape(N, -1)).sum().float() * A
+        if entries <= 0:
+            raise ValueError("the action mask selects no entry: every chunk step of the batch is padding")
+        batch.set(keys.LOSS_MASK_MEAN, (entries / N).expand(N).clone())
+        return batch

@@ -9,6 +9,9 @@
   masks) drawing from the trainer's generator, so a resumed run sees the same data order;
 * images get the paper's color jitter; frozen GEP features can come from a feature cache
   (``geoalign geometry cache``) instead of running the encoder;
+* the loss's per-sample randomness (flow noise and time, state dropout) is drawn into each batch
+  from the same generator, so the run does not depend on the world size or on ``grad_accum``
+  (``torchrun --nproc-per-node N -m geoalign_rl.cli train ...`` reaches one process's weights);
 * :class:`~geoalign_rl.training.trainer.Trainer` runs the loop (resumable, atomic checkpoints,
   CSV metrics, loss plot), and the final weights are exported with
   :func:`~geoalign_rl.policy.checkpoint.save_policy` to ``run_dir/policy``, the checkpoint every
@@ -30,7 +33,8 @@ from geoalign_rl.config import ConfigError
 from geoalign_rl.progress import get_logger
 from geoalign_rl.training.augment import ColorJitter
 from geoalign_rl.training.config import TrainConfig
-from geoalign_rl.training.trainer import Trainer
+from geoalign_rl.training.distributed import DistributedContext, policy_activation_bytes
+from geoalign_rl.training.trainer import Trainer, load_train_state
 
 __all__ = ["train_policy", "policy_config_for_store"]
 
@@ -69,6 +73,7 @@ def train_policy(
     train_config: TrainConfig | None = None,
     feature_cache: str | os.PathLike | None = None,
     show_progress: bool = True,
+    distributed: DistributedContext | None = None,
     **policy_overrides: Any,
 ) -> Path:
     """Trains (or resumes) a policy on the demonstrations in ``demos``; returns the policy directory.
@@ -82,6 +87,8 @@ def train_policy(
         train_config: overrides the preset's :class:`TrainConfig`.
         feature_cache: a GEP feature cache of the same store, read instead of running the frozen
             encoder (refused for ``unfrozen_encoder``).
+        distributed: this process's place in a ``torchrun`` run
+            (:func:`~geoalign_rl.training.distributed.init_distributed`); ``None``: one process.
         policy_overrides: :class:`GeoAlignConfig` field overrides (e.g. ``gep_checkpoint``).
     """
     from geoalign_rl.demos import ActionChunkSampler, DemoStore
@@ -94,8 +101,11 @@ def train_policy(
     policy_preset = "cpu" if preset == "tiny" else preset
     config = policy_config_for_store(store, policy_preset, variant, **policy_overrides)
     train_config = train_config or TrainConfig.from_preset(preset)
-    _pin_run_config(run_dir, {"policy": config.to_dict(), "train": train_config.to_dict(),
-                              "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")})
+    ctx = distributed or DistributedContext()
+    if ctx.is_main:
+        _pin_run_config(run_dir, {"policy": config.to_dict(), "train": train_config.result_dict(),
+                                  "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")})
+    ctx.barrier()
 
     cache = None
     if feature_cache is not None:
@@ -105,6 +115,7 @@ def train_policy(
         cache.check_compatible(config.resolved_gep())
         if len(cache) != store.num_frames:
             raise ConfigError(f"feature cache {feature_cache} has {len(cache)} frames: the store has {store.num_frames}")
+    torch.manual_seed(train_config.seed)  # the same initial weights in every process and every rerun
     actor = make_policy(config, use_cached_features=cache is not None)
 
     obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
@@ -123,21 +134,32 @@ def train_policy(
             batch.set(keys.GEP_FEATURES, cache[index.numpy()])
         return batch
 
+    loss = FlowMatchingLoss(actor)
+
     def augment(batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:
         for cam in config.camera_names:
             batch.set(keys.image_key(cam), jitter(batch.get(keys.image_key(cam)), generator=generator))
-        return batch
+        return loss.draw_sample_randomness(batch, generator)
 
-    loss = FlowMatchingLoss(actor)
     groups = actor.parameter_groups()
     for group in groups:  # the training config owns the learning rates
         group["lr"] = train_config.lr * (train_config.encoder_lr_scale if group.get("name") == "gep_backbone" else 1.0)
         group["weight_decay"] = train_config.weight_decay
     trainer = Trainer(loss, sample, train_config, run_dir, param_groups=groups, transform=augment,
-                      show_progress=show_progress)
+                      show_progress=show_progress, distributed=ctx,
+                      activation_bytes_per_sample=policy_activation_bytes(config, train_config.precision))
     result = trainer.train()
-    policy_dir = Path(save_policy(actor, run_dir / "policy"))
-    log.info("trained %s (%s) for %d steps, final loss %.4f: %s", variant, preset, result["step"], result["loss"], policy_dir)
+    policy_dir = run_dir / "policy"
+    if not ctx.is_distributed:
+        save_policy(actor, policy_dir)
+    elif ctx.is_main:  # the actor is wrapped or sharded: export the full weights of the final checkpoint
+        final = FlowMatchingLoss(make_policy(config, use_cached_features=cache is not None))
+        final.load_state_dict(load_train_state(trainer.checkpoint_path)["model"])
+        save_policy(final.actor_network, policy_dir)
+    ctx.barrier()
+    if ctx.is_main:
+        log.info("trained %s (%s) for %d steps, final loss %.4f: %s", variant, preset, result["step"], result["loss"],
+                 policy_dir)
     return policy_dir
 
 

@@ -34,6 +34,10 @@ class TrainConfig(PresetConfig):
     encoder_lr_scale: float = 0.05
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
 
+    # Execution (do not change the result, up to floating-point order: a run may resume with others).
+    grad_accum: int = 1  # micro-batches per optimizer step on each rank (batch_size % (world * grad_accum) == 0)
+    strategy: str = "ddp"  # data parallelism under torchrun: "ddp" (replicated) | "fsdp" (FSDP2, sharded)
+
     # Augmentation (paper: color jitter brightness 0.3, contrast 0.4, saturation 0.5, hue 0.08).
     color_jitter: tuple[float, float, float, float] = (0.3, 0.4, 0.5, 0.08)
 
@@ -45,7 +49,9 @@ class TrainConfig(PresetConfig):
     PRESETS: ClassVar[dict] = {
         # Paper, training configuration table: 20k steps, global batch 640, lr 1e-4, AdamW wd 1e-5,
         # cosine with warm-up ratio 0.05, BF16, color jitter (0.3, 0.4, 0.5, 0.08), data seed 42.
-        "paper": dict(steps=20_000, batch_size=640, precision="bfloat16", ckpt_every=1000, log_every=50),
+        # The paper uses DeepSpeed ZeRO-2 on 2x H200; FSDP2 sharding plays that part here.
+        "paper": dict(steps=20_000, batch_size=640, precision="bfloat16", ckpt_every=1000, log_every=50,
+                      strategy="fsdp"),
         # This machine (2 CPU cores): a real result within about an hour per policy.
         "cpu": dict(steps=2000, batch_size=32, lr=3e-4, ckpt_every=200),
         # Tests and the smoke path.
@@ -60,8 +66,19 @@ class TrainConfig(PresetConfig):
         check(self.precision in ("float32", "bfloat16"), "precision", self.precision, "'float32' or 'bfloat16'")
         check(len(self.color_jitter) == 4 and all(v >= 0 for v in self.color_jitter), "color_jitter",
               self.color_jitter, "four non-negative amounts (brightness, contrast, saturation, hue)")
+        check(self.grad_accum > 0, "grad_accum", self.grad_accum, "a positive number of micro-batches")
+        check(self.batch_size % self.grad_accum == 0, "grad_accum", self.grad_accum,
+              f"a divisor of batch_size={self.batch_size}")
+        check(self.strategy in ("ddp", "fsdp"), "strategy", self.strategy, "'ddp' or 'fsdp'")
         check(self.ckpt_every > 0, "ckpt_every", self.ckpt_every, "a positive step interval")
         check(self.log_every > 0, "log_every", self.log_every, "a positive step interval")
+
+    # Fields that a resumed run may change (world-size-like: they leave the result the same).
+    EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("grad_accum", "strategy")
+
+    def result_dict(self) -> dict:
+        """``to_dict()`` without :attr:`EXECUTION_FIELDS`: what a checkpoint must match to be resumed."""
+        return {k: v for k, v in self.to_dict().items() if k not in self.EXECUTION_FIELDS}
 
     @property
     def warmup_steps(self) -> int:

@@ -13,6 +13,15 @@ the same weights as an uninterrupted one with the same seed. Checkpoints are wri
 (temporary file + ``os.replace``), at every ``ckpt_every`` steps, at the end, and when the run is
 interrupted with Ctrl-C.
 
+Data parallelism (``torchrun --nproc-per-node N``, see :mod:`geoalign_rl.training.distributed`):
+every rank draws the same global batch of ``batch_size`` from the same data generator (with the
+same augmentation), takes its contiguous share and splits it into ``grad_accum`` micro-batches;
+the gradients are averaged over ranks (DDP or FSDP2) and micro-batches. The global batch, the
+schedule and the checkpoint do not depend on the world size, so N processes reach the weights of
+one (up to floating-point order) when ``sample``/``transform`` draw all per-sample randomness into
+the batch (the policy's loss does: :meth:`~geoalign_rl.policy.loss.FlowMatchingLoss.draw_sample_randomness`).
+Rank 0 writes the full (unsharded) checkpoint, which resumes in any world size.
+
 Checkpoint selection is the same for every variant: the final checkpoint (the weights after the
 last step) is the one evaluated. No validation-based picking.
 
@@ -51,6 +60,15 @@ from torchrl.objectives import LossModule
 
 from geoalign_rl.progress import get_logger, progress
 from geoalign_rl.training.config import TrainConfig
+from geoalign_rl.training.distributed import (
+    DistributedContext,
+    cpu_has_amx,
+    estimate_memory,
+    full_state_dicts,
+    gradient_sync,
+    load_full_state_dicts,
+    wrap_model,
+)
 
 __all__ = ["Trainer", "cosine_with_warmup", "load_train_state"]
 
@@ -97,6 +115,11 @@ class Trainer:
             defaults to every trainable parameter of ``loss_module``.
         transform: applied to each batch before the loss (augmentation), with the data generator.
         show_progress: draw a progress bar.
+        distributed: this process's place in a data-parallel run (from
+            :func:`~geoalign_rl.training.distributed.init_distributed`); ``None`` is one process.
+            The module is moved to its device (also in one process) and, in several, wrapped with
+            ``config.strategy``.
+        activation_bytes_per_sample: for the memory estimate logged at start (0: weights only).
     """
 
     def __init__(
@@ -109,17 +132,42 @@ class Trainer:
         param_groups: list[dict[str, Any]] | None = None,
         transform: Callable[[TensorDictBase, torch.Generator], TensorDictBase] | None = None,
         show_progress: bool = True,
+        distributed: DistributedContext | None = None,
+        activation_bytes_per_sample: float = 0.0,
     ) -> None:
         self.loss_module = loss_module
         self.sample = sample
         self.config = config
         self.run_dir = Path(run_dir)
         self.transform = transform
-        self.show_progress = show_progress
+        self.dist = distributed or DistributedContext()
+        self.device = None if distributed is None else self.dist.device  # None: leave module and batches as they are
+        if self.device is not None:
+            loss_module.to(self.device)
+        self.show_progress = show_progress and self.dist.is_main
         if param_groups is None:
             param_groups = [{"params": [p for p in loss_module.parameters() if p.requires_grad]}]
-        if not any(len(list(g["params"])) for g in param_groups):
+        param_groups = [{**g, "params": list(g["params"])} for g in param_groups]
+        if not any(len(g["params"]) for g in param_groups):
             raise ValueError("the loss module has no trainable parameters")
+        per_rank = config.batch_size // self.dist.world_size
+        if config.batch_size % (self.dist.world_size * config.grad_accum):
+            raise ValueError(f"batch_size={config.batch_size} does not split into {self.dist.world_size} ranks x "
+                             f"grad_accum={config.grad_accum} micro-batches: use a multiple of "
+                             f"{self.dist.world_size * config.grad_accum}")
+        self.memory_estimate = estimate_memory(loss_module, world_size=self.dist.world_size, strategy=config.strategy,
+                                               micro_batch=per_rank // config.grad_accum,
+                                               activation_bytes_per_sample=activation_bytes_per_sample)
+        self.group_names: list[list[str]] = []  # parameter names per group (FSDP2 replaces the parameters)
+        if self.dist.is_distributed:
+            name_of = {id(p): n for n, p in loss_module.named_parameters()}
+            if any(id(p) not in name_of for g in param_groups for p in g["params"]):
+                raise ValueError("data-parallel training needs every optimized parameter inside loss_module")
+            self.group_names = [[name_of[id(p)] for p in g["params"]] for g in param_groups]
+        self.model = wrap_model(loss_module, self.dist, config.strategy)
+        if self.dist.is_distributed:
+            named = dict(loss_module.named_parameters())
+            param_groups = [{**g, "params": [named[n] for n in names]} for g, names in zip(param_groups, self.group_names)]
         self.optimizer = torch.optim.AdamW(
             param_groups, lr=config.lr, weight_decay=config.weight_decay, betas=tuple(config.betas)
         )
@@ -135,10 +183,13 @@ class Trainer:
         return self.run_dir / "checkpoints" / "last.pt"
 
     def state_dict(self) -> dict[str, Any]:
+        """The full training state (a collective under FSDP2; only rank 0's is complete)."""
+        model_sd, optim_sd = full_state_dicts(self.loss_module, self.optimizer, self.config.strategy, self.dist,
+                                              self.group_names)
         return {
             "step": self.step,
-            "model": self.loss_module.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "model": model_sd,
+            "optimizer": optim_sd,
             "scheduler": self.scheduler.state_dict(),
             "torch_rng": torch.get_rng_state(),
             "data_rng": self.data_rng.get_state(),
@@ -146,7 +197,11 @@ class Trainer:
         }
 
     def save(self) -> Path:
-        _atomic_save(self.state_dict(), self.checkpoint_path)
+        """Writes ``last.pt`` (rank 0; every rank must call it under FSDP2) and waits for it."""
+        state = self.state_dict()
+        if self.dist.is_main:
+            _atomic_save(state, self.checkpoint_path)
+        self.dist.barrier()
         return self.checkpoint_path
 
     def resume(self) -> bool:
@@ -154,15 +209,16 @@ class Trainer:
         if not self.checkpoint_path.exists():
             return False
         state = load_train_state(self.checkpoint_path)
-        saved = json.loads(state["config"])
-        if saved != self.config.to_dict():
-            diff = sorted(k for k in saved if saved[k] != self.config.to_dict().get(k))
+        saved = {k: v for k, v in json.loads(state["config"]).items() if k not in TrainConfig.EXECUTION_FIELDS}
+        if saved != self.config.result_dict():
+            current = self.config.result_dict()
+            diff = sorted(k for k in {*saved, *current} if saved.get(k) != current.get(k))
             raise ValueError(
                 f"{self.checkpoint_path} was written with a different TrainConfig (fields {diff}); "
                 "use another run directory or the same settings"
             )
-        self.loss_module.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        load_full_state_dicts(self.loss_module, self.optimizer, state["model"], state["optimizer"],
+                              self.config.strategy, self.dist, self.group_names)
         self.scheduler.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
         self.data_rng.set_state(state["data_rng"])
@@ -171,33 +227,62 @@ class Trainer:
         return True
 
     # -- the loop ---------------------------------------------------------------------------
-    def train(self) -> dict[str, Any]:
-        """Runs until ``config.steps``; returns the final step, loss and wall time."""
+    def train(self, stop_after: int | None = None) -> dict[str, Any]:
+        """Runs until ``config.steps``; returns the final step, loss and wall time.
+
+        Args:
+            stop_after: stop (with a checkpoint) once this step is reached, e.g. to split a run over
+                jobs with a time limit; rerunning resumes it. ``None`` runs to ``config.steps``.
+        """
+        if stop_after is not None and not 0 < stop_after <= self.config.steps:
+            raise ValueError(f"stop_after={stop_after} is invalid: expected a step in [1, {self.config.steps}]")
+        last = self.config.steps if stop_after is None else stop_after
         from torchrl.record.loggers.csv import CSVLogger
 
         torch.manual_seed(self.config.seed)
         self.resume()
-        logger = CSVLogger(exp_name=".", log_dir=str(self.run_dir))
+        cfg, ctx = self.config, self.dist
+        logger = CSVLogger(exp_name=".", log_dir=str(self.run_dir)) if ctx.is_main else None
+        if self.device is not None:
+            device_type = self.device.type
+        else:
+            device_type = "cuda" if torch.cuda.is_available() else "cpu"
+        if cfg.precision == "bfloat16" and device_type == "cpu" and not cpu_has_amx() and ctx.is_main:
+            log.warning("bfloat16 autocast on a CPU without AMX (no amx_bf16 in /proc/cpuinfo) is usually "
+                        "slower than float32: consider precision='float32' here")
         autocast = (
-            torch.autocast("cuda" if torch.cuda.is_available() else "cpu", dtype=torch.bfloat16)
-            if self.config.precision == "bfloat16"
+            torch.autocast(device_type, dtype=torch.bfloat16)
+            if cfg.precision == "bfloat16"
             else contextlib.nullcontext()
         )
+        if ctx.is_main:
+            log.info("%s (micro-batch %d x %d accumulation steps per rank, global batch %d)",
+                     self.memory_estimate, cfg.batch_size // ctx.world_size // cfg.grad_accum, cfg.grad_accum,
+                     cfg.batch_size)
         bar = progress(
             total=self.config.steps, initial=self.step, desc="train", enabled=self.show_progress
         )
         last_loss, t0, seen = float("nan"), time.perf_counter(), 0
         self.loss_module.train()
         try:
-            while self.step < self.config.steps:
+            while self.step < last:
                 batch = self.sample(self.data_rng, self.config.batch_size)
                 if self.transform is not None:
                     batch = self.transform(batch, self.data_rng)
-                with autocast:
-                    out = self.loss_module(batch)
-                    loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+                if ctx.is_distributed:  # this rank's share of the global batch
+                    batch = batch[ctx.rank_slice(batch.batch_size[0])]
+                if self.device is not None:
+                    batch = batch.to(self.device)
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                loss = torch.zeros((), dtype=torch.float64)
+                micro = batch.split(batch.batch_size[0] // cfg.grad_accum) if cfg.grad_accum > 1 else (batch,)
+                for k, part in enumerate(micro):
+                    with gradient_sync(self.model, k == len(micro) - 1), autocast:
+                        out = self.model(part)
+                        part_loss = sum(v for k_, v in out.items() if k_.startswith("loss_")) / len(micro)
+                    part_loss.backward()
+                    loss += part_loss.detach().double().cpu()
+                loss = ctx.mean(loss)
                 if self.config.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(
                         [p for g in self.optimizer.param_groups for p in g["params"]], self.config.grad_clip
@@ -209,18 +294,24 @@ class Trainer:
                 last_loss = float(loss.detach())
                 if not math.isfinite(last_loss):
                     raise FloatingPointError(f"loss is {last_loss} at step {self.step}")
-                if self.step % self.config.log_every == 0 or self.step == self.config.steps:
+                if logger is not None and (self.step % self.config.log_every == 0 or self.step == self.config.steps):
                     rate = seen / max(1e-9, time.perf_counter() - t0)
                     logger.log_scalar("loss", last_loss, step=self.step)
                     logger.log_scalar("lr", self.scheduler.get_last_lr()[0], step=self.step)
                     logger.log_scalar("samples_per_s", rate, step=self.step)
                     bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")
                 bar.update(1)
-                if self.step % self.config.ckpt_every == 0 or self.step == self.config.steps:
+                if self.step % self.config.ckpt_every == 0 or self.step in (last, self.config.steps):
                     self.save()
-                    self._plot()
+                    if ctx.is_main:
+                        self._plot()
         except KeyboardInterrupt:
-            self.save()
+            if ctx.is_distributed and cfg.strategy == "fsdp":  # saving is a collective: ranks may be gone
+                log.warning("interrupted at step %d: the last periodic checkpoint stays in %s",
+                            self.step, self.checkpoint_path)
+                raise
+            if ctx.is_main:
+                _atomic_save(self.state_dict(), self.checkpoint_path)
             log.warning("interrupted: saved step %d to %s; rerun the same command to resume",
                         self.step, self.checkpoint_path)
             raise

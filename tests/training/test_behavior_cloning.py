@@ -6,11 +6,8 @@ import json
 
 import pytest
 import torch
-from tensordict import TensorDict
 
-from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
-from geoalign_rl.demos import DemoWriter
 from geoalign_rl.policy.actor import TINY_COMPONENTS
 from geoalign_rl.training.behavior_cloning import train_policy
 from geoalign_rl.training.config import TrainConfig
@@ -20,19 +17,9 @@ TINY = TINY_COMPONENTS  # the tiny test policy's component sizes
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
+def store(aloha_shaped_store):
     """Three short ALOHA-shaped episodes (14-D state and action, two 28x28 cameras)."""
-    root = tmp_path_factory.mktemp("demos")
-    g = torch.Generator().manual_seed(0)
-    with DemoWriter(root) as writer:
-        for seed, T in enumerate((12, 9, 15)):
-            frames = {keys.STATE: torch.randn(T, 14, generator=g), keys.ACTION: torch.randn(T, 14, generator=g),
-                      ("next", keys.DONE): torch.arange(T).eq(T - 1).unsqueeze(-1)}
-            for cam in CAMERAS:
-                frames[keys.image_key(cam)] = torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8, generator=g)
-            writer.add_episode(TensorDict(frames, batch_size=[T]), task="aloha/plate_top", seed=seed,
-                               success=True, instruction="place the red block on top of the plate")
-    return root
+    return aloha_shaped_store
 
 
 def config(steps):

@@ -1,0 +1,59 @@
+"""``geoalign finetune``: RL fine-tuning of a trained policy in its flow's noise space (DSRL; rerun resumes)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from geoalign_rl.cli.common import add_common
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "finetune",
+        help="fine-tune a trained policy with RL on a task (DSRL: learn the flow's initial noise); rerun to resume",
+        description="Keeps the policy (encoders, aligner, flow head) frozen and learns a TanhNormal policy over the "
+        "flow's initial noise with TorchRL's SAC (or PPO), one action chunk per RL step. OUT holds the resumable "
+        "checkpoint (checkpoints/last.pt), the noise policy (latent_policy/), a copy of the base policy, "
+        "scalars.csv and evaluations on fixed seeds before and during fine-tuning (eval/results.md, success with "
+        "Wilson 95% intervals). Rerunning the same command resumes; Ctrl-C (or SIGTERM) saves a checkpoint. Evaluate the "
+        "result with `geoalign eval --finetuned OUT`.",
+    )
+    add_common(p, "ckpt", "task", "out", "preset", "seed",
+               ckpt={"required": True, "help": "the base policy checkpoint directory (geoalign train's policy/)"},
+               task={"required": True}, out={"required": True, "help": "run directory"},
+               preset={"choices": ("cpu", "paper", "tiny"), "help": "FinetuneConfig preset (default: cpu)"},
+               seed={"default": None, "help": "run seed (default: the preset's, 0)"})
+    p.add_argument("--algo", choices=("sac", "ppo"), help="RL algorithm (default: sac)")
+    p.add_argument("--reward", choices=("dense", "sparse", "both"),
+                   help="dense: the task's normalized dense reward; sparse: success; both: dense + success bonus (default: dense)")
+    p.add_argument("--transitions", type=int, help="total RL transitions, one chunk each (default: the preset's)")
+    p.add_argument("--eval-every", type=int, help="transitions between evaluations; 0: none (default: the preset's)")
+    p.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default: the preset's)")
+    p.add_argument("--eval-seed", type=int, help="first evaluation seed (default: 1000, as geoalign ablate)")
+    p.add_argument("--noise-bound", type=float, help="latent noise box [-b, b] (default: 1.5)")
+    p.add_argument("--utd", type=float, help="SAC gradient steps per transition (default: the preset's)")
+    p.add_argument("--max-steps", type=int, help="cap on steps per episode (default: the task's budget)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geoalign_rl.finetune.config import FinetuneConfig
+    from geoalign_rl.finetune.dsrl import DSRLTrainer
+
+    given = (("algorithm", args.algo), ("reward", args.reward), ("total_transitions", args.transitions),
+             ("eval_every", args.eval_every), ("eval_episodes", args.eval_episodes), ("eval_seed", args.eval_seed),
+             ("noise_bound", args.noise_bound), ("utd_ratio", args.utd), ("seed", args.seed))
+    config = FinetuneConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
+    overrides = {"max_episode_steps": args.max_steps} if args.max_steps else {}
+    trainer = DSRLTrainer(args.ckpt, args.out, config, task=args.task, env_overrides=overrides)
+    result = trainer.train()
+    out = Path(args.out)
+    state = "interrupted (rerun the same command to resume)" if result["interrupted"] else "done"
+    print(f"finetune {state}: {result['transitions']} of {config.total_transitions} transitions, "
+          f"{result['updates']} updates; checkpoint {trainer.checkpoint_path}")
+    if (out / "eval" / "results.md").is_file():
+        print((out / "eval" / "results.md").read_text())
+    return 130 if result["interrupted"] else 0

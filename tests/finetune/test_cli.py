@@ -1,0 +1,30 @@
+"""`geoalign finetune` then `geoalign eval --finetuned` on ALOHA with a tiny policy."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from geoalign_rl.cli import main
+from geoalign_rl.policy.actor import make_policy, tiny_config
+from geoalign_rl.policy.checkpoint import save_policy
+
+
+def test_finetune_then_eval_finetuned(tmp_path, capsys):
+    torch.manual_seed(0)
+    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, horizon=4, replan_every=2,
+                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
+    base = save_policy(make_policy(cfg, variant="rgb_only"), tmp_path / "base")
+    run = tmp_path / "run"
+    argv = ["finetune", "--ckpt", str(base), "--task", "aloha/transfer_cube", "--out", str(run), "--preset", "tiny",
+            "--transitions", "4", "--eval-every", "4", "--eval-episodes", "1", "--max-steps", "6"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "finetune done: 4 of 4 transitions" in out and "| base |" in out and "| t0000004 |" in out
+    assert main(argv) == 0  # a rerun resumes a finished run: nothing more to do
+    assert "finetune done: 4 of 4 transitions" in capsys.readouterr().out
+    assert main(["eval", "--finetuned", str(run), "--task", "aloha/transfer_cube", "--out", str(tmp_path / "ev"),
+                 "--episodes", "2", "--max-steps", "6"]) == 0
+    records = [json.loads(line) for line in (tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()]
+    assert [(r["seed"], r["steps"], r["variant"]) for r in records] == [(0, 6, "rgb_only+dsrl"), (1, 6, "rgb_only+dsrl")]
