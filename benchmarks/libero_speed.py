@@ -179,7 +179,10 @@ def _hard_reset_s(repeats: int) -> float:
 
 
 def protocol_hours(steps_per_s: float, reset_s: float, workers: int = 1, fraction: float = 1.0) -> float:
-    """Wall hours of the 8,000 rollouts: episodes x (settle + fraction x budget) / rate + resets, over workers."""
+    """Wall hours of the 8,000 rollouts: episodes x ((settle + fraction x budget) / rate + reset), over workers.
+
+    ``reset_s`` is the reset without the settle steps (LIBERO's reset + ``set_init_state``).
+    """
     total = 0.0
     for budget in PROTOCOL.values():
         steps = 10 + fraction * budget
@@ -212,14 +215,15 @@ def main(argv=None) -> int:
     print(f"raw, no cameras: {physics['steps_per_s']:.2f} steps/s; raw reset in place {physics['reset_s']:.2f} s, "
           f"hard {results['raw_hard_reset_s']:.2f} s; load average {results['loadavg_start']} -> {results['loadavg_end']}")
     print("\n| size | wrapper steps/s | raw loop, robosuite defaults | raw loop, fast render | wrapper x N total | "
-          "wrapper reset s (incl. settle) | protocol h, 1 worker (full budgets) |")
+          "wrapper reset s (incl. settle) | protocol h, 1 worker: full budgets / half |")
     print("|---|---|---|---|---|---|---|")
     for size, row in results["sizes"].items():
         w = row["wrapper"]
         par = row.get(f"wrapper_x{args.workers}_total_steps_per_s")
         print(f"| {size} | {w['steps_per_s']:.2f} | {row['raw']['steps_per_s']:.2f} | "
               f"{row['raw_fast_render']['steps_per_s']:.2f} | {'-' if par is None else f'{par:.2f} (N={args.workers})'} | "
-              f"{w['reset_s']:.2f} | {protocol_hours(w['steps_per_s'], w['reset_s']):.0f} |")
+              f"{w['reset_s']:.2f} | {protocol_hours(w['steps_per_s'], row['raw_fast_render']['reset_s']):.0f} / "
+              f"{protocol_hours(w['steps_per_s'], row['raw_fast_render']['reset_s'], fraction=0.5):.0f} |")
     tmp = args.out + ".tmp"
     with open(tmp, "w") as f:
         json.dump(results, f, indent=1)

@@ -42,12 +42,12 @@ datasets store 0 = close / 1 = open and invert before stepping).
 
 **Speed.** MuJoCo's fast software-rendering settings (``fast_render=True``: no multisampling,
 no shadows; see :func:`geoalign_rl.envs.mujoco.fast_render_settings`) are applied to every sim
-robosuite builds, and the render context is rebuilt once with them. LIBERO's physics (25 MuJoCo
-steps per 20 Hz control step plus robosuite's controller in Python) costs more than two cameras
-at 128 x 128: ``benchmarks/LIBERO.md``. ``hard_reset=True`` (LIBERO's default) rebuilds the whole
-MuJoCo model at every reset (about 5 s here); ``hard_reset=False`` resets it in place (about
-0.6 s); with the gripper's command state zeroed (robosuite keeps it otherwise) it gives the same
-episode from the same initial state (checked in the tests).
+robosuite builds, and the render context is rebuilt once with them (1.5-2.3x faster; images
+checked in ``benchmarks/LIBERO.md``). Rendering the two cameras in software is still most of a
+step: physics and controller alone run about 10x faster. ``hard_reset=True`` (LIBERO's default)
+rebuilds the whole MuJoCo model at every reset (about 4-5 s here); ``hard_reset=False`` resets it
+in place (about 0.6 s); with the gripper's command state zeroed (robosuite keeps it otherwise)
+it gives the same episode from the same initial state (checked in the tests).
 
 Example (LIBERO builds its scene in about 5-10 s, so not run as a doctest)::
 

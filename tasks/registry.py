@@ -1,9 +1,9 @@
 """The task registry: one :class:`TaskSpec` per task id, read by :func:`geoalign_rl.envs.make_env`.
 
 Task ids are ``<suite>/<name>``: ``maniskill/<EnvId>`` (``tasks/maniskill/``), ``aloha/<name>``
-(``tasks/aloha/``) and ``libero_spatial/<name>``, ``libero_object/...``, ... (``tasks/libero/``). Suites register their tasks when imported; :func:`get_task` and
-:func:`list_tasks` import the built-in suites first, so a lookup never misses a task because its
-module was not imported yet.
+(``tasks/aloha/``) and ``libero_spatial/<name>``, ``libero_object/...``, ... (``tasks/libero/``).
+Suites register their tasks when imported; :func:`get_task` and :func:`list_tasks` import the
+built-in suites first, so a lookup never misses a task because its module was not imported yet.
 
 Example:
     >>> spec = get_task("maniskill/PickCube-v1")

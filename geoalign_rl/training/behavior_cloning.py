@@ -42,7 +42,12 @@ log = get_logger(__name__)
 
 
 def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign", **overrides: Any):
-    """The ``preset``'s :class:`~geoalign_rl.policy.config.GeoAlignConfig`, fitted to ``store``'s data."""
+    """The ``preset``'s :class:`~geoalign_rl.policy.config.GeoAlignConfig`, fitted to ``store``'s data.
+
+    Cameras, image size, state and action dimensions and the number of GEP views come from the store;
+    arm joints are predicted relative to the state only for ALOHA stores (absolute joint targets),
+    and absolute otherwise (ManiSkill's and LIBERO's delta actions). ``overrides`` win over both.
+    """
     from geoalign_rl.policy.config import GeoAlignConfig
 
     cameras = tuple(overrides.pop("camera_names", None) or store.cameras)
@@ -50,6 +55,19 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     if missing:
         raise ConfigError(f"cameras {missing} are not in the demonstrations: they have {store.cameras}")
     schema = store.schema
+    # One GEP view per camera; arm joints relative only for ALOHA's absolute joint targets (ManiSkill's and
+    # LIBERO's delta end-effector actions are already relative). Explicit overrides win.
+    gep = overrides.pop("gep", None)
+    if gep is None or isinstance(gep, dict):
+        overrides["gep"] = {"num_views": len(cameras), **(gep or {})}
+    else:
+        overrides["gep"] = gep
+    processor = overrides.pop("processor", None)
+    if (processor is None or isinstance(processor, dict)) and not all(
+            e.task.startswith("aloha/") for e in store.episodes):
+        processor = {"relative_action_dims": (), **(processor or {})}
+    if processor is not None:
+        overrides["processor"] = processor
     image_shape = schema["/".join((*keys.IMAGE, cameras[0]))]["shape"]  # [3, H, W]
     state_dim = schema["/".join(keys.STATE)]["shape"][-1]
     action_dim = schema[keys.ACTION]["shape"][-1]

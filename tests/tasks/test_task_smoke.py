@@ -12,7 +12,11 @@ from geoalign_rl.envs import make_env
 from geoalign_rl.tasks.registry import list_tasks
 
 
-@pytest.mark.parametrize("task_id", [t.id for t in list_tasks()])
+# LIBERO's 130 tasks take ~10 s each to build: slow (--runslow); tests/envs/test_libero_env.py covers the env.
+@pytest.mark.parametrize(
+    "task_id",
+    [pytest.param(t.id, marks=pytest.mark.slow) if t.suite.startswith("libero") else t.id for t in list_tasks()],
+)
 def test_reset_step_render_score(task_id):
     spec = [t for t in list_tasks() if t.id == task_id][0]
     env = make_env(task_id, image_size=32, max_episode_steps=2)

@@ -58,3 +58,26 @@ def test_train_resume_and_evaluate(store, tmp_path, variant):
     assert sorted(r["seed"] for r in records) == [0, 1]
     assert all(r["variant"] == variant and r["steps"] == 3 for r in records)
     assert f"| {variant} |" in (out / "results.md").read_text()
+
+
+def test_policy_config_follows_the_store(tmp_path, aloha_shaped_store):
+    """One camera and delta (ManiSkill) actions: one GEP view, no relative action dims; ALOHA keeps its joints."""
+    import torch
+    from tensordict import TensorDict
+
+    from geoalign_rl import keys
+    from geoalign_rl.demos import DemoStore, DemoWriter
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store
+
+    T = 5
+    with DemoWriter(tmp_path / "ms") as writer:
+        frames = {keys.STATE: torch.zeros(T, 9), keys.ACTION: torch.zeros(T, 7),
+                  keys.image_key("base_camera"): torch.zeros(T, 3, 28, 28, dtype=torch.uint8),
+                  ("next", keys.DONE): torch.arange(T).eq(T - 1).unsqueeze(-1)}
+        writer.add_episode(TensorDict(frames, [T]), task="maniskill/PushCube-v1", seed=0, success=True,
+                           instruction="push the cube")
+    cfg = policy_config_for_store(DemoStore(tmp_path / "ms"), "cpu", "rgb_only")
+    assert (cfg.camera_names, cfg.gep.num_views, cfg.processor.relative_action_dims) == (("base_camera",), 1, ())
+    assert (cfg.state_dim, cfg.action_dim) == (9, 7)
+    aloha = policy_config_for_store(DemoStore(aloha_shaped_store), "cpu", "geoalign")
+    assert aloha.gep.num_views == 2 and len(aloha.processor.relative_action_dims) == 12
