@@ -26,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="GeoAlign-RL: GEP geometry tokens and state-guided alignment for VLA policies.",
     )
     parser.add_argument("--version", action="version", version=_version())
+    parser.add_argument("--threads", type=int, metavar="N",
+                        help="torch intra-op threads (default: torch's, one per core). On a machine shared with "
+                        "other jobs, 1 is often several times faster than the default (thread hand-offs stall)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
         importlib.import_module(f"geoalign_rl.cli.{name}").register(sub)
@@ -46,6 +49,12 @@ def main(argv: list[str] | None = None) -> int:
         # A group without its action (e.g. `geoalign demos`) prints its own help.
         (getattr(args, "_parser", None) or parser).print_help()
         return 2
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error(f"--threads {args.threads} is invalid: expected at least 1")
+        import torch
+
+        torch.set_num_threads(args.threads)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -27,6 +27,20 @@ def test_unknown_flag_is_an_error(capsys):
     assert exit_info.value.code == 2
 
 
+def test_threads_flag_sets_torch_threads_and_rejects_zero(capsys):
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        assert main(["--threads", "2", "tasks", "list"]) == 0
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--threads", "0", "tasks", "list"])
+    assert exit_info.value.code == 2 and "--threads 0 is invalid" in capsys.readouterr().err
+
+
 def test_doctor_runs_and_finds_render_paths():
     out = subprocess.run([str(GEOALIGN), "doctor"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
