@@ -64,7 +64,8 @@ def section(run: Path, args: argparse.Namespace) -> str:
         f"Base policy: `{meta['base_policy']}`. Run: `{run}`.",
         f"Settings: `{json.dumps({k: cfg[k] for k in ('total_transitions', 'noise_bound', 'hidden', 'layers', 'utd_ratio', 'batch_size', 'warmup_transitions', 'lr', 'gamma', 'eval_episodes', 'eval_seed')})}`",
         f"Command: `python benchmarks/finetune.py --ckpt {args.ckpt} --task {args.task} --out {run} --preset {args.preset}"
-        + (f" --transitions {args.transitions}" if args.transitions else "") + "`",
+        + "".join(f" --{k.replace('_', '-')} {v}" for k, v in (("transitions", args.transitions), ("eval_every", args.eval_every),
+                                                             ("eval_episodes", args.eval_episodes)) if v is not None) + "`",
         "",
         "| Policy | Evaluation | Success [Wilson 95%] |",
         "| --- | --- | --- |",

@@ -76,14 +76,19 @@ class FinetuneConfig(PresetConfig):
         # DSRL's released SAC settings (github.com/ajwagen/dsrl, cfg/robomimic/dsrl_can.yaml): lr 3e-4,
         # tau 0.005, batch 256, UTD 20, 3 layers of 2048 with LayerNorm, discount 0.99, noise bound
         # ("action_magnitude") 1.5, 2 critics, target entropy 0, 1501 warm-up steps of the base
-        # policy, evaluation every 3000 steps on 200 episodes.
+        # policy, evaluation every 3000 steps on 200 episodes. Buffer size, total transitions and the
+        # checkpoint interval are this project's choices (not in that file).
         "paper": {
             "hidden": 2048, "layers": 3, "utd_ratio": 20.0, "target_entropy": 0.0, "buffer_size": 1_000_000,
             "warmup_transitions": 1501, "eval_every": 3000, "eval_episodes": 200, "total_transitions": 1_000_000,
             "ckpt_every": 10_000,
         },
         # This machine (2 CPU cores, ~10 env steps/s with rendering): small nets, UTD 2, a few thousand chunks.
+        # The noise has H * A dims (112 for H=16, A=7): with alpha 1 and SAC's default target -dim, the
+        # entropy bonus (~alpha * 120 per chunk) dwarfs chunk rewards of at most execute_steps and Q-losses
+        # reached 2e4 in the first 240 transitions on PushCube; a small alpha and DSRL's target 0 fix that.
         "cpu": {"hidden": 256, "layers": 2, "utd_ratio": 2.0, "buffer_size": 50_000, "batch_size": 128,
+                "alpha_init": 0.01, "target_entropy": 0.0,
                 "warmup_transitions": 128, "total_transitions": 3000, "eval_every": 500, "eval_episodes": 20,
                 "ckpt_every": 100},
         # Tests: a handful of updates.

@@ -369,6 +369,7 @@ class DSRLTrainer:
         result: dict[str, Any] = {"resumed": resumed, "interrupted": False}
         if c.eval_every and not (self.run_dir / "eval" / "results.md").is_file():
             result["base"] = self.evaluate("base", self.base.actor)
+        self._maybe_evaluate(result)  # an evaluation that an interruption cut short resumes first
         remaining = c.total_transitions - self.transitions
         if remaining <= 0:
             result.update(transitions=self.transitions, updates=self.updates)
@@ -395,10 +396,7 @@ class DSRLTrainer:
                 if since_ckpt >= c.ckpt_every:
                     self.save()
                     since_ckpt = 0
-                if c.eval_every and self.transitions >= self.next_eval + c.eval_every:
-                    self.next_eval = self.transitions - self.transitions % c.eval_every
-                    self.save()
-                    result["last_eval"] = self.evaluate(f"t{self.transitions:07d}", self.finetuned_actor())
+                self._maybe_evaluate(result)
                 if self.transitions >= c.total_transitions:
                     break
         except KeyboardInterrupt:
@@ -411,6 +409,18 @@ class DSRLTrainer:
         self.save()  # at the end and on Ctrl-C (after another error, the last periodic checkpoint stands)
         result.update(transitions=self.transitions, updates=self.updates)
         return result
+
+    def _maybe_evaluate(self, result: dict[str, Any]) -> None:
+        """Evaluates the current noise policy once ``eval_every`` transitions have passed since the last one.
+
+        The checkpoint is written first and the counter advanced only after the evaluation, so an
+        evaluation interrupted midway is finished (its episode log resumed) when the run resumes.
+        """
+        every = self.config.eval_every
+        if every and self.transitions >= self.next_eval + every:
+            self.save()
+            result["last_eval"] = self.evaluate(f"t{self.transitions:07d}", self.finetuned_actor())
+            self.next_eval = self.transitions - self.transitions % every
 
     def _record(self, batch: TensorDictBase, stats: dict[str, float]) -> None:
         done = batch.get((keys.NEXT, keys.DONE)).reshape(-1)

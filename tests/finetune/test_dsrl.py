@@ -121,8 +121,6 @@ def test_evaluations_write_a_before_after_table(base_dir, tmp_path, counting_env
 
 def test_sac_on_aloha_with_a_geometry_policy(tmp_path):
     """A real task env (ALOHA transfer cube, one 28x28 camera) and the full geoalign variant (frozen GEP)."""
-    from geoalign_rl.envs import make_env
-
     torch.manual_seed(0)
     cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, horizon=4, replan_every=4,
                       gep={"num_views": 1}, processor={"relative_action_dims": ()})
