@@ -65,6 +65,7 @@ from torchrl.objectives import ClipPPOLoss, SACLoss, SoftUpdate
 from torchrl.objectives.value import GAE
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write
 from geoalign_rl.config import ConfigError
 from geoalign_rl.finetune.config import FinetuneConfig
 from geoalign_rl.finetune.latent_policy import FinetunedActor, FrozenBase, make_latent_actor, make_qvalue, make_value
@@ -85,21 +86,8 @@ _TRANSITION_KEYS = [
 ]
 
 
-def _atomic(path: Path, write: Callable[[str], None]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def _write_json(path: Path, obj: Any) -> None:
-    _atomic(path, lambda p: Path(p).write_text(json.dumps(obj, indent=2) + "\n"))
+    atomic_write(path, lambda p: Path(p).write_text(json.dumps(obj, indent=2) + "\n"))
 
 
 def _interrupt_on_sigterm():
@@ -238,10 +226,10 @@ class DSRLTrainer:
         state = {"format": FORMAT, "transitions": self.transitions, "updates": self.updates, "next_eval": self.next_eval,
                  "loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(), "rng": torch.get_rng_state(),
                  "buffer": buffer, "scalars": self.scalars, "config": self.config.to_dict()}
-        _atomic(self.checkpoint_path, lambda p: torch.save(state, p))
+        atomic_write(self.checkpoint_path, lambda p: torch.save(state, p))
         weights = {k: v.detach().cpu().contiguous() for k, v in self.actor.state_dict().items()}
         folder = self.run_dir / "latent_policy"
-        _atomic(folder / "model.safetensors", lambda p: save_file(weights, p, metadata={"format": FORMAT}))
+        atomic_write(folder / "model.safetensors", lambda p: save_file(weights, p, metadata={"format": FORMAT}))
         _write_json(folder / "config.json", {"format": FORMAT, "config": self.config.to_dict(), "obs_dim": self.base.obs_dim,
                                              "latent_dim": self.base.latent_dim, "execute_steps": self.execute_steps,
                                              "transitions": self.transitions})
@@ -251,7 +239,7 @@ class DSRLTrainer:
                     writer = csv.DictWriter(f, fieldnames=list(self.scalars[-1]))
                     writer.writeheader()
                     writer.writerows(self.scalars)
-            _atomic(self.run_dir / "scalars.csv", write_csv)
+            atomic_write(self.run_dir / "scalars.csv", write_csv)
         return self.checkpoint_path
 
     def load(self) -> bool:
@@ -309,7 +297,7 @@ class DSRLTrainer:
         text = (f"# Fine-tuning evaluations of {self.run_dir}\n\nSeeds {self.config.eval_seed} .. "
                 f"{self.config.eval_seed + self.config.eval_episodes - 1}; success % [Wilson 95% interval]. "
                 "`base`: the frozen policy before fine-tuning; `tN`: after N transitions.\n\n" + table + "\n")
-        _atomic(self.run_dir / "eval" / "results.md", lambda p: Path(p).write_text(text))
+        atomic_write(self.run_dir / "eval" / "results.md", lambda p: Path(p).write_text(text))
 
     # -- updates ------------------------------------------------------------------------------
     def _sac_updates(self, batch: TensorDictBase) -> dict[str, float]:

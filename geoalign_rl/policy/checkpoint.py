@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from geoalign_rl.atomic import atomic_write
 from geoalign_rl.config import ConfigError
 from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
@@ -47,26 +47,14 @@ class CheckpointMismatchError(ConfigError):
     """The weights in a checkpoint do not match the policy they are loaded into."""
 
 
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def save_policy(actor: GeoAlignActor, directory: str | os.PathLike) -> Path:
     """Writes ``model.safetensors`` and ``config.json`` of ``actor`` into ``directory``; returns it."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in actor.state_dict().items()}
-    _atomic_write(directory / WEIGHTS, lambda p: save_file(state, p, metadata={"format": FORMAT}))
+    atomic_write(directory / WEIGHTS, lambda p: save_file(state, p, metadata={"format": FORMAT}))
     meta = {"format": FORMAT, "config": actor.config.to_dict()}
-    _atomic_write(directory / CONFIG, lambda p: Path(p).write_text(json.dumps(meta, indent=2) + "\n"))
+    atomic_write(directory / CONFIG, lambda p: Path(p).write_text(json.dumps(meta, indent=2) + "\n"))
     return directory
 
 
