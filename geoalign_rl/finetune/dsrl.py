@@ -71,6 +71,7 @@ from geoalign_rl.finetune.config import FinetuneConfig
 from geoalign_rl.finetune.latent_policy import FinetunedActor, FrozenBase, make_latent_actor, make_qvalue, make_value
 from geoalign_rl.finetune.noise_env import make_noise_env
 from geoalign_rl.progress import get_logger, progress
+from geoalign_rl.run_lock import run_lock
 
 __all__ = ["DSRLTrainer", "load_finetuned_policy", "FORMAT"]
 
@@ -347,7 +348,14 @@ class DSRLTrainer:
         return FinetunedActor(self.base, self.actor)
 
     def train(self) -> dict[str, Any]:
-        """Runs (or resumes) the run to ``total_transitions``; returns the final counters and evaluation."""
+        """Runs (or resumes) the run to ``total_transitions``; returns the final counters and evaluation.
+
+        A second process on the same run directory is refused while this one runs (:func:`run_lock`).
+        """
+        with run_lock(self.run_dir):
+            return self._train()
+
+    def _train(self) -> dict[str, Any]:
         from torchrl.collectors import Collector
 
         c = self.config

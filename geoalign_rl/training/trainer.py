@@ -59,6 +59,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
 from geoalign_rl.progress import get_logger, progress
+from geoalign_rl.run_lock import run_lock
 from geoalign_rl.training.config import TrainConfig
 from geoalign_rl.training.distributed import (
     DistributedContext,
@@ -176,6 +177,7 @@ class Trainer:
         )
         self.data_rng = torch.Generator().manual_seed(config.seed)
         self.step = 0
+        self.last_loss = float("nan")  # loss of the last optimizer step
 
     # -- checkpoints ------------------------------------------------------------------------
     @property
@@ -188,6 +190,7 @@ class Trainer:
                                               self.group_names)
         return {
             "step": self.step,
+            "loss": self.last_loss,  # the last step's loss, reported again when a finished run is resumed
             "model": model_sd,
             "optimizer": optim_sd,
             "scheduler": self.scheduler.state_dict(),
@@ -223,6 +226,7 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.data_rng.set_state(state["data_rng"])
         self.step = int(state["step"])
+        self.last_loss = float(state.get("loss", float("nan")))  # absent in checkpoints of older versions
         log.info("resumed %s at step %d", self.checkpoint_path, self.step)
         return True
 
@@ -236,6 +240,11 @@ class Trainer:
         """
         if stop_after is not None and not 0 < stop_after <= self.config.steps:
             raise ValueError(f"stop_after={stop_after} is invalid: expected a step in [1, {self.config.steps}]")
+        # Rank 0 holds the run directory: a second process resuming it at the same time is refused.
+        with run_lock(self.run_dir) if self.dist.is_main else contextlib.nullcontext():
+            return self._train(stop_after)
+
+    def _train(self, stop_after: int | None) -> dict[str, Any]:
         last = self.config.steps if stop_after is None else stop_after
         from torchrl.record.loggers.csv import CSVLogger
 
@@ -262,7 +271,7 @@ class Trainer:
         bar = progress(
             total=self.config.steps, initial=self.step, desc="train", enabled=self.show_progress
         )
-        last_loss, t0, seen = float("nan"), time.perf_counter(), 0
+        last_loss, t0, seen = self.last_loss, time.perf_counter(), 0
         self.loss_module.train()
         try:
             while self.step < last:
@@ -291,7 +300,7 @@ class Trainer:
                 self.scheduler.step()
                 self.step += 1
                 seen += self.config.batch_size
-                last_loss = float(loss.detach())
+                last_loss = self.last_loss = float(loss.detach())
                 if not math.isfinite(last_loss):
                     raise FloatingPointError(f"loss is {last_loss} at step {self.step}")
                 if logger is not None and (self.step % self.config.log_every == 0 or self.step == self.config.steps):

@@ -83,3 +83,38 @@ def test_schedule_shape():
     values = [cosine_with_warmup(s, 100, 5) for s in range(100)]
     assert values[4] == 1.0 and values[0] == 0.2
     assert all(a >= b for a, b in zip(values[5:], values[6:]))
+
+
+def test_a_second_process_on_the_same_run_dir_is_refused(tmp_path):
+    import multiprocessing
+
+    from geoalign_rl.run_lock import RunLockedError, run_lock
+
+    ctx = multiprocessing.get_context("spawn")
+    ready, release = ctx.Event(), ctx.Event()
+    holder = ctx.Process(target=_hold_lock, args=(str(tmp_path), ready, release))
+    holder.start()
+    try:
+        assert ready.wait(60)
+        with pytest.raises(RunLockedError, match="in use by another process"):
+            Trainer(NoisyRegression(), sample, cfg(), tmp_path, show_progress=False).train()
+        assert not (tmp_path / "checkpoints").exists()  # refused before anything was written
+    finally:
+        release.set()
+        holder.join(60)
+    with run_lock(tmp_path):  # released when the holder exits
+        pass
+
+
+def _hold_lock(run_dir, ready, release):
+    from geoalign_rl.run_lock import run_lock
+
+    with run_lock(run_dir):
+        ready.set()
+        release.wait(60)
+
+
+def test_resuming_a_finished_run_reports_its_final_loss(tmp_path):
+    first = Trainer(NoisyRegression(), sample, cfg(), tmp_path, show_progress=False).train()
+    again = Trainer(NoisyRegression(), sample, cfg(), tmp_path, show_progress=False).train()
+    assert again["step"] == 12 and again["loss"] == first["loss"]
