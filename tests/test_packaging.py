@@ -49,3 +49,12 @@ def test_no_torchvision_dependency():
     deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     everything = deps["dependencies"] + sum(deps["optional-dependencies"].values(), [])
     assert not [d for d in everything if d.lower().startswith("torchvision")]
+
+
+def test_test_module_basenames_are_unique():
+    """The test folders are not packages, so pytest refuses two test files with the same name."""
+    import collections
+
+    tests = Path(__file__).resolve().parent
+    names = collections.Counter(p.name for p in tests.rglob("test_*.py"))
+    assert not [n for n, c in names.items() if c > 1], f"test files with the same name: {names.most_common(3)}"
