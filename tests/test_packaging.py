@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tomllib
@@ -58,3 +59,14 @@ def test_test_module_basenames_are_unique():
     tests = Path(__file__).resolve().parent
     names = collections.Counter(p.name for p in tests.rglob("test_*.py"))
     assert not [n for n, c in names.items() if c > 1], f"test files with the same name: {names.most_common(3)}"
+
+
+@pytest.mark.skipif(os.environ.get("GEOALIGN_EXTRAS", "all") != "all",
+                    reason="set-up with GEOALIGN_EXTRAS other than 'all' installs fewer extras")
+def test_the_default_setup_has_every_extra_so_no_test_skips_for_a_missing_one():
+    """Tests of optional extras `importorskip` their package; the default set-up (`all`) must make them run."""
+    import importlib.util
+
+    modules = ("mani_skill", "gym_aloha", "libero", "h5py", "ray", "submitit", "sentence_transformers")
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    assert not missing, f"extras missing from the environment: {missing} (rerun bash scripts/setup.sh)"

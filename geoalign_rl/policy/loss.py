@@ -27,6 +27,12 @@ Example:
     >>> out = loss_fn(batch)
     >>> out["loss_flow"].shape, bool(out["loss_flow"] > 0)
     (torch.Size([]), True)
+
+    With the randomness drawn for the whole batch, the halves' losses average to the whole one:
+
+    >>> batch = loss_fn.draw_sample_randomness(batch, torch.Generator().manual_seed(0))
+    >>> torch.allclose(loss_fn(batch)["loss_flow"], (loss_fn(batch[:1])["loss_flow"] + loss_fn(batch[1:])["loss_flow"]) / 2)
+    True
 """
 
 from __future__ import annotations
@@ -147,22 +153,7 @@ class FlowMatchingLoss(LossModule):
         number of unpadded entries per sample of this batch, the loss normalizer of every slice).
         The loss of any slice ``batch[i:j]`` is then its share of the loss of ``batch``: the mean of
         the slices' losses, weighted by their sizes, is the whole batch's loss.
-
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> from geoalign_rl import keys
-        >>> from geoalign_rl.policy.actor import make_policy, tiny_config
-        >>> cfg = tiny_config()
-        >>> loss_fn = FlowMatchingLoss(make_policy(cfg))
-        >>> batch = TensorDict({keys.image_key(c): torch.zeros(4, 3, 28, 28, dtype=torch.uint8) for c in cfg.camera_names}, [4])
-        >>> batch[keys.STATE] = torch.zeros(4, cfg.state_dim)
-        >>> batch[keys.INSTRUCTION] = "pick the cube"
-        >>> batch[keys.ACTION_CHUNK] = torch.randn(4, cfg.horizon, cfg.action_dim)
-        >>> batch = loss_fn.draw_sample_randomness(batch, torch.Generator().manual_seed(0))
-        >>> whole = loss_fn(batch)["loss_flow"]
-        >>> halves = (loss_fn(batch[:2])["loss_flow"] + loss_fn(batch[2:])["loss_flow"]) / 2
-        >>> torch.allclose(whole, halves)
-        True
+        (See the module example.)
         """
         if batch.batch_dims != 1:
             raise ValueError(f"draw_sample_randomness needs a batch with one batch dim, got batch_size={batch.batch_size}")
