@@ -31,7 +31,7 @@ def main() -> None:
     torch.manual_seed(0)
     cams = ("cam_high", "cam_right_wrist")
     cfg = tiny_config(camera_names=cams, state_dim=14, action_dim=14, image_size=(args.size, args.size),
-                      gep={"image_size": args.size}, semantic={"image_size": args.size}, processor={"relative_action_dims": ()})
+                      gep={"image_size": args.size}, semantic={"image_size": args.size, "patch_size": 8 if args.size % 16 else 16}, processor={"relative_action_dims": ()})
     actor = make_policy(cfg, keep_intermediates=True).eval()
     plain = ReplanningPolicy(make_policy(cfg).eval())
     plain.actor.load_state_dict(actor.state_dict())

@@ -89,7 +89,7 @@ class AblationConfig(PresetConfig):
         "paper": {"cameras": ("cam_high", "cam_left_wrist", "cam_right_wrist"), "image_size": 224,
                   "train_preset": "paper", "gep_image_size": 518, "gep_render_episodes": 2000,
                   "gep_frames_per_episode": 16, "gep_epochs": 8},
-        # This machine: two views at 112, the cpu training preset (2,000 steps), 20 trials per task.
+        # This machine: two views at 112, the cpu training preset (6,000 steps), 20 trials per task.
         "cpu": {},
     }
 
@@ -267,7 +267,7 @@ def _write_results(config: AblationConfig, out: Path, tasks: list[str], latency:
 
     from geoalign_rl.geometry.metrics import format_table
     from geoalign_rl.reporting.episode_log import merge_logs
-    from geoalign_rl.reporting.success_table import bar_chart, markdown_table, summarize
+    from geoalign_rl.reporting.success_table import bar_chart, markdown_table, progress_table, summarize
 
     records = []  # one log per variant: episodes are keyed by (task, seed) within a variant
     for variant in config.variants:
@@ -292,6 +292,14 @@ Tasks: {len(tasks)}; {config.episodes} evaluation episodes per task on seeds {co
 Every variant is evaluated from its last checkpoint. Success is in percent, with the Wilson 95% interval in brackets.
 
 {markdown_table(summary, row_order=rows)}
+
+## Progress: furthest stage of the staged dense reward (mean peak reward per episode, percent)
+
+The ALOHA tasks' dense reward is normalized to [0, 1] in equal stages (e.g. reach, grasp, carry,
+success); an episode's peak is the furthest stage it reached, so this separates variants whose
+success rates are all near zero. Mean over the same episodes, normal-approximation 95% interval.
+
+{progress_table(records, row_order=rows)}
 
 ## Runtime (batch 1, {config.latency_calls} timed chunk predictions, this machine)
 

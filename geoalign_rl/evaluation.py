@@ -76,6 +76,10 @@ class EpisodeRecord:
     steps: int  # env steps taken
     episode_return: float  # sum of rewards
     wall_time: float  # seconds from the reset to the last step (policy + env)
+    # Peak per-step reward. With a staged dense reward normalized to [0, 1] (the ALOHA tasks: reach,
+    # grasp, carry, success), the furthest stage the episode reached, which separates policies that
+    # all fail. None in logs written before this field existed.
+    max_reward: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -224,6 +228,7 @@ def _record(traj: TensorDictBase, task: str) -> EpisodeRecord:
         steps=int(traj.shape[0]),
         episode_return=float(traj.get((keys.NEXT, keys.REWARD)).sum()),
         wall_time=end - start,
+        max_reward=float(traj.get((keys.NEXT, keys.REWARD)).max()),
     )
 
 

@@ -57,6 +57,7 @@ def test_each_scheduled_seed_is_one_whole_episode_on_a_batched_env():
     for r in records:
         assert r.steps == 1 + r.seed % 3 and r.episode_return == r.steps  # no step after done counted
         assert r.success == (r.seed % 2 == 0) and r.task == "toy" and r.wall_time >= 0
+        assert r.max_reward == 1.0  # the peak per-step reward
     assert summarize(records)["episodes"] == 7
     env.close()
 

@@ -93,6 +93,6 @@ outputs in {out}/:
 
 This default is a smoke-scale run: {args.num} demonstrations, {args.steps} training steps and a
 one-epoch GEP post-training from random weights (no official DA-V2 file here), so expect a low
-success rate. The same commands at the cpu presets (geoalign train --preset cpu: 2,000 steps;
+success rate. The same commands at the cpu presets (geoalign train --preset cpu: 6,000 steps;
 geometry train --preset cpu: 6 epochs; 40 demonstrations) are what benchmarks/RESULTS.md reports.""")
     return 0

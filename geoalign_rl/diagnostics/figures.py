@@ -169,7 +169,7 @@ def success_chart(eval_dirs: Sequence[str | os.PathLike], path: str | os.PathLik
         raise FileNotFoundError(f"no episodes*.jsonl in {[str(d) for d in eval_dirs]}: expected `geoalign eval --out` folders")
     records = [r for logs in folders if logs for r in merge_logs(logs)]
     if not records:
-        raise ValueError(f"the episode logs {[str(p) for p in logs]} hold no episodes")
+        raise ValueError(f"the episode logs {[str(p) for logs in folders for p in logs]} hold no episodes")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return bar_chart(summarize(records), path, title=title)

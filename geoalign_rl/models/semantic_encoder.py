@@ -11,10 +11,12 @@ CPU. :class:`SemanticEncoder` is the interface any replacement implements:
 
 The default :class:`CompactSemanticEncoder` trains from scratch: each view is center-cropped to a
 square and resized (the paper's VLM preprocessing: short side 256, crop 244, resize 224), then a
-ViT-style patch tokenizer shared
-across views, learned 2-D position and view embeddings, ``num_instruction_tokens`` tokens projected
-from a frozen sentence embedding (see :mod:`geoalign_rl.models.instruction_encoder`), and a few
-pre-norm transformer layers over the joint sequence.
+tokenizer shared across views (``stem="patch"``: a ViT patch embedding; ``stem="conv"``: a stack of
+stride-2 3x3 convolutions, the convolutional stem of Xiao et al. 2021, "Early convolutions help
+transformers see better", which learns from a few demonstrations where a patch embedding trained
+from scratch does not), learned 2-D position and view embeddings, ``num_instruction_tokens`` tokens
+projected from a frozen sentence embedding (see :mod:`geoalign_rl.models.instruction_encoder`), and
+a few pre-norm transformer layers over the joint sequence.
 
 Example:
     >>> import torch
@@ -46,8 +48,11 @@ __all__ = [
     "register_semantic_encoder",
     "build_semantic_encoder",
     "SEMANTIC_ENCODERS",
+    "STEMS",
+    "conv_stem",
 ]
 
+STEMS = ("patch", "conv")
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -60,7 +65,9 @@ class SemanticConfig(PresetConfig):
     kind: str = "compact"  # a name registered in SEMANTIC_ENCODERS
     # Image tokenizer.
     image_size: int = 56  # square input of the tokenizer; views are resized to it
-    patch_size: int = 14  # ViT patch side
+    patch_size: int = 14  # pixels per token side (the stem's total stride)
+    stem: str = "patch"  # "patch" (one patch_size x patch_size convolution) or "conv" (log2(patch_size)
+    #                      stride-2 3x3 convolutions with channel LayerNorm + GELU; patch_size a power of two)
     crop_fraction: float = 1.0  # central square crop, as a fraction of the short side, before resizing
     width_layers: int = 2  # pre-norm transformer layers over [image tokens; instruction tokens]
     num_heads: int = 4  # attention heads of those layers
@@ -74,13 +81,20 @@ class SemanticConfig(PresetConfig):
         # reproduced: a compact tokenizer at d_v = 2048 takes its place.
         # short side -> 256, center crop 244, resize 224: a central crop of 244/256 of the short side.
         "paper": {"image_size": 224, "patch_size": 14, "crop_fraction": 244 / 256, "width_layers": 2, "num_heads": 16},
-        "cpu": {"image_size": 56, "patch_size": 14, "width_layers": 1, "num_heads": 4},
+        # CPU: the 112x112 camera image at full resolution through a convolutional stem, 7x7 tokens
+        # per view. (A 14-pixel patch embedding of a 56x56 resize, the first cpu preset, did not
+        # learn a single ALOHA pick-and-place from 10 demonstrations: benchmarks/RESULTS.md, "Check".)
+        "cpu": {"image_size": 112, "patch_size": 16, "stem": "conv", "width_layers": 1, "num_heads": 4},
     }
 
     def __post_init__(self):
         check(self.kind in SEMANTIC_ENCODERS, "kind", self.kind, f"one of {sorted(SEMANTIC_ENCODERS)}")
         check(self.patch_size >= 1 and self.image_size % self.patch_size == 0, "image_size", self.image_size,
               f"a positive multiple of patch_size={self.patch_size}")
+        check(self.stem in STEMS, "stem", self.stem, f"one of {STEMS}")
+        if self.stem == "conv":
+            check(self.patch_size >= 2 and self.patch_size & (self.patch_size - 1) == 0, "patch_size",
+                  self.patch_size, "a power of two >= 2 for stem='conv' (one stride-2 convolution per halving)")
         check(0.0 < self.crop_fraction <= 1.0, "crop_fraction", self.crop_fraction, "a fraction in (0, 1]")
         check(self.width_layers >= 0, "width_layers", self.width_layers, ">= 0")
         check(self.num_heads >= 1, "num_heads", self.num_heads, "at least 1")
@@ -110,7 +124,10 @@ class CompactSemanticEncoder(SemanticEncoder):
         self.d_v = d_v
         self.num_views = num_views
         n = config.image_size // config.patch_size
-        self.patch_embed = nn.Conv2d(3, d_v, kernel_size=config.patch_size, stride=config.patch_size)
+        if config.stem == "patch":
+            self.patch_embed = nn.Conv2d(3, d_v, kernel_size=config.patch_size, stride=config.patch_size)
+        else:
+            self.patch_embed = conv_stem(d_v, num_halvings=config.patch_size.bit_length() - 1)
         self.pos_embed = nn.Parameter(torch.zeros(n * n, d_v))
         self.view_embed = nn.Parameter(torch.zeros(num_views, d_v))
         self.instruction_proj = nn.Linear(config.instruction_dim, config.num_instruction_tokens * d_v)
@@ -154,6 +171,38 @@ class CompactSemanticEncoder(SemanticEncoder):
         tokens = self.norm(tokens)  # [B, L_v, d_v]
         mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)  # [B, L_v]
         return tokens, mask
+
+
+class ChannelLayerNorm(nn.LayerNorm):
+    """LayerNorm over the channels of ``[N, C, H, W]`` at every pixel."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)  # [N, C, H, W]
+
+
+def conv_stem(d_out: int, num_halvings: int, base_width: int = 32) -> nn.Sequential:
+    """``num_halvings`` stride-2 3x3 convolutions ``[N, 3, S, S] -> [N, d_out, S / 2**k, S / 2**k]``.
+
+    Widths double from ``base_width`` (capped at ``d_out``); every layer but the last is followed by
+    a per-pixel LayerNorm over channels (ConvNeXt's; unlike GroupNorm it keeps each token a function
+    of its receptive field only) and GELU, so the last is a plain linear map into the token width,
+    like a patch embedding.
+
+    Example:
+        >>> import torch
+        >>> conv_stem(64, num_halvings=3)(torch.zeros(2, 3, 32, 32)).shape
+        torch.Size([2, 64, 4, 4])
+    """
+    layers: list[nn.Module] = []
+    c_in = 3
+    for i in range(num_halvings):
+        last = i == num_halvings - 1
+        c_out = d_out if last else min(base_width * 2**i, d_out)
+        layers.append(nn.Conv2d(c_in, c_out, kernel_size=3, stride=2, padding=1))
+        if not last:
+            layers += [ChannelLayerNorm(c_out), nn.GELU()]
+        c_in = c_out
+    return nn.Sequential(*layers)
 
 
 SEMANTIC_ENCODERS: dict[str, type[SemanticEncoder]] = {"compact": CompactSemanticEncoder}

@@ -62,13 +62,13 @@ __all__ = ["make_policy", "GeoAlignActor", "tiny_config", "TINY_COMPONENTS", "GE
 _DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN, ExplorationType.MEDIAN)
 
 
-# Component sizes of the tiny test policy (28x28 GEP/semantic input, widths of 16): overrides of the
+# Component sizes of the tiny test policy (28x28 GEP and 32x32 semantic input, widths of 16): overrides of the
 # cpu preset that keep every stage but make it cheap. tiny_config() adds a toy interface to them.
 TINY_COMPONENTS: dict[str, Any] = dict(
     d_v=16,
     gep={"image_size": 28, "d_g": 16, "precision": "float32"},
     aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
-    semantic={"image_size": 28, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
+    semantic={"image_size": 32, "patch_size": 16, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
               "instruction_backend": "hashing", "instruction_dim": 32},
     head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
 )

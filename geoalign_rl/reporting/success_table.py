@@ -25,7 +25,7 @@ from typing import Any
 
 from geoalign_rl.reporting.wilson import wilson_interval
 
-__all__ = ["Cell", "summarize", "markdown_table", "bar_chart"]
+__all__ = ["Cell", "summarize", "markdown_table", "progress_table", "bar_chart"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +82,50 @@ def markdown_table(
     for variant in rows:
         cells = summary.get(variant, {})
         lines.append("| " + " | ".join([variant, *(str(cells.get(c, Cell(0, 0))) for c in columns)]) + " |")
+    return "\n".join(lines)
+
+
+def progress_table(
+    records: Iterable[dict[str, Any]], *, average: str = "Average", row_order: Sequence[str] | None = None
+) -> str:
+    """Mean peak per-step reward (``max_reward``) per variant and task, in percent, as a Markdown table.
+
+    With the ALOHA tasks' staged reward normalized to [0, 1], the peak is the furthest stage reached
+    (e.g. 25 = reached the object, 50 = grasped it, 100 = success), so the table separates policies
+    whose success rates are all near zero. Each cell is ``mean [low, high]``, a normal-approximation
+    95% interval clipped to [0, 100]; records without ``max_reward`` (older logs) are left out.
+
+    Example:
+        >>> records = [{"variant": "geoalign", "task": "aloha/plate_top", "seed": s, "max_reward": r}
+        ...            for s, r in enumerate([0.25, 0.5, 0.5, 1.0])]
+        >>> print(progress_table(records))
+        | Variant | plate_top | Average |
+        | --- | --- | --- |
+        | geoalign | 56.2 [25.4, 87.1] | 56.2 [25.4, 87.1] |
+    """
+    values: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        if r.get("max_reward") is None:
+            continue
+        variant = str(r.get("variant", "policy"))
+        for column in (str(r["task"]), average):
+            values[variant][column].append(100.0 * float(r["max_reward"]))
+
+    def cell(xs: list[float]) -> str:
+        if not xs:
+            return "-"
+        mean = sum(xs) / len(xs)
+        var = sum((x - mean) ** 2 for x in xs) / (len(xs) - 1) if len(xs) > 1 else 0.0
+        half = 1.959963984540054 * (var / len(xs)) ** 0.5
+        return f"{mean:.1f} [{max(0.0, mean - half):.1f}, {min(100.0, mean + half):.1f}]"
+
+    tasks = sorted({t for cols in values.values() for t in cols if t != average})
+    columns = [*tasks, average]
+    rows = list(row_order) if row_order else list(values)
+    header = ["Variant", *(c.split("/")[-1] for c in columns)]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    for variant in rows:
+        lines.append("| " + " | ".join([variant, *(cell(values.get(variant, {}).get(c, [])) for c in columns)]) + " |")
     return "\n".join(lines)
 
 

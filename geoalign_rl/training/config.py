@@ -52,8 +52,10 @@ class TrainConfig(PresetConfig):
         # The paper uses DeepSpeed ZeRO-2 on 2x H200; FSDP2 sharding plays that part here.
         "paper": dict(steps=20_000, batch_size=640, precision="bfloat16", ckpt_every=1000, log_every=50,
                       strategy="fsdp"),
-        # This machine (2 CPU cores): a real result within about an hour per policy.
-        "cpu": dict(steps=2000, batch_size=32, lr=3e-4, ckpt_every=200),
+        # This machine (2 CPU cores): about 25 minutes per frozen-GEP policy (the unfrozen encoder
+        # takes hours). 6,000 steps of 32: 7 passes over the ALOHA suite's 26,618 frames (2,000 steps
+        # left every variant at 0% on it: benchmarks/RESULTS.md).
+        "cpu": dict(steps=6000, batch_size=32, lr=3e-4, ckpt_every=200),
         # Tests and the smoke path.
         "tiny": dict(steps=20, batch_size=4, lr=1e-3, ckpt_every=10, log_every=5),
     }

@@ -97,3 +97,21 @@ def test_views_are_center_cropped_before_resizing():
     torch.testing.assert_close(enc(images, text)[0], enc(other, text)[0])
     with pytest.raises(ValueError, match="crop_fraction"):
         SemanticConfig(crop_fraction=0.0)
+
+
+def test_conv_stem_tokens_are_local_and_patch_size_must_halve():
+    torch.manual_seed(0)
+    cfg = CFG.replace(image_size=32, patch_size=8, stem="conv", width_layers=0)
+    enc = build_semantic_encoder(cfg, num_views=1, d_v=8).eval()
+    images = torch.randint(0, 256, (1, 1, 3, 32, 32), dtype=torch.uint8)
+    tokens, mask = enc(images, torch.randn(1, 16))
+    assert tokens.shape == (1, 4 * 4 + 3, 8) and mask.all()
+    other = images.clone()
+    other[..., :8, :8] = 255 - other[..., :8, :8]  # the top-left token's pixels
+    changed = (enc(other, torch.zeros(1, 16))[0] - enc(images, torch.zeros(1, 16))[0]).abs().amax(-1)[0, :16]
+    grid = changed.view(4, 4) > 1e-6
+    assert grid[0, 0] and not grid[2:, :].any() and not grid[:, 2:].any()  # receptive field stays local
+    with pytest.raises(ValueError, match="power of two"):
+        SemanticConfig(image_size=28, patch_size=14, stem="conv")
+    with pytest.raises(ValueError, match="stem"):
+        SemanticConfig(stem="resnet")

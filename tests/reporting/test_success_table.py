@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from geoalign_rl.reporting.success_table import bar_chart, markdown_table, summarize
+from geoalign_rl.reporting.success_table import bar_chart, markdown_table, progress_table, summarize
 
 
 def records():
@@ -35,3 +35,15 @@ def test_duplicates_are_refused():
 def test_bar_chart_writes_png(tmp_path):
     path = bar_chart(summarize(records()), tmp_path / "overview.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_progress_table_means_peak_rewards_and_skips_old_records():
+    records = [{"variant": "a", "task": "t1", "seed": 0, "max_reward": 0.5},
+               {"variant": "a", "task": "t2", "seed": 0, "max_reward": 1.0},
+               {"variant": "a", "task": "t2", "seed": 1, "max_reward": 1.0},
+               {"variant": "b", "task": "t1", "seed": 0},  # a log written before max_reward existed
+               {"variant": "b", "task": "t1", "seed": 1, "max_reward": 0.0}]
+    lines = progress_table(records, row_order=["b", "a"]).splitlines()
+    assert lines[0] == "| Variant | t1 | t2 | Average |"
+    assert lines[2] == "| b | 0.0 [0.0, 0.0] | - | 0.0 [0.0, 0.0] |"
+    assert lines[3].startswith("| a | 50.0 [50.0, 50.0] | 100.0 [100.0, 100.0] | 83.3 [")
