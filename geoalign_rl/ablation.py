@@ -10,7 +10,17 @@ all live under one output directory, and each one resumes when the command is re
     OUT/cache/<weights>/  GEP feature caches of the store (frozen variants read them)
     OUT/runs/<variant>/   resumable training runs; runs/<variant>/policy is the evaluated checkpoint
     OUT/eval/episodes.<variant>.jsonl   append-only episode logs
+    OUT/eval/latency.<variant>.json     its timed chunk predictions (ms) for the runtime table
+    OUT/fingerprints.json sha256 of the demonstrations and of both GEP weight sets the variants used
     OUT/RESULTS.md        ablation table, runtime table, depth table, settings and wall times
+                          (rewritten after every variant, so it shows the run so far)
+
+A variant whose episode log holds every evaluation episode and whose latencies are recorded is
+finished: a rerun neither retrains nor re-evaluates it, even without its checkpoints. So the
+small files (``ablation.json``, ``fingerprints.json``, ``timings.json``, ``eval/``) are enough to
+carry a long run to another machine: copy them into a new ``OUT`` and rerun the same command.
+The demonstrations and the GEP stage are then rebuilt, and the rerun refuses to go on if their
+fingerprints differ from the ones the finished variants were trained on.
 
 There is one known difference from "only the variant differs". The frozen variants read cached GEP
 features, which were computed from frames without color jitter. ``rgb_only`` has no GEP input, and
@@ -21,6 +31,7 @@ encoder at every training step.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import statistics
@@ -159,9 +170,16 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
     timings.add("gep post-training", time.perf_counter() - t0)
     weights = {"post_trained": str(gep / "post_trained.pth"), "base": str(gep / "before.pth")}
 
+    _pin_fingerprints(out / "fingerprints.json", {
+        "demos": _store_digest(store), "gep post_trained": _weights_digest(weights["post_trained"]),
+        "gep base": _weights_digest(weights["base"])})
+
     records_dir = out / "eval"
-    latency: dict[str, list[float]] = {}
     for variant in config.variants:
+        log_path, latency_path = records_dir / f"episodes.{variant}.jsonl", records_dir / f"latency.{variant}.json"
+        if latency_path.exists() and not _missing_episodes(config, tasks, log_path):
+            log.info("%s is finished (%s holds every episode); not retrained", variant, log_path)
+            continue
         t0 = time.perf_counter()
         overrides = dict(config.policy_overrides, gep_checkpoint=weights["post_trained"],
                          gep_base_checkpoint=weights["base"])
@@ -175,9 +193,61 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
                                   feature_cache=cache, show_progress=show_progress, **overrides)
         timings.add(f"train {variant}", time.perf_counter() - t0)
         t0 = time.perf_counter()
-        latency[variant] = _evaluate_variant(config, policy_dir, tasks, records_dir / f"episodes.{variant}.jsonl")
+        latencies = _evaluate_variant(config, policy_dir, tasks, log_path)
+        _write_json(latency_path, latencies)
         timings.add(f"eval {variant}", time.perf_counter() - t0)
-    return _write_results(config, out, tasks, latency, timings)
+        _write_results(config, out, tasks, timings)
+    return _write_results(config, out, tasks, timings)
+
+
+def _missing_episodes(config: AblationConfig, tasks: list[str], log_path: Path) -> int:
+    """How many of the evaluation episodes (task, seed) the log at ``log_path`` does not hold yet."""
+    from geoalign_rl.reporting.episode_log import merge_logs
+
+    done = {(r["task"], r["seed"]) for r in merge_logs([log_path])} if log_path.exists() else set()
+    seeds = range(config.eval_seed, config.eval_seed + config.episodes)
+    return sum((task, seed) not in done for task in tasks for seed in seeds)
+
+
+def _store_digest(store) -> str:
+    """sha256 of the store's episodes in order (each episode's manifest entry holds the sha256 of its rows)."""
+    digest = hashlib.sha256()
+    for e in store.episodes:
+        digest.update(f"{e.task}:{e.seed}:{e.sha256};".encode())
+    return digest.hexdigest()
+
+
+def _weights_digest(path: str | os.PathLike) -> str:
+    """sha256 of a weight file's tensors (names in sorted order, then their bytes), not of its container."""
+    import torch
+
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        digest.update(name.encode())
+        digest.update(state[name].contiguous().view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _pin_fingerprints(path: Path, values: dict[str, str]) -> None:
+    """Writes the fingerprints on the first run; refuses a rerun whose demonstrations or GEP weights differ."""
+    if path.exists():
+        saved = json.loads(path.read_text())
+        changed = sorted(k for k in values if saved.get(k) != values[k])
+        if changed:
+            raise ValueError(
+                f"{path.parent}: the rebuilt {changed} differ from the ones this ablation's finished variants "
+                f"were trained on ({path}): only the variant may differ, so finish this run where those files "
+                "are, or start the whole ablation again in a new --out")
+        return
+    _write_json(path, values)
+
+
+def _write_json(path: Path, value: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(value, indent=1))
+    os.replace(tmp, path)
 
 
 def _policy_preset(config: AblationConfig) -> str:
@@ -260,7 +330,7 @@ def _evaluate_variant(config: AblationConfig, policy_dir: Path, tasks: list[str]
     return latencies
 
 
-def _write_results(config: AblationConfig, out: Path, tasks: list[str], latency: dict[str, list[float]], timings: _Timings) -> Path:
+def _write_results(config: AblationConfig, out: Path, tasks: list[str], timings: _Timings) -> Path:
     import platform
 
     import torch
@@ -278,6 +348,11 @@ def _write_results(config: AblationConfig, out: Path, tasks: list[str], latency:
     summary = summarize(records)
     rows = [LABELS[v] for v in PAPER_ORDER if v in config.variants]
     bar_chart(summary, out / "ablation.png", highlight=LABELS["geoalign"], title=f"Ablation on {config.suite}")
+    latency = {v: json.loads(p.read_text()) for v in config.variants
+               if (p := out / "eval" / f"latency.{v}.json").exists()}
+    pending = [v for v in config.variants if v not in latency or _missing_episodes(config, tasks, out / "eval" / f"episodes.{v}.jsonl")]
+    status = (f"**In progress**: not finished yet: {', '.join(pending)} (their rows are missing or partial)."
+              if pending else "All variants finished.")
     runtime = ["| Variant | ms per action chunk (median) | Hz |", "| --- | ---: | ---: |"]
     for v in [v for v in PAPER_ORDER if v in latency]:
         ms = statistics.median(latency[v])
@@ -290,6 +365,7 @@ Command: `geoalign ablate --suite {config.suite} --out {out}` (settings in `{out
 Machine: {platform.machine()}, {os.cpu_count()} CPU cores, torch {torch.__version__}, {"CUDA" if torch.cuda.is_available() else "no GPU"}.
 Tasks: {len(tasks)}; {config.episodes} evaluation episodes per task on seeds {config.eval_seed}..{config.eval_seed + config.episodes - 1}, shared by every variant.
 Every variant is evaluated from its last checkpoint. Success is in percent, with the Wilson 95% interval in brackets.
+{status}
 
 {markdown_table(summary, row_order=rows)}
 
@@ -332,6 +408,4 @@ def _pin(path: Path, values: dict[str, Any]) -> None:
             raise ValueError(f"{path.parent} holds an ablation with other settings ({changed} differ): "
                              "use a new --out, or the same settings to resume")
         return
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(values, indent=2))
-    os.replace(tmp, path)
+    _write_json(path, values)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -40,3 +41,20 @@ def test_ablation_runs_every_stage_and_resumes(tmp_path):
     assert len(lines) == 2
     with pytest.raises(ValueError, match="other settings"):
         run_ablation(toy_config(episodes=3), tmp_path, show_progress=False)
+
+
+def test_finished_variants_carry_over_without_checkpoints_and_fingerprints_guard_the_rest(tmp_path):
+    run_ablation(toy_config(variants=("rgb_only",)), tmp_path, show_progress=False)
+    assert "All variants finished." in (tmp_path / "RESULTS.md").read_text()
+    assert json.loads((tmp_path / "eval" / "latency.rgb_only.json").read_text())  # the runtime table's samples
+    fingerprints = json.loads((tmp_path / "fingerprints.json").read_text())
+    assert set(fingerprints) == {"demos", "gep post_trained", "gep base"}
+
+    shutil.rmtree(tmp_path / "runs")  # what moves to another machine: the small files, no checkpoints
+    results = run_ablation(toy_config(variants=("rgb_only",)), tmp_path, show_progress=False)
+    assert not (tmp_path / "runs").exists()  # finished from its log and latencies: nothing retrained
+    assert "| RGB-only backbone | " in results.read_text()
+
+    (tmp_path / "fingerprints.json").write_text(json.dumps({**fingerprints, "demos": "0" * 64}))
+    with pytest.raises(ValueError, match=r"\['demos'\] differ"):
+        run_ablation(toy_config(variants=("rgb_only",)), tmp_path, show_progress=False)
