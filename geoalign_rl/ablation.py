@@ -17,10 +17,11 @@ all live under one output directory, and each one resumes when the command is re
 
 A variant whose episode log holds every evaluation episode and whose latencies are recorded is
 finished: a rerun neither retrains nor re-evaluates it, even without its checkpoints. So the
-small files (``ablation.json``, ``fingerprints.json``, ``timings.json``, ``eval/``) are enough to
-carry a long run to another machine: copy them into a new ``OUT`` and rerun the same command.
-The demonstrations and the GEP stage are then rebuilt, and the rerun refuses to go on if their
-fingerprints differ from the ones the finished variants were trained on.
+small files (``ablation.json``, ``fingerprints.json``, ``timings.json`` and the finished variants'
+``eval/`` files) are enough to carry a long run to another machine: copy them into a new ``OUT``
+and rerun the same command. The demonstrations and the GEP stage are then rebuilt, and the rerun
+refuses to go on if their fingerprints differ from the ones the finished variants were trained on,
+or if an unfinished variant's partial log arrived without the checkpoint that wrote it.
 
 There is one known difference from "only the variant differs". The frozen variants read cached GEP
 features, which were computed from frames without color jitter. ``rgb_only`` has no GEP input, and
@@ -180,6 +181,11 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
         if latency_path.exists() and not _missing_episodes(config, tasks, log_path):
             log.info("%s is finished (%s holds every episode); not retrained", variant, log_path)
             continue
+        if log_path.exists() and not (out / "runs" / variant / "policy").exists():
+            raise ValueError(
+                f"{log_path} holds episodes of a {variant} policy whose checkpoint ({out / 'runs' / variant}) is "
+                "gone, and the variant is not finished: a retrained policy's episodes must not join them. "
+                "Carry only finished variants' logs to a new folder, or delete this log to evaluate anew")
         t0 = time.perf_counter()
         overrides = dict(config.policy_overrides, gep_checkpoint=weights["post_trained"],
                          gep_base_checkpoint=weights["base"])

@@ -55,6 +55,10 @@ def test_finished_variants_carry_over_without_checkpoints_and_fingerprints_guard
     assert not (tmp_path / "runs").exists()  # finished from its log and latencies: nothing retrained
     assert "| RGB-only backbone | " in results.read_text()
 
+    (tmp_path / "eval" / "latency.rgb_only.json").unlink()  # unfinished now, and its checkpoint is gone
+    with pytest.raises(ValueError, match="checkpoint .* is gone"):
+        run_ablation(toy_config(variants=("rgb_only",)), tmp_path, show_progress=False)
+
     (tmp_path / "fingerprints.json").write_text(json.dumps({**fingerprints, "demos": "0" * 64}))
     with pytest.raises(ValueError, match=r"\['demos'\] differ"):
         run_ablation(toy_config(variants=("rgb_only",)), tmp_path, show_progress=False)
