@@ -377,9 +377,11 @@ Every variant is evaluated from its last checkpoint. Success is in percent, with
 
 ## Progress: furthest stage of the staged dense reward (mean peak reward per episode, percent)
 
-The ALOHA tasks' dense reward is normalized to [0, 1] in equal stages (e.g. reach, grasp, carry,
-success); an episode's peak is the furthest stage it reached, so this separates variants whose
-success rates are all near zero. Mean over the same episodes, normal-approximation 95% interval.
+An episode's peak per-step reward is how far it got, which separates variants whose success rates
+are all near zero. On the ALOHA tasks the reward is normalized to [0, 1]: below 25 (20 for
+transparent_bottle) it is the nearest gripper's approach to the object, 1 - tanh(10 d) for a distance
+d in metres (about 0.1 at reset, 10 at 15 cm); from 50 (40) the object is held; 100 is success.
+Mean over the same episodes, normal-approximation 95% interval.
 
 {progress_table(records, row_order=rows)}
 

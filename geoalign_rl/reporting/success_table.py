@@ -90,9 +90,9 @@ def progress_table(
 ) -> str:
     """Mean peak per-step reward (``max_reward``) per variant and task, in percent, as a Markdown table.
 
-    With the ALOHA tasks' staged reward normalized to [0, 1], the peak is the furthest stage reached
-    (e.g. 25 = reached the object, 50 = grasped it, 100 = success), so the table separates policies
-    whose success rates are all near zero. Each cell is ``mean [low, high]``, a normal-approximation
+    With the ALOHA tasks' staged reward normalized to [0, 1], the peak says how far an episode got
+    (below 25: a gripper approaching the object, 25 at contact; 50 and up: the object is held;
+    100: success), so the table separates policies whose success rates are all near zero. Each cell is ``mean [low, high]``, a normal-approximation
     95% interval clipped to [0, 100]; records without ``max_reward`` (older logs) are left out.
 
     Example:
