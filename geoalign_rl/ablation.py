@@ -231,7 +231,7 @@ def _weights_digest(path: str | os.PathLike) -> str:
     digest = hashlib.sha256()
     for name in sorted(state):
         digest.update(name.encode())
-        digest.update(state[name].contiguous().view(torch.uint8).numpy().tobytes())
+        digest.update(state[name].detach().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
     return digest.hexdigest()
 
 
@@ -379,8 +379,8 @@ Every variant is evaluated from its last checkpoint. Success is in percent, with
 
 An episode's peak per-step reward is how far it got, which separates variants whose success rates
 are all near zero. On the ALOHA tasks the reward is normalized to [0, 1]: below 25 (20 for
-transparent_bottle) it is the nearest gripper's approach to the object, 1 - tanh(10 d) for a distance
-d in metres (about 0.1 at reset, 10 at 15 cm); from 50 (40) the object is held; 100 is success.
+transparent_bottle) it is 25 (20) x (1 - tanh(10 d)) for the nearest gripper's distance d to the object
+in metres: about 0.1 at reset, 2.4 at 15 cm, 25 at contact; from 50 (40) the object is held; 100 is success.
 Mean over the same episodes, normal-approximation 95% interval.
 
 {progress_table(records, row_order=rows)}
