@@ -14,12 +14,13 @@ out = {}
 for task in suite_tasks("aloha_geometry"):
     env = make_env(task, cameras=("cam_high",), image_size=32)
     base = env
-    while not hasattr(base, "_reward"):
+    while not hasattr(base, "task"):  # unwrap the TransformedEnv to the ALOHA env and its task file
         base = base.base_env
     vals = []
     for seed in range(1000, 1020):
         env.reset(TensorDict({keys.SEED: torch.tensor([seed])}, []))
-        vals.append(100 * base._reward(base._evaluate()))
+        info = base.task.evaluate(base.physics)
+        vals.append(100 * base.task.compute_normalized_dense_reward(base.physics, info))
     env.close()
     out[task] = statistics.mean(vals)
     print(task, round(out[task], 2), flush=True)
