@@ -1,0 +1,60 @@
+"""The object-position probe of ``benchmarks/gep_object_probe.py``: it must find a linear signal and not invent one."""
+
+import importlib.util
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "gep_object_probe.py"
+
+
+@pytest.fixture(scope="module")
+def probe():
+    spec = importlib.util.spec_from_file_location("gep_object_probe", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _data(rng, n=120, d=40):
+    tasks = np.array(["a", "b", "c"] * (n // 3))
+    X = rng.normal(size=(n, d))
+    return X, tasks
+
+
+def test_linear_signal_is_recovered(probe):
+    rng = np.random.default_rng(0)
+    X, tasks = _data(rng)
+    W = np.zeros((X.shape[1], 2))
+    W[:5] = rng.normal(size=(5, 2))  # the position lives in a few of the many feature dims
+    Y = X @ W * 0.05 + np.stack([np.full(2, ord(t) * 0.01) for t in tasks])  # per-task offsets
+    folds = [probe.grouped_folds(tasks, 5, s) for s in range(3)]
+    r = probe.ridge_repeated(X, Y, tasks, folds)
+    assert r["r2"] > 0.6, r
+    assert r["rmse_cm"] < r["baseline_rmse_cm"]
+
+
+def test_no_signal_gives_no_r2(probe):
+    rng = np.random.default_rng(1)
+    X, tasks = _data(rng)
+    Y = rng.normal(size=(len(tasks), 2)) * 0.05
+    folds = [probe.grouped_folds(tasks, 5, s) for s in range(3)]
+    assert probe.ridge_repeated(X, Y, tasks, folds)["r2"] < 0.05
+
+
+def test_folds_hold_every_task(probe):
+    tasks = np.array(["a"] * 10 + ["b"] * 40)
+    fold = probe.grouped_folds(tasks, 5)
+    for f in range(5):
+        assert set(tasks[fold == f]) == {"a", "b"}
+
+
+def test_object_positions_follow_the_seed(probe):
+    eps = [SimpleNamespace(task="aloha/plate_top", seed=s) for s in (3, 3, 4)]
+    pos = probe.object_positions(eps)
+    assert np.allclose(pos[0], pos[1])
+    assert not np.allclose(pos[0], pos[2])
+    with pytest.raises(ValueError, match="no probe target"):
+        probe.object_positions([SimpleNamespace(task="maniskill/PushCube-v1", seed=0)])
