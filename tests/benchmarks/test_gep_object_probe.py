@@ -1,21 +1,14 @@
 """The object-position probe of ``benchmarks/gep_object_probe.py``: it must find a linear signal and not invent one."""
 
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "gep_object_probe.py"
-
 
 @pytest.fixture(scope="module")
-def probe():
-    spec = importlib.util.spec_from_file_location("gep_object_probe", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def probe(benchmark_script):
+    return benchmark_script("gep_object_probe")
 
 
 def _data(rng, n=120, d=40):
