@@ -32,6 +32,7 @@ encoder at every training step.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -133,7 +134,11 @@ class AblationConfig(PresetConfig):
 
 
 class _Timings:
-    """Wall seconds per stage, added up over resumed invocations (``OUT/timings.json``)."""
+    """Wall seconds per stage, added up over resumed invocations (``OUT/timings.json``).
+
+    A stage's time is added when it ends, also by an error or Ctrl-C; the minutes of a process that is
+    killed outright (SIGKILL, a lost machine) are not counted.
+    """
 
     def __init__(self, path: Path):
         self.path = path
@@ -144,6 +149,15 @@ class _Timings:
         tmp = self.path.with_name(".timings.json.tmp")
         tmp.write_text(json.dumps(self.seconds, indent=1))
         os.replace(tmp, self.path)
+
+    @contextlib.contextmanager
+    def stage(self, stage: str):
+        """Adds the wall time of the ``with`` body to ``stage``, however the body ends."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(stage, time.perf_counter() - t0)
 
 
 def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: bool = True) -> Path:
@@ -158,17 +172,15 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
     timings = _Timings(out / "timings.json")
     tasks = config.task_ids()
 
-    t0 = time.perf_counter()
-    for task in tasks:
-        collect(CollectConfig(task=task, num=config.num_demos, regime=None if config.num_demos else config.regime,
-                              seed=config.demo_seed, cameras=config.cameras, image_size=config.image_size,
-                              depth=False), out / "demos")
-    timings.add("demonstrations", time.perf_counter() - t0)
+    with timings.stage("demonstrations"):
+        for task in tasks:
+            collect(CollectConfig(task=task, num=config.num_demos, regime=None if config.num_demos else config.regime,
+                                  seed=config.demo_seed, cameras=config.cameras, image_size=config.image_size,
+                                  depth=False), out / "demos")
     store = DemoStore(out / "demos")
 
-    t0 = time.perf_counter()
-    gep = _post_train_gep(config, out)
-    timings.add("gep post-training", time.perf_counter() - t0)
+    with timings.stage("gep post-training"):
+        gep = _post_train_gep(config, out)
     weights = {"post_trained": str(gep / "post_trained.pth"), "base": str(gep / "before.pth")}
 
     _pin_fingerprints(out / "fingerprints.json", {
@@ -186,22 +198,21 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
                 f"{log_path} holds episodes of a {variant} policy whose checkpoint ({out / 'runs' / variant}) is "
                 "gone, and the variant is not finished: a retrained policy's episodes must not join them. "
                 "Carry only finished variants' logs to a new folder, or delete this log to evaluate anew")
-        t0 = time.perf_counter()
-        overrides = dict(config.policy_overrides, gep_checkpoint=weights["post_trained"],
-                         gep_base_checkpoint=weights["base"])
-        cache = None
-        if config.use_feature_cache and variant not in ("rgb_only", "unfrozen_encoder"):
-            policy_cfg = policy_config_for_store(store, _policy_preset(config), variant, **dict(overrides))
-            cache = _feature_cache(store, policy_cfg, out / "cache" / ("base" if variant == "no_post_training" else "post_trained"))
-        steps = {"steps": config.steps} if config.steps else {}
-        policy_dir = train_policy(out / "demos", out / "runs" / variant, preset=config.train_preset, variant=variant,
-                                  train_config=TrainConfig.from_preset(config.train_preset, **steps),
-                                  feature_cache=cache, show_progress=show_progress, **overrides)
-        timings.add(f"train {variant}", time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        latencies = _evaluate_variant(config, policy_dir, tasks, log_path)
-        _write_json(latency_path, latencies)
-        timings.add(f"eval {variant}", time.perf_counter() - t0)
+        with timings.stage(f"train {variant}"):
+            overrides = dict(config.policy_overrides, gep_checkpoint=weights["post_trained"],
+                             gep_base_checkpoint=weights["base"])
+            cache = None
+            if config.use_feature_cache and variant not in ("rgb_only", "unfrozen_encoder"):
+                policy_cfg = policy_config_for_store(store, _policy_preset(config), variant, **dict(overrides))
+                cache = _feature_cache(store, policy_cfg,
+                                       out / "cache" / ("base" if variant == "no_post_training" else "post_trained"))
+            steps = {"steps": config.steps} if config.steps else {}
+            policy_dir = train_policy(out / "demos", out / "runs" / variant, preset=config.train_preset,
+                                      variant=variant, train_config=TrainConfig.from_preset(config.train_preset, **steps),
+                                      feature_cache=cache, show_progress=show_progress, **overrides)
+        with timings.stage(f"eval {variant}"):
+            latencies = _evaluate_variant(config, policy_dir, tasks, log_path)
+            _write_json(latency_path, latencies)
         _write_results(config, out, tasks, timings)
     return _write_results(config, out, tasks, timings)
 
@@ -393,7 +404,7 @@ Mean over the same episodes, normal-approximation 95% interval.
 
 {format_table(depth)}
 
-## Wall time per stage (minutes, summed over resumed runs)
+## Wall time per stage (minutes, summed over resumed runs; a killed process's minutes are not counted)
 
 | stage | minutes |
 | --- | ---: |

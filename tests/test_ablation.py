@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 
 import pytest
 import torch
@@ -62,3 +63,17 @@ def test_finished_variants_carry_over_without_checkpoints_and_fingerprints_guard
     (tmp_path / "fingerprints.json").write_text(json.dumps({**fingerprints, "demos": "0" * 64}))
     with pytest.raises(ValueError, match=r"\['demos'\] differ"):
         run_ablation(toy_config(variants=("rgb_only",)), tmp_path, show_progress=False)
+
+
+def test_a_stage_interrupted_by_ctrl_c_keeps_its_minutes(tmp_path):
+    from geoalign_rl.ablation import _Timings
+
+    timings = _Timings(tmp_path / "timings.json")
+    with timings.stage("train v"):
+        pass
+    with pytest.raises(KeyboardInterrupt):
+        with timings.stage("train v"):
+            time.sleep(0.05)
+            raise KeyboardInterrupt
+    again = _Timings(tmp_path / "timings.json")  # what a resumed invocation reads
+    assert list(again.seconds) == ["train v"] and again.seconds["train v"] >= 0.05
