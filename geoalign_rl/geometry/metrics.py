@@ -2,16 +2,18 @@
 
 Each metric is computed per image over its valid ground-truth pixels (``0.001 <= D <= 20`` m, the
 prediction clamped to the same range), then averaged over images; ``delta_i`` is the fraction of
-pixels with ``max(D/D^, D^/D) < 1.25**i``. SiLog here is the standard evaluation form
-``sqrt(mean(d^2) - mean(d)^2)`` of ``d = log D^ - log D`` (lambda = 1), as in the Depth Anything V2
-metric-depth evaluation code.
+pixels with ``max(D/D^, D^/D) < 1.25**i``. SiLog is ``sqrt(mean(d^2) - lambda * mean(d)^2)`` of
+``d = log D^ - log D`` with ``lambda = SILOG_LAMBDA = 0.5``, exactly as in Depth Anything V2's
+metric-depth evaluation (``metric_depth/util/metric.py`` of DepthAnything/Depth-Anything-V2,
+``eval_depth``: ``torch.sqrt(torch.pow(diff_log, 2).mean() - 0.5 * torch.pow(diff_log.mean(), 2))``).
+Before this was fixed the metric used lambda = 1 (see ``benchmarks/GEP.md``).
 
 Example:
     >>> import torch
     >>> gt = torch.full((2, 4, 4), 1.0)
     >>> m = depth_metrics(gt * 1.1, gt)
-    >>> round(m["abs_rel"], 3), m["delta1"], round(m["silog"], 6)
-    (0.1, 1.0, 0.0)
+    >>> round(m["abs_rel"], 3), m["delta1"], round(m["silog"], 6)  # a global scale costs sqrt(1 - 0.5) log 1.1
+    (0.1, 1.0, 0.067394)
 """
 
 from __future__ import annotations
@@ -20,7 +22,10 @@ import torch
 
 from geoalign_rl.geometry.losses import MAX_DEPTH, MIN_DEPTH, valid_mask
 
-__all__ = ["METRICS", "depth_metrics", "per_image_metrics", "MetricAccumulator", "format_table"]
+__all__ = ["METRICS", "SILOG_LAMBDA", "depth_metrics", "per_image_metrics", "MetricAccumulator", "format_table"]
+
+# The weight of the squared mean log error inside SiLog's square root (DA-V2 eval_depth uses 0.5).
+SILOG_LAMBDA = 0.5
 
 # name -> column title, in the paper's order; "higher is better" only for the deltas.
 METRICS = {
@@ -36,7 +41,13 @@ METRICS = {
 }
 
 
-def per_image_metrics(pred: torch.Tensor, target: torch.Tensor, min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH) -> dict[str, torch.Tensor]:
+def per_image_metrics(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    min_depth: float = MIN_DEPTH,
+    max_depth: float = MAX_DEPTH,
+    silog_lambda: float = SILOG_LAMBDA,
+) -> dict[str, torch.Tensor]:
     """Each metric per image: ``pred``, ``target`` ``[B, H, W]`` metres -> ``{name: [B]}`` (NaN where no valid pixel)."""
     if pred.shape != target.shape:
         raise ValueError(f"pred of shape {tuple(pred.shape)} is invalid: expected the target's shape {tuple(target.shape)}")
@@ -57,7 +68,7 @@ def per_image_metrics(pred: torch.Tensor, target: torch.Tensor, min_depth: float
         "rmse": mean((p - t).square()).sqrt(),
         "rmse_log": mean(d.square()).sqrt(),
         "log10": mean((torch.log10(p) - torch.log10(t)).abs()),
-        "silog": (mean(d.square()) - mean(d).square()).clamp_min(0).sqrt(),
+        "silog": (mean(d.square()) - silog_lambda * mean(d).square()).clamp_min(0).sqrt(),
     }
     for i in (1, 2, 3):
         out[f"delta{i}"] = mean((ratio < 1.25**i).double())

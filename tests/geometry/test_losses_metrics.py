@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from geoalign_rl.geometry.losses import silog_loss, valid_mask
-from geoalign_rl.geometry.metrics import METRICS, MetricAccumulator, depth_metrics, format_table
+from geoalign_rl.geometry.metrics import METRICS, SILOG_LAMBDA, MetricAccumulator, depth_metrics, format_table
 
 
 def test_silog_matches_formula_on_valid_pixels():
@@ -46,8 +47,28 @@ def test_metrics_by_hand_and_per_image_averaging():
     assert m["delta1"] == pytest.approx((2 / 3 + 1) / 2)
     assert m["delta3"] == pytest.approx((2 / 3 + 1) / 2)  # ratio 2 > 1.25^3
     d = torch.tensor([math.log(2), 0.0, 0.0])
-    assert m["silog"] == pytest.approx(float(torch.sqrt((d**2).mean() - d.mean() ** 2)) / 2)
     assert m["rmse_log"] == pytest.approx(float(torch.sqrt((d**2).mean())) / 2)
+
+
+def _dav2_silog(pred: np.ndarray, target: np.ndarray) -> float:
+    """Depth Anything V2's metric_depth/util/metric.py eval_depth SiLog, on one image's valid pixels."""
+    diff_log = np.log(pred) - np.log(target)
+    return float(np.sqrt(np.mean(diff_log**2) - 0.5 * np.mean(diff_log) ** 2))
+
+
+def test_silog_metric_matches_depth_anything_v2_eval():
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(0.2, 5.0, size=(3, 6, 7))
+    pred = gt * rng.uniform(0.5, 2.0, size=(3, 1, 1)) * rng.uniform(0.8, 1.25, size=gt.shape)  # a scale error per image
+    gt[0, 0, :3] = 0.0  # invalid pixels are left out
+    gt[2, 1, 1] = 30.0
+    valid = (gt >= 0.001) & (gt <= 20.0)
+    expected = np.mean([_dav2_silog(pred[i][valid[i]], gt[i][valid[i]]) for i in range(3)])
+    m = depth_metrics(torch.from_numpy(pred), torch.from_numpy(gt))
+    assert m["silog"] == pytest.approx(expected, rel=1e-9)
+    assert SILOG_LAMBDA == 0.5
+    # a pure global scale error costs sqrt(1 - 0.5) |log s| (lambda = 1 would make it free)
+    assert depth_metrics(torch.full((1, 3, 3), 2.0), torch.ones(1, 3, 3))["silog"] == pytest.approx(math.sqrt(0.5) * math.log(2))
 
 
 def test_accumulator_skips_empty_images_and_table():
