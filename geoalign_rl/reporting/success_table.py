@@ -156,8 +156,9 @@ def bar_chart(
     for i, variant in enumerate(variants):
         cells = [summary[variant].get(c, Cell(0, 0)) for c in columns]
         rates = np.array([100 * c.rate if c.trials else 0.0 for c in cells])
-        lows = np.array([100 * (c.rate - c.interval[0]) if c.trials else 0.0 for c in cells])
-        highs = np.array([100 * (c.interval[1] - c.rate) if c.trials else 0.0 for c in cells])
+        # Clamped at 0: matplotlib refuses a negative error bar, and a rounding error must not crash a report.
+        lows = np.array([max(0.0, 100 * (c.rate - c.interval[0])) if c.trials else 0.0 for c in cells])
+        highs = np.array([max(0.0, 100 * (c.interval[1] - c.rate)) if c.trials else 0.0 for c in cells])
         color = "tab:red" if variant == highlight else greys[i]
         ax.bar(x + (i - (len(variants) - 1) / 2) * width, rates, width, yerr=[lows, highs],
                capsize=2, color=color, label=variant)

@@ -47,3 +47,31 @@ def test_progress_table_means_peak_rewards_and_skips_old_records():
     assert lines[0] == "| Variant | t1 | t2 | Average |"
     assert lines[2] == "| b | 0.0 [0.0, 0.0] | - | 0.0 [0.0, 0.0] |"
     assert lines[3].startswith("| a | 50.0 [50.0, 50.0] | 100.0 [100.0, 100.0] | 83.3 [")
+
+
+# n where the unclamped Wilson bounds at k=0 / k=n missed 0 / 1 by one rounding error, which gave a
+# negative error bar and made matplotlib raise.
+EDGE_TRIALS = (3, 6, 7, 10, 12, 13, 14, 24, 200)
+
+
+@pytest.mark.parametrize("n", EDGE_TRIALS)
+def test_bar_chart_draws_all_or_nothing_rows(tmp_path, n):
+    recs = [{"variant": variant, "task": "aloha/a", "seed": s, "success": variant == "geoalign"}
+            for variant in ("geoalign", "rgb_only") for s in range(n)]
+    summary = summarize(recs)
+    assert (summary["geoalign"]["Average"].successes, summary["rgb_only"]["Average"].successes) == (n, 0)
+    path = bar_chart(summary, tmp_path / "overview.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bar_chart_clamps_error_bars_that_round_below_zero(tmp_path, monkeypatch):
+    # The chart does not rely on wilson_interval being exact: an interval a rounding error off the
+    # rate still draws.
+    from geoalign_rl.reporting import success_table
+
+    monkeypatch.setattr(success_table, "wilson_interval",
+                        lambda k, n: (k / n + 1e-12, min(1.0, k / n + 0.1)) if k < n else (0.8, k / n - 1e-12))
+    summary = summarize([{"task": "aloha/a", "seed": s, "success": s < 2} for s in range(3)]
+                        + [{"task": "aloha/b", "seed": s, "success": True} for s in range(3)])
+    path = bar_chart(summary, tmp_path / "overview.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -25,3 +25,22 @@ def test_edges_and_errors():
     assert hi == 1.0 and 0.8 < lo < 0.9
     with pytest.raises(ValueError, match="successes=3, trials=2"):
         wilson_interval(3, 2)
+
+
+@pytest.mark.parametrize("n", range(1, 301))
+def test_no_successes_has_a_lower_bound_of_exactly_zero(n):
+    lo, hi = wilson_interval(0, n)
+    assert lo == 0.0 and 0.0 < hi < 1.0
+
+
+@pytest.mark.parametrize("n", range(1, 301))
+def test_all_successes_have_an_upper_bound_of_exactly_one(n):
+    lo, hi = wilson_interval(n, n)
+    assert hi == 1.0 and 0.0 < lo < 1.0
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 10, 13, 20, 160, 299])
+def test_the_interval_holds_the_rate_and_stays_in_zero_one(n):
+    for k in range(n + 1):
+        lo, hi = wilson_interval(k, n)
+        assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n, lo, hi)
