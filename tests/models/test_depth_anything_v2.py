@@ -28,7 +28,7 @@ from geoalign_rl.models.depth_anything_v2 import (
     save_state_dict,
 )
 
-REFERENCE = Path(__file__).resolve().parents[3] / "shared" / "reference" / "dav2_vits_state_dict.json"
+REFERENCE = Path(__file__).parent / "data" / "dav2_vits_state_dict.json"  # see data/README.md
 PINNED = Path(__file__).parent / "data" / "dav2_pinned.pt"
 HAS_OFFICIAL = importlib.util.find_spec("depth_anything_v2") is not None
 NEEDS_OFFICIAL = pytest.mark.skipif(
