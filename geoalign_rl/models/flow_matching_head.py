@@ -11,6 +11,10 @@ adaptive norms see the same discretized time. Training is driven by :mod:`geoali
 (the loss lives in :class:`geoalign_rl.policy.loss.FlowMatchingLoss`); :meth:`FlowMatchingHead.forward`
 samples a chunk with ``N_ode`` Euler steps from given initial noise.
 
+State dropout follows GR00T N1.6 (``Gr00tN1d6ActionHead`` in NVIDIA/Isaac-GR00T
+``gr00t/model/gr00t_n1d6/gr00t_n1d6.py``): a dropped sample's state token is replaced by a learned
+``mask_token`` (initialized ``0.02 * randn``, created only when ``state_dropout > 0``), not zeroed.
+
 Example:
     >>> import torch
     >>> cfg = FlowHeadConfig.from_preset("cpu", width=32, depth=2, num_heads=4, output_dim=32,
@@ -121,6 +125,8 @@ class FlowMatchingHead(nn.Module):
         self.state_encoder = nn.Sequential(nn.Linear(state_dim, D), nn.SiLU(), nn.Linear(D, D))
         self.action_encoder = ActionEncoder(action_dim, D)
         self.future_tokens = nn.Parameter(torch.zeros(config.num_future_tokens, D))
+        # GR00T N1.6: the learned token that replaces a dropped state token (absent without state dropout).
+        self.mask_token = nn.Parameter(torch.zeros(1, 1, D)) if config.state_dropout > 0 else None
         self.action_pos = nn.Parameter(torch.zeros(horizon, D))
         self.context_norm = nn.LayerNorm(context_dim)
         self.dit = DiT(
@@ -138,9 +144,11 @@ class FlowMatchingHead(nn.Module):
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
-        """Small-normal learned tokens; the DiT initializes itself."""
+        """Small-normal learned tokens (GR00T's ``0.02 * randn`` mask token); the DiT initializes itself."""
         nn.init.normal_(self.future_tokens, std=0.02)
         nn.init.normal_(self.action_pos, std=0.02)
+        if self.mask_token is not None:
+            nn.init.normal_(self.mask_token, std=0.02)
 
     def velocity(
         self,
@@ -153,15 +161,17 @@ class FlowMatchingHead(nn.Module):
     ) -> torch.Tensor:
         """Velocity ``v_theta(x_tau, s, C, tau)`` on the action positions; ``t`` are integer buckets ``[B]``.
 
-        In training, state dropout zeroes the state token where ``state_keep [B]`` (bool) is False;
-        without ``state_keep`` it is drawn here from the global RNG.
+        In training, state dropout replaces the state token by the learned ``mask_token`` where
+        ``state_keep [B]`` (bool) is False (GR00T N1.6); without ``state_keep`` it is drawn here from
+        the global RNG.
         """
         B = x.shape[0]
         s = self.state_encoder(state)[:, None]  # [B, 1, D]
         if self.training and self.config.state_dropout > 0:
             if state_keep is None:
                 state_keep = torch.rand(B, device=s.device) >= self.config.state_dropout  # [B]
-            s = s * state_keep.to(s.device).reshape(B, 1, 1)  # [B, 1, D] dropped state tokens are zeros
+            keep = state_keep.to(device=s.device, dtype=torch.bool).reshape(B, 1, 1)  # [B, 1, 1]
+            s = torch.where(keep, s, self.mask_token.to(s.dtype))  # [B, 1, D] dropped state tokens are the mask token
         f = self.future_tokens.expand(B, -1, -1)  # [B, F, D]
         a = self.action_encoder(x, t) + self.action_pos  # [B, H, D]
         tokens = torch.cat([s, f, a], dim=1)  # [B, 1 + F + H, D]

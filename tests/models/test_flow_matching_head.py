@@ -109,3 +109,38 @@ def test_state_dropout_only_in_training():
     torch.testing.assert_close(dropped, head.velocity(x, t, s * 7, c, m))  # state token zeroed
     head.eval()
     assert not torch.allclose(head.velocity(x, t, s, c, m), head.velocity(x, t, s * 7, c, m))
+
+
+class _ConstantToken(torch.nn.Module):
+    """Stands in for the state encoder: every sample's state token is ``token [1, D]``."""
+
+    def __init__(self, token: torch.Tensor):
+        super().__init__()
+        self.token = token
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.token.reshape(1, -1).expand(state.shape[0], -1)  # [B, D]
+
+
+def test_dropped_state_token_is_the_learned_mask_token_as_groot():
+    head = _head(state_dropout=0.5)
+    assert head.mask_token.shape == (1, 1, CFG.width) and head.mask_token.requires_grad
+    assert _head().mask_token is None  # no state dropout, no extra parameter (cpu checkpoints unchanged)
+    s, c, m = torch.randn(3, 4), torch.randn(3, 6, 8), torch.ones(3, 6, dtype=torch.bool)
+    x, t = torch.randn(3, 5, 3), torch.tensor([1, 400, 990])
+    with torch.no_grad():
+        expected_kept = head.velocity(x, t, s, c, m)  # eval: no dropout
+        encoder = head.state_encoder
+        head.state_encoder = _ConstantToken(head.mask_token.detach())
+        with_mask_token = head.velocity(x, t, s, c, m)  # every state token is the mask token
+        head.state_encoder = _ConstantToken(torch.zeros(CFG.width))
+        with_zero_token = head.velocity(x, t, s, c, m)
+        head.state_encoder = encoder
+        head.train()
+        dropped = head.velocity(x, t, s, c, m, state_keep=torch.zeros(3, dtype=torch.bool))
+        torch.testing.assert_close(dropped, head.velocity(x, t, s * 7 - 1, c, m, state_keep=torch.zeros(3, dtype=torch.bool)))
+        torch.testing.assert_close(dropped, with_mask_token)
+        assert not torch.allclose(dropped, with_zero_token)  # the old behaviour zeroed the dropped token
+        mixed = head.velocity(x, t, s, c, m, state_keep=torch.tensor([True, False, True]))
+    torch.testing.assert_close(mixed[[0, 2]], expected_kept[[0, 2]])
+    torch.testing.assert_close(mixed[1], with_mask_token[1])
