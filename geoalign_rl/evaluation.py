@@ -25,6 +25,7 @@ Example:
 
 from __future__ import annotations
 
+import numbers
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -46,6 +47,12 @@ __all__ = ["EpisodeRecord", "EvaluationConfig", "EpisodeSchedule", "evaluate", "
 
 log = get_logger(__name__)
 
+_SEED = "a non-negative integer"  # what every seed entering here must be (the envs read -1 as "no seed")
+
+
+def _is_seed(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 0
+
 
 @dataclass
 class EvaluationConfig(PresetConfig):
@@ -63,6 +70,7 @@ class EvaluationConfig(PresetConfig):
 
     def __post_init__(self):
         check(self.num_episodes > 0, "num_episodes", self.num_episodes, "a positive integer")
+        check(_is_seed(self.seed), "seed", self.seed, _SEED)
         check(self.max_steps is None or self.max_steps > 0, "max_steps", self.max_steps, "None or > 0")
 
 
@@ -166,12 +174,15 @@ def evaluate(
     """
     from torchrl.collectors import Collector
 
+    check(seed is None or _is_seed(seed), "seed", seed, _SEED, owner="evaluate")
     config = config or EvaluationConfig.from_preset("cpu")
     overrides = {k: v for k, v in (("num_episodes", num_episodes), ("seed", seed)) if v is not None}
     config = config.replace(**overrides) if overrides else config
     if task is None:  # make_env / make_batched_env set task_id (batched envs raise on unknown names)
         task = str(env.__dict__.get("task_id", ""))
     if seeds is not None:
+        for k, s in enumerate(seeds):
+            check(_is_seed(s), f"seeds[{k}]", s, _SEED, owner="evaluate")
         seeds = [int(s) for s in seeds]
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds={seeds} has duplicates: each episode seed must be run once")
@@ -276,6 +287,7 @@ def evaluate_to_log(
     """
     from geoalign_rl.reporting.episode_log import EpisodeLog, shard_of
 
+    check(_is_seed(seed), "seed", seed, _SEED, owner="evaluate_to_log")
     episode_log = EpisodeLog(log_path)
     i, n = shard
     scheduled = [s for k, s in enumerate(range(seed, seed + num_episodes)) if shard_of(k, n) == i]
