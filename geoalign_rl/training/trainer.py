@@ -11,7 +11,8 @@ Resuming is exact: the checkpoint holds the global torch RNG (flow noise, flow t
 augmentation) and the data generator, so an interrupted run that resumes from ``last.pt`` reaches
 the same weights as an uninterrupted one with the same seed. Checkpoints are written atomically
 (temporary file + ``os.replace``), at every ``ckpt_every`` steps, at the end, and when the run is
-interrupted with Ctrl-C.
+interrupted with Ctrl-C or SIGTERM (``kill``, ``timeout``, a scheduler's preemption, ``docker stop``),
+which then raises ``KeyboardInterrupt`` so the process exits non-zero.
 
 Data parallelism (``torchrun --nproc-per-node N``, see :mod:`geoalign_rl.training.distributed`):
 every rank draws the same global batch of ``batch_size`` from the same data generator (with the
@@ -49,8 +50,10 @@ import csv
 import json
 import math
 import os
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +98,40 @@ def _atomic_save(obj: Any, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as a ``KeyboardInterrupt`` so it takes Ctrl-C's path (save, then exit non-zero)."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """While active, SIGTERM raises :class:`_Terminated`; the previous handler is restored after.
+
+    Off the main thread (where Python cannot install signal handlers) it does nothing.
+
+    >>> before = signal.getsignal(signal.SIGTERM)
+    >>> with _sigterm_as_interrupt():
+    ...     signal.getsignal(signal.SIGTERM) is before
+    False
+    >>> signal.getsignal(signal.SIGTERM) is before
+    True
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum: int, frame: Any) -> None:
+        # Raised on every SIGTERM, as Ctrl-C is: a second one during the save leaves the last complete
+        # last.pt (writes are atomic), and a first one swallowed somewhere cannot make the run unkillable.
+        raise _Terminated(f"signal {signum} (SIGTERM)")
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        # None: a handler installed outside Python, which cannot be reinstalled; the default is closest.
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
@@ -241,7 +278,8 @@ class Trainer:
         if stop_after is not None and not 0 < stop_after <= self.config.steps:
             raise ValueError(f"stop_after={stop_after} is invalid: expected a step in [1, {self.config.steps}]")
         # Rank 0 holds the run directory: a second process resuming it at the same time is refused.
-        with run_lock(self.run_dir) if self.dist.is_main else contextlib.nullcontext():
+        # SIGTERM saves like Ctrl-C (the handler is installed for the whole run, restored after it).
+        with run_lock(self.run_dir) if self.dist.is_main else contextlib.nullcontext(), _sigterm_as_interrupt():
             return self._train(stop_after)
 
     def _train(self, stop_after: int | None) -> dict[str, Any]:
