@@ -11,7 +11,10 @@ gym-aloha's ``top``, ``left_wrist`` and ``right_wrist``; the model's other camer
 
 **State layout (14-D, the paper's).** ``left_waist, left_shoulder, left_elbow, left_forearm_roll,
 left_wrist_angle, left_wrist_rotate`` (rad), ``left_gripper`` (normalized finger opening, 0 closed
-.. 1 open), then the same seven for the right arm.
+.. 1 open), then the same seven for the right arm. With ``oracle=True`` the state also holds the
+pose of every task object (each free joint's ``x, y, z, qw, qx, qy, qz``, named
+``oracle/<joint>/<coordinate>``): privileged information for state-only policies, which tells the
+control problem apart from the perception problem.
 
 **Control rate.** gym-aloha keeps MuJoCo's default 2 ms physics timestep and controls at 50 Hz
 (10 substeps, ``DT = 0.02``). This env controls at the paper's **20 Hz** by default (25 substeps of
@@ -56,7 +59,8 @@ import numpy as np
 from geoalign_rl.config import check
 from geoalign_rl.envs.mujoco import MujocoConfig, MujocoEnv, _mujoco
 
-__all__ = ["AlohaConfig", "AlohaEnv", "ALOHA_CAMERAS", "ALOHA_STATE_LAYOUT", "CONTROL_MODES", "aloha_assets_dir"]
+__all__ = ["AlohaConfig", "AlohaEnv", "ALOHA_CAMERAS", "ALOHA_STATE_LAYOUT", "CONTROL_MODES", "ORACLE_COORDINATES",
+           "aloha_assets_dir"]
 
 # The paper's three views -> gym-aloha's camera names.
 ALOHA_CAMERAS = {"cam_high": "top", "cam_left_wrist": "left_wrist", "cam_right_wrist": "right_wrist"}
@@ -65,6 +69,7 @@ ALOHA_STATE_LAYOUT = tuple(
     f"{side}_{j}" for side in ("left", "right") for j in (*_ARM_JOINTS, "gripper")
 )
 CONTROL_MODES = ("joint_pos", "ee_mocap")
+ORACLE_COORDINATES = ("x", "y", "z", "qw", "qx", "qy", "qz")  # a free joint's qpos
 # gym-aloha's start pose: per arm 6 joints + two finger positions.
 START_ARM_POSE = (0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239) * 2
 # Finger position limits of the puppet gripper (gym_aloha.constants), for the 0..1 normalization.
@@ -112,6 +117,9 @@ class AlohaConfig(MujocoConfig):
     cameras: tuple[str, ...] = tuple(ALOHA_CAMERAS)  # the paper's three views
     control_mode: str = "joint_pos"  # joint_pos (14-D absolute) or ee_mocap (16-D mocap targets)
     mocap_torque_scale: float = 10.0  # weld torque scale for ee_mocap on MuJoCo >= 3
+    # Privileged observation (the learning ladder's first rung): append every task object's pose,
+    # position (m) and orientation quaternion (w, x, y, z) of each free joint, to the 14-D state.
+    oracle: bool = False
 
     PRESETS: ClassVar[dict] = {
         # Paper, training configuration table: 3 views at 224 x 224, 20 Hz control.
@@ -134,7 +142,7 @@ class AlohaEnv(MujocoEnv):
         config: an :class:`AlohaConfig` (``max_episode_steps=None`` uses the task's budget).
     """
 
-    state_layout = ALOHA_STATE_LAYOUT
+    state_layout: tuple[str, ...] = ALOHA_STATE_LAYOUT  # + the oracle entries with oracle=True
     camera_aliases = ALOHA_CAMERAS
     default_cameras = tuple(ALOHA_CAMERAS)
 
@@ -160,6 +168,15 @@ class AlohaEnv(MujocoEnv):
                 side = "left" if "left" in model.body(int(model.eq_obj2id[w])).name else "right"
                 self._weld_rel[side] = (model.eq_data[w, 3:6].copy(), model.eq_data[w, 6:10].copy())
         self._index(model)
+        self._oracle_qpos = np.zeros(0, dtype=int)
+        if self.config.oracle:
+            free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+            if not free:
+                raise ValueError(f"oracle=True: task {type(self.task).__name__} has no free object to observe")
+            self._oracle_qpos = np.concatenate([int(model.jnt_qposadr[j]) + np.arange(7) for j in free])
+            self.state_layout = ALOHA_STATE_LAYOUT + tuple(
+                f"oracle/{model.joint(j).name}/{c}" for j in free for c in ORACLE_COORDINATES
+            )
         return model
 
     def _index(self, model) -> None:
@@ -211,6 +228,7 @@ class AlohaEnv(MujocoEnv):
         for side in ("left", "right"):
             parts.append(qpos[self._qpos_arm[side]])
             parts.append(normalize_gripper(qpos[self._qpos_finger[side][:1]]))
+        parts.append(qpos[self._oracle_qpos])  # empty without the oracle
         return np.concatenate(parts)
 
     def _initialize_episode(self, rng: np.random.Generator) -> None:

@@ -139,7 +139,8 @@ class MujocoConfig(PresetConfig):
     """Settings shared by MuJoCo envs."""
 
     # What the policy sees.
-    cameras: tuple[str, ...] = ()  # served camera names, in this order (the subclass's default if empty)
+    cameras: tuple[str, ...] | None = None  # served camera names, in this order; None: the subclass's
+    #   default; () serves no image at all (a state-only policy, e.g. with the oracle state)
     image_size: tuple[int, int] = (128, 128)  # (H, W) of every camera
     depth: bool = False  # also serve metric depth per camera
     camera_params: bool = True  # also serve intrinsics / extrinsics per camera
@@ -158,8 +159,9 @@ class MujocoConfig(PresetConfig):
 
     def __post_init__(self):
         self.image_size = as_image_size(self.image_size)
-        self.cameras = tuple(self.cameras)
-        check(len(set(self.cameras)) == len(self.cameras), "cameras", self.cameras, "distinct names")
+        if self.cameras is not None:
+            self.cameras = tuple(self.cameras)
+        check(self.cameras is None or len(set(self.cameras)) == len(self.cameras), "cameras", self.cameras, "distinct names")
         check(self.control_hz > 0, "control_hz", self.control_hz, "a positive rate in Hz")
         check(
             self.max_episode_steps is None or self.max_episode_steps > 0,
@@ -192,9 +194,7 @@ class MujocoEnv(EnvBase):
         if self.config.fast_render:
             fast_render_settings(model)
         self.physics = MujocoPhysics(model)
-        self.camera_names = self.config.cameras or tuple(self.default_cameras)
-        if not self.camera_names:
-            raise ConfigError("MujocoConfig.cameras=() is invalid: expected at least one camera name")
+        self.camera_names = tuple(self.default_cameras) if self.config.cameras is None else self.config.cameras
         model_cams = [model.camera(i).name for i in range(model.ncam)]
         self._camera_ids = []
         for cam in self.camera_names:
@@ -218,8 +218,9 @@ class MujocoEnv(EnvBase):
             model.vis.global_.offwidth = max(w, model.vis.global_.offwidth)
         self._renderer = self._depth_renderer = None
         try:
-            self._renderer = mujoco.Renderer(model, h, w)
-            if self.config.depth:
+            if self.camera_names:  # state only (no camera): no renderer, no GL context needed
+                self._renderer = mujoco.Renderer(model, h, w)
+            if self.config.depth and self.camera_names:
                 self._depth_renderer = mujoco.Renderer(model, h, w)
                 self._depth_renderer.enable_depth_rendering()
         except Exception as error:  # mujoco.FatalError: no OpenGL context

@@ -90,16 +90,27 @@ def _clean_errors(run):
 def _add_env_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-mode", help="action space to store (default: the task's)")
     p.add_argument("--cameras", nargs="+", help="cameras to record (default: the task's)")
+    p.add_argument("--no-images", action="store_true", help="record no camera at all (state-only demonstrations)")
     p.add_argument("--image-size", type=int, help="square image size (default: the env preset's)")
     p.add_argument("--no-depth", action="store_true", help="do not record depth")
+    p.add_argument("--oracle", action="store_true",
+                   help="ALOHA tasks: append the task objects' poses to the state (privileged, for state-only policies)")
 
 
 def _env_overrides(args: argparse.Namespace) -> dict:
+    from geoalign_rl.config import ConfigError
+
     out = {"depth": not args.no_depth}
     if args.control_mode:
         out["control_mode"] = args.control_mode
+    if args.cameras and getattr(args, "no_images", False):
+        raise ConfigError(f"--cameras {' '.join(args.cameras)} and --no-images contradict each other: give one")
     if args.cameras:
         out["cameras"] = tuple(args.cameras)
+    if getattr(args, "no_images", False):
+        out["cameras"], out["depth"] = (), False
+    if getattr(args, "oracle", False):
+        out["oracle"] = True
     if args.image_size:
         out["image_size"] = args.image_size
     return out

@@ -78,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = actor.config
         extra = {"variant": args.label or cfg.variant, "checkpoint": str(Path(args.ckpt).resolve())}
         overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
+        if cfg.oracle_state:
+            overrides["oracle"] = True
     if args.finetuned:
         from geoalign_rl.finetune.dsrl import load_finetuned_policy
         from geoalign_rl.policy.replanning import ReplanningPolicy

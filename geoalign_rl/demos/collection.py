@@ -91,6 +91,7 @@ class CollectConfig(PresetConfig):
     cameras: tuple[str, ...] | None = None  # cameras to record
     image_size: int | tuple[int, int] | None = None  # None: the env preset's (128 cpu, 224 paper)
     depth: bool = True  # record metric depth per camera (the geometry pipeline needs it)
+    oracle: bool = False  # ALOHA: append the task objects' poses to the state (privileged observation)
     env_preset: str = "cpu"  # the env's preset (image size)
     # Resuming.
     seeds_per_round: int = 10  # seeds per planner run; episodes are committed one by one
@@ -125,6 +126,8 @@ class CollectConfig(PresetConfig):
     def env_overrides(self) -> dict[str, Any]:
         """The ``make_env`` overrides this config asks for."""
         out: dict[str, Any] = {"depth": self.depth, "preset": self.env_preset}
+        if self.oracle:
+            out["oracle"] = True
         for name in ("control_mode", "cameras", "image_size"):
             if getattr(self, name) is not None:
                 out[name] = getattr(self, name)

@@ -105,9 +105,13 @@ class SemanticConfig(PresetConfig):
 
 
 class SemanticEncoder(nn.Module):
-    """Interface: ``(images uint8 [B, V, 3, H, W], instruction_embedding [B, d_text]) -> (Z_vlm, mask)``."""
+    """Interface: ``(images uint8 [B, V, 3, H, W], instruction_embedding [B, d_text]) -> (Z_vlm, mask)``.
+
+    ``V`` may be 0 (a state-only policy): the tokens then come from the instruction alone.
+    """
 
     d_v: int
+    num_views: int
 
     def forward(self, images: torch.Tensor, instruction_embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
@@ -151,6 +155,8 @@ class CompactSemanticEncoder(SemanticEncoder):
         B, V = images.shape[:2]
         if V != self.num_views:
             raise ValueError(f"got {V} views: the semantic encoder was built for {self.num_views}")
+        if V == 0:  # a state-only policy: instruction tokens alone
+            return self._mix(self._instruction_tokens(instruction_embedding, B))
         S = self.config.image_size
         x = images.flatten(0, 1).float() / 255.0  # [B*V, 3, H, W]
         H, W = x.shape[-2:]
@@ -164,8 +170,15 @@ class CompactSemanticEncoder(SemanticEncoder):
         x = x + self.pos_embed  # [B*V, n*n, d_v]
         x = x.view(B, V, -1, self.d_v) + self.view_embed[:, None]  # [B, V, n*n, d_v]
         x = x.flatten(1, 2)  # [B, V*n*n, d_v]
-        t = self.instruction_proj(instruction_embedding).view(B, -1, self.d_v) + self.instruction_pos  # [B, T, d_v]
-        tokens = torch.cat([x, t], dim=1)  # [B, L_v, d_v]
+        t = self._instruction_tokens(instruction_embedding, B)  # [B, T, d_v]
+        return self._mix(torch.cat([x, t], dim=1))  # [B, L_v, d_v], [B, L_v]
+
+    def _instruction_tokens(self, instruction_embedding: torch.Tensor, B: int) -> torch.Tensor:
+        """``[B, d_text] -> [B, T, d_v]``: the projected sentence embedding plus its positions."""
+        return self.instruction_proj(instruction_embedding).view(B, -1, self.d_v) + self.instruction_pos
+
+    def _mix(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The transformer layers and final norm over ``tokens [B, L_v, d_v]``; all tokens valid."""
         if self.layers is not None:
             tokens = self.layers(tokens)  # [B, L_v, d_v]
         tokens = self.norm(tokens)  # [B, L_v, d_v]

@@ -161,7 +161,10 @@ def _instruction_list(instruction: Any, n: int) -> list[str]:
 
 
 class SemanticStage(nn.Module):
-    """Plumbing around a :class:`SemanticEncoder`: instruction strings -> cached embeddings, stacked views."""
+    """Plumbing around a :class:`SemanticEncoder`: instruction strings -> cached embeddings, stacked views.
+
+    A state-only actor (no camera) reads the state instead of images, only for the batch shape.
+    """
 
     def __init__(self, encoder: SemanticEncoder, instruction_encoder: InstructionEncoder):
         super().__init__()
@@ -169,7 +172,12 @@ class SemanticStage(nn.Module):
         self.instruction_encoder = instruction_encoder  # frozen, not an nn.Module: not in the state dict
 
     def forward(self, instruction: Any, *images: torch.Tensor):
-        x, lead = _flatten_batch(torch.stack(images, dim=-4), 4)  # [N, V, 3, H, W]
+        if self.encoder.num_views == 0:
+            (state,) = images
+            s, lead = _flatten_batch(state, 1)  # [N, S]
+            x = s.new_zeros(s.shape[0], 0, 3, 1, 1, dtype=torch.uint8)  # [N, 0, 3, 1, 1] no view
+        else:
+            x, lead = _flatten_batch(torch.stack(images, dim=-4), 4)  # [N, V, 3, H, W]
         text = self.instruction_encoder(_instruction_list(instruction, x.shape[0]))  # [N, d_text]
         tokens, mask = self.encoder(x, text.to(x.device))  # [N, L_v, d_v], [N, L_v]
         return tokens.reshape(*lead, *tokens.shape[1:]), mask.reshape(*lead, *mask.shape[1:])
@@ -317,7 +325,8 @@ def make_policy(
         head_in.append(keys.GEO_TOKENS)
     semantic = build_semantic_encoder(config.semantic, len(config.camera_names), config.d_v)
     stages["semantic"] = TensorDictModule(
-        SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *image_keys], out_keys=[keys.VLM_TOKENS, keys.VLM_MASK]
+        SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *(image_keys or [keys.STATE])],
+        out_keys=[keys.VLM_TOKENS, keys.VLM_MASK],
     )
     head_in.append(keys.FLOW_NOISE)
     head = FlowMatchingHead(config.head, config.state_dim, config.action_dim, config.horizon, config.d_v)

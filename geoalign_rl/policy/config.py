@@ -19,6 +19,9 @@ Example:
     True
     >>> GeoAlignConfig.from_preset("paper").head.depth
     32
+    >>> # state only (no camera): the rgb_only network on the state and the instruction
+    >>> GeoAlignConfig.from_preset("cpu", variant="rgb_only", camera_names=(), oracle_state=True).camera_names
+    ()
     >>> GeoAlignConfig.from_preset("cpu", variant="nope")
     Traceback (most recent call last):
     ...
@@ -72,6 +75,9 @@ class GeoAlignConfig(PresetConfig):
     state_dim: int = 14
     action_dim: int = 14
     state_layout: tuple[str, ...] | None = None  # one name per state dim; checked when set
+    # The state holds the task objects' poses too (privileged; ALOHA's `oracle` observation): the
+    # learning ladder's first rung. Evaluation builds the env with `oracle=True` for such a policy.
+    oracle_state: bool = False
     horizon: int = 16  # action chunk length H
     replan_every: int = 8  # actions executed from a chunk before replanning (not given in the paper)
     # Shared width of the decoder context C = [Z_vlm; Z_geo].
@@ -126,8 +132,10 @@ class GeoAlignConfig(PresetConfig):
         if self.state_layout is not None:
             self.state_layout = tuple(self.state_layout)
         check(self.variant in VARIANTS, "variant", self.variant, f"one of {VARIANTS}")
-        check(len(self.camera_names) >= 1 and len(set(self.camera_names)) == len(self.camera_names),
-              "camera_names", self.camera_names, "at least one distinct camera name")
+        check(len(set(self.camera_names)) == len(self.camera_names), "camera_names", self.camera_names,
+              "distinct camera names")
+        check(len(self.camera_names) >= 1 or self.variant == "rgb_only", "camera_names", self.camera_names,
+              f"at least one camera for variant {self.variant!r} (only 'rgb_only' runs state-only, without images)")
         check(len(self.image_size) == 2 and all(int(s) > 0 for s in self.image_size), "image_size",
               self.image_size, "(H, W) with positive sides")
         check(self.state_dim >= 1, "state_dim", self.state_dim, "at least 1")
@@ -141,7 +149,7 @@ class GeoAlignConfig(PresetConfig):
         check(self.d_v >= 1, "d_v", self.d_v, "a positive width")
         check(self.lr > 0 and self.gep_lr > 0, "lr/gep_lr", (self.lr, self.gep_lr), "positive learning rates")
         check(self.weight_decay >= 0, "weight_decay", self.weight_decay, ">= 0")
-        check(self.gep.num_views == len(self.camera_names), "gep.num_views", self.gep.num_views,
+        check(not self.uses_geometry() or self.gep.num_views == len(self.camera_names), "gep.num_views", self.gep.num_views,
               f"the number of cameras, {len(self.camera_names)} ({self.camera_names})")
         check(self.gep.checkpoint is None, "gep.checkpoint", self.gep.checkpoint,
               "None: set GeoAlignConfig.gep_checkpoint (post-trained) / gep_base_checkpoint (before "

@@ -50,7 +50,8 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     """
     from geoalign_rl.policy.config import GeoAlignConfig
 
-    cameras = tuple(overrides.pop("camera_names", None) or store.cameras)
+    given = overrides.pop("camera_names", None)
+    cameras = tuple(store.cameras if given is None else given)  # () : a state-only policy
     missing = [c for c in cameras if c not in store.cameras]
     if missing:
         raise ConfigError(f"cameras {missing} are not in the demonstrations: they have {store.cameras}")
@@ -59,7 +60,7 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     # LIBERO's delta end-effector actions are already relative). Explicit overrides win.
     gep = overrides.pop("gep", None)
     if gep is None or isinstance(gep, dict):
-        overrides["gep"] = {"num_views": len(cameras), **(gep or {})}
+        overrides["gep"] = {"num_views": max(1, len(cameras)), **(gep or {})}  # unused without a camera
     else:
         overrides["gep"] = gep
     processor = overrides.pop("processor", None)
@@ -68,14 +69,17 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
         processor = {"relative_action_dims": (), **(processor or {})}
     if processor is not None:
         overrides["processor"] = processor
-    image_shape = schema["/".join((*keys.IMAGE, cameras[0]))]["shape"]  # [3, H, W]
+    if cameras:
+        image_shape = schema["/".join((*keys.IMAGE, cameras[0]))]["shape"]  # [3, H, W]
+        overrides.setdefault("image_size", (int(image_shape[1]), int(image_shape[2])))
+    # A store collected with the oracle observation (task objects' poses in the state) makes an oracle policy.
+    overrides.setdefault("oracle_state", bool(store.manifest.get("collection", {}).get("collect", {}).get("oracle", False)))
     state_dim = schema["/".join(keys.STATE)]["shape"][-1]
     action_dim = schema[keys.ACTION]["shape"][-1]
     return GeoAlignConfig.from_preset(
         preset,
         variant=variant,
         camera_names=cameras,
-        image_size=(int(image_shape[1]), int(image_shape[2])),
         state_dim=int(state_dim),
         action_dim=int(action_dim),
         **overrides,

@@ -16,10 +16,21 @@ from typing import Any
 import numpy as np
 
 from geoalign_rl.tasks.aloha.base import TABLE_GEOM, AlohaTask, register_aloha_task
+from geoalign_rl.tasks.aloha.experts import (
+    CLOSED,
+    OPEN,
+    ArmScript,
+    ScriptedExpert,
+    face_yaw,
+    heading,
+    register_expert,
+    top_down_quat,
+)
 
-__all__ = ["TransferCube"]
+__all__ = ["TransferCube", "TransferCubeExpert"]
 
 CUBE_HALF_SIZE = 0.02  # m
+MEET_POINT = (0.0, 0.5, 0.25)  # ACT's scripted meeting point of the two grippers (m)
 
 
 @register_aloha_task("transfer_cube")
@@ -94,3 +105,37 @@ class TransferCube(AlohaTask):
             return 1.0 + float(info["stage"])
         d = np.linalg.norm(physics.body_pos("vx300s_right/gripper_link") - physics.body_pos("box"))
         return float(1.0 - np.tanh(5.0 * d))
+
+
+@register_expert("aloha/transfer_cube")
+class TransferCubeExpert(ScriptedExpert):
+    """ACT's scripted transfer in the end-effector sim: the right gripper picks the cube top-down and
+    carries it to the meeting point; the left gripper comes in level from -x and closes on it.
+
+    The right fingers pinch the cube's +x half (1 cm off centre) so that the left fingers find the -x
+    half free; the cube hangs about 3.2 cm below the right TCP once lifted (it slides in the pinch),
+    where the left TCP goes. 19 of seeds 0-19 succeed in the end-effector sim.
+    """
+
+    GRASP_OFFSET_X = 0.01  # right TCP's x offset from the cube centre (m)
+    LEFT_OFFSET_X = -0.015  # left TCP's x offset from the carried cube's centre (m)
+    HANG = 0.032  # how far the carried cube's centre is below the right TCP (m)
+
+    def plan(self, sim) -> dict[str, ArmScript]:
+        box = sim.physics.body_pos("box")
+        meet = np.asarray(MEET_POINT)
+        right = ArmScript(*sim.tcp_pose("right"))
+        grasp = box + [self.GRASP_OFFSET_X, 0.0, 0.0]
+        right.move(1.5, grasp + [0, 0, 0.08], top_down_quat(face_yaw(heading("right", box), 0.0)), gripper=OPEN)
+        right.move(0.8, grasp)
+        right.hold(0.6, gripper=CLOSED).hold(0.2)
+        right.move(0.8, grasp + [0, 0, 0.08])
+        right.move(1.2, meet + [self.GRASP_OFFSET_X, 0.0, 0.0])
+        right.hold(4.0)
+        left = ArmScript(*sim.tcp_pose("left"))
+        cube = meet - [0.0, 0.0, self.HANG]  # where the carried cube's centre ends up
+        left.hold(2.0)
+        left.move(2.0, cube + [-0.12, 0.0, 0.0], top_down_quat(0.0, pitch=0.0), gripper=OPEN)  # level, facing +x
+        left.move(1.0, cube + [self.LEFT_OFFSET_X, 0.0, 0.0])
+        left.hold(0.6, gripper=CLOSED).hold(1.0)
+        return {"right": right, "left": left}
