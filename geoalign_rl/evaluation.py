@@ -25,6 +25,7 @@ Example:
 
 from __future__ import annotations
 
+import json
 import numbers
 import os
 import time
@@ -40,10 +41,11 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.utils import ExplorationType
 
 from geoalign_rl import keys
-from geoalign_rl.config import PresetConfig, check
+from geoalign_rl.config import ConfigError, PresetConfig, check
 from geoalign_rl.progress import get_logger
 
-__all__ = ["EpisodeRecord", "EvaluationConfig", "EpisodeSchedule", "evaluate", "evaluate_to_log", "summarize"]
+__all__ = ["EpisodeRecord", "EvaluationConfig", "EpisodeSchedule", "evaluate", "evaluate_to_log", "check_provenance",
+           "summarize"]
 
 log = get_logger(__name__)
 
@@ -271,6 +273,8 @@ def evaluate_to_log(
     seed: int = 0,
     shard: tuple[int, int] = (0, 1),
     extra: dict[str, Any] | None = None,
+    provenance: dict[str, Any] | None = None,
+    sibling_logs: Sequence[str | os.PathLike] = (),
 ) -> list[dict[str, Any]]:
     """Evaluates the seeds ``seed .. seed + num_episodes - 1`` of ``task`` that ``log_path`` lacks.
 
@@ -279,8 +283,22 @@ def evaluate_to_log(
     With ``shard=(i, n)`` only the seeds whose index is ``i`` modulo ``n`` run (their logs merge with
     :func:`~geoalign_rl.reporting.episode_log.merge_logs`).
 
+    One process must write ``log_path`` at a time (``geoalign eval`` holds a
+    :func:`~geoalign_rl.run_lock.run_lock` for it): the duplicate check and the append of each record
+    are then one step.
+
     Args:
         extra: fields added to every record (e.g. ``variant``, ``checkpoint``).
+        provenance: what produces the episodes (e.g. the checkpoint digest, ``replan_every``,
+            ``max_steps``, ``variant``), stored in every record as ``provenance`` with ``seed``
+            (the first seed) added. Before anything runs, records of ``task`` already in ``log_path``
+            or ``sibling_logs`` must carry the same provenance (see :func:`check_provenance`), so
+            episodes of two checkpoints or settings never pool into one row. ``None``: no check,
+            records without provenance (the old behaviour).
+        sibling_logs: other logs of the same directory (e.g. the other shards) checked as well.
+
+    Raises:
+        ConfigError: the logs hold records of ``task`` with another (or no) provenance.
 
     Returns:
         This shard's records for ``task`` now in the log (old and new), in seed order.
@@ -289,6 +307,12 @@ def evaluate_to_log(
 
     check(_is_seed(seed), "seed", seed, _SEED, owner="evaluate_to_log")
     episode_log = EpisodeLog(log_path)
+    fields = dict(extra or {})
+    if provenance is not None:
+        provenance = _as_json({**provenance, "seed": int(seed)})
+        for path in (log_path, *sibling_logs):
+            check_provenance(EpisodeLog(path).records(), task, provenance, path)
+        fields["provenance"] = provenance
     i, n = shard
     scheduled = [s for k, s in enumerate(range(seed, seed + num_episodes)) if shard_of(k, n) == i]
     done = episode_log.done_keys()
@@ -297,8 +321,50 @@ def evaluate_to_log(
         log.info("%s: %d of %d episodes already in %s", task, len(scheduled) - len(todo), len(scheduled), log_path)
 
     def append(record: EpisodeRecord) -> None:
-        episode_log.append({**record.to_dict(), **(extra or {})})
+        episode_log.append({**record.to_dict(), **fields})
 
     evaluate(env, policy, seeds=todo, task=task, on_record=append)
     wanted = set(scheduled)
     return [r for r in episode_log.records() if r["task"] == task and int(r["seed"]) in wanted]
+
+
+def _as_json(value: dict[str, Any]) -> dict[str, Any]:
+    """``value`` as it reads back from a log (tuples become lists), so old and new compare equal."""
+    return json.loads(json.dumps(value, sort_keys=True))
+
+
+def check_provenance(records: Sequence[dict[str, Any]], task: str, provenance: dict[str, Any],
+                     source: str | os.PathLike) -> None:
+    """Raises :class:`ConfigError` when a record of ``task`` in ``records`` (read from ``source``)
+    was produced with another ``provenance``, naming every field that differs (old vs new).
+
+    Records without provenance (written before it existed) have an unknown origin and are refused too.
+
+    Example:
+        >>> old = [{"task": "t", "seed": 0, "success": True, "provenance": {"checkpoint": "a", "max_steps": 5}}]
+        >>> check_provenance(old, "t", {"checkpoint": "a", "max_steps": 5}, "log")  # same: resumes
+        >>> check_provenance(old, "t", {"checkpoint": "b", "max_steps": 5}, "log")
+        Traceback (most recent call last):
+        ...
+        geoalign_rl.config.ConfigError: log holds episodes of t from another evaluation (checkpoint: 'a' in the log vs 'b' now): use another --out, or the same settings to resume
+    """
+    seen: set[str] = set()
+    for record in records:
+        if record.get("task") != task:
+            continue
+        old = record.get("provenance")
+        signature = json.dumps(old, sort_keys=True)
+        if signature in seen:
+            continue
+        seen.add(signature)
+        if not isinstance(old, dict):
+            raise ConfigError(
+                f"{source} holds episodes of {task} without provenance (written by an older geoalign): their "
+                "checkpoint and settings are unknown, so new episodes cannot join them; use another --out"
+            )
+        new = _as_json(provenance)
+        diff = [f"{k}: {old.get(k)!r} in the log vs {new.get(k)!r} now"
+                for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+        if diff:
+            raise ConfigError(f"{source} holds episodes of {task} from another evaluation ({'; '.join(diff)}): "
+                              "use another --out, or the same settings to resume")

@@ -46,67 +46,89 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
+
     import torch
     from geoalign_rl.envs import make_env
     from geoalign_rl.evaluation import evaluate_to_log
     from geoalign_rl.reporting.episode_log import parse_shard
+    from geoalign_rl.run_lock import RunLockedError, run_lock
     from geoalign_rl.tasks.registry import suite_tasks
 
     if sum(map(bool, (args.ckpt, args.random, args.finetuned))) != 1:
         raise SystemExit("geoalign eval: give exactly one of --ckpt DIR, --finetuned RUN or --random")
     if bool(args.task) == bool(args.suite):
         raise SystemExit("geoalign eval: give --task (repeatable) or --suite, not both or neither")
-    if args.workers > 1:  # every shard runs this function with --shard i/n on the engine
-        from geoalign_rl.distributed_evaluation import evaluate_sharded
-
-        print(evaluate_sharded(args))
-        return 0
     if args.workers < 1:
         raise SystemExit(f"geoalign eval: --workers {args.workers} is invalid: expected at least 1")
-    tasks = args.task or suite_tasks(args.suite)
-    shard = parse_shard(args.shard)
     out = Path(args.out)
-    log_path = out / ("episodes.jsonl" if shard == (0, 1) else f"episodes.shard-{shard[0]}-of-{shard[1]}.jsonl")
-    policy, extra, overrides = None, {"variant": args.label or "random"}, {}
-    if args.ckpt:
-        from geoalign_rl.policy.checkpoint import load_policy
-        from geoalign_rl.policy.replanning import ReplanningPolicy
+    shard = (0, 1) if args.workers > 1 else parse_shard(args.shard)
 
-        actor = load_policy(args.ckpt)
-        actor.eval()
-        policy = ReplanningPolicy(actor, args.replan_every)
-        cfg = actor.config
-        extra = {"variant": args.label or cfg.variant, "checkpoint": str(Path(args.ckpt).resolve())}
-        overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
-        if cfg.oracle_state:
-            overrides["oracle"] = True
-    if args.finetuned:
-        from geoalign_rl.finetune.dsrl import load_finetuned_policy
-        from geoalign_rl.policy.replanning import ReplanningPolicy
-
-        actor = load_finetuned_policy(args.finetuned)
-        policy = ReplanningPolicy(actor, args.replan_every or actor.execute_steps)
-        cfg = actor.config
-        extra = {"variant": args.label or f"{cfg.variant}+dsrl", "checkpoint": str(Path(args.finetuned).resolve())}
-        overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
-    if args.max_steps:
-        overrides["max_episode_steps"] = args.max_steps
-    if args.record and not args.ckpt:
-        raise SystemExit("geoalign eval: --record needs --ckpt (a random policy has no intermediates to record)")
-    for task in tasks:
-        env = make_env(task, **overrides)
+    # One writer per episode log: an unsharded run (or the driver of --workers N) holds OUT, a shard
+    # its own log's lock, so a second `geoalign eval` writing the same log is refused while one runs.
+    lock_dir = out if shard == (0, 1) else out / f".shard-{shard[0]}-of-{shard[1]}"
+    with contextlib.ExitStack() as stack:
         try:
-            if policy is not None:
-                actor.config.check_env(env)
-            with torch.inference_mode():
-                evaluate_to_log(env, policy, log_path, task=task, num_episodes=args.episodes, seed=args.seed,
-                                shard=shard, extra=extra)
-        finally:
-            env.close()
-        if args.record and shard[0] == 0:  # shard 0 records, so shards never write the same file
-            _record(args, task, overrides, out / "recordings")
-    if not getattr(args, "shard_worker", False):  # a shard of --workers N: the driver reports once
-        print(report(out))
+            stack.enter_context(run_lock(lock_dir))
+        except RunLockedError:
+            holder = (lock_dir / ".lock").read_text().strip() or "unknown"
+            raise RunLockedError(f"{out} is being evaluated by another geoalign eval (pid {holder}): wait for it to "
+                                 "finish, or use another --out") from None
+        if args.workers > 1:  # every shard runs this function with --shard i/n on the engine
+            from geoalign_rl.distributed_evaluation import evaluate_sharded
+
+            print(evaluate_sharded(args))
+            return 0
+        tasks = args.task or suite_tasks(args.suite)
+        log_path = out / ("episodes.jsonl" if shard == (0, 1) else f"episodes.shard-{shard[0]}-of-{shard[1]}.jsonl")
+        policy, extra, overrides = None, {"variant": args.label or "random"}, {}
+        # What produced the records: the log refuses to pool another checkpoint or settings with them.
+        provenance = {"checkpoint": "random", "replan_every": None, "max_steps": args.max_steps}
+        if args.ckpt:
+            from geoalign_rl.policy.checkpoint import load_policy, weights_digest
+            from geoalign_rl.policy.replanning import ReplanningPolicy
+
+            actor = load_policy(args.ckpt)
+            actor.eval()
+            policy = ReplanningPolicy(actor, args.replan_every)
+            cfg = actor.config
+            extra = {"variant": args.label or cfg.variant, "checkpoint": str(Path(args.ckpt).resolve())}
+            provenance.update(checkpoint=weights_digest(args.ckpt), replan_every=policy.replan_every)
+            overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
+            if cfg.oracle_state:
+                overrides["oracle"] = True
+        if args.finetuned:
+            from geoalign_rl.finetune.dsrl import load_finetuned_policy
+            from geoalign_rl.policy.checkpoint import weights_digest
+            from geoalign_rl.policy.replanning import ReplanningPolicy
+
+            actor = load_finetuned_policy(args.finetuned)
+            policy = ReplanningPolicy(actor, args.replan_every or actor.execute_steps)
+            cfg = actor.config
+            extra = {"variant": args.label or f"{cfg.variant}+dsrl", "checkpoint": str(Path(args.finetuned).resolve())}
+            digests = [weights_digest(Path(args.finetuned) / part) for part in ("base_policy", "latent_policy")]
+            provenance.update(checkpoint="+".join(digests), replan_every=policy.replan_every)
+            overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
+        provenance["variant"] = extra["variant"]
+        if args.max_steps:
+            overrides["max_episode_steps"] = args.max_steps
+        if args.record and not args.ckpt:
+            raise SystemExit("geoalign eval: --record needs --ckpt (a random policy has no intermediates to record)")
+        siblings = [p for p in sorted(out.glob("episodes*.jsonl")) if p != log_path]  # other shards' logs
+        for task in tasks:
+            env = make_env(task, **overrides)
+            try:
+                if policy is not None:
+                    actor.config.check_env(env)
+                with torch.inference_mode():
+                    evaluate_to_log(env, policy, log_path, task=task, num_episodes=args.episodes, seed=args.seed,
+                                    shard=shard, extra=extra, provenance=provenance, sibling_logs=siblings)
+            finally:
+                env.close()
+            if args.record and shard[0] == 0:  # shard 0 records, so shards never write the same file
+                _record(args, task, overrides, out / "recordings")
+        if not getattr(args, "shard_worker", False):  # a shard of --workers N: the driver reports once
+            print(report(out))
     return 0
 
 

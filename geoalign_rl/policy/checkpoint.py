@@ -23,6 +23,7 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -36,7 +37,8 @@ from geoalign_rl.config import ConfigError
 from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
 
-__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "CheckpointMismatchError", "FORMAT"]
+__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "weights_digest", "CheckpointMismatchError",
+           "FORMAT"]
 
 FORMAT = "geoalign_rl.policy/1"
 WEIGHTS = "model.safetensors"
@@ -118,3 +120,15 @@ def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignA
     """Rebuilds the actor from a checkpoint's config and loads its weights strictly."""
     actor = make_policy(read_config(directory), **make_policy_kwargs)
     return load_weights(actor, directory)
+
+
+def weights_digest(directory: str | os.PathLike) -> str:
+    """The sha256 (hex) of a checkpoint's ``model.safetensors``: which weights produced a result."""
+    path = Path(directory) / WEIGHTS
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: expected the weights written by save_policy")
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -3,8 +3,11 @@
 An evaluation writes each episode's record the moment it ends (``flush`` + ``fsync``), so a crash or
 Ctrl-C loses at most the episode in flight. Rerunning the same evaluation reads the log first and
 skips every episode already recorded: an episode is identified by ``(task, seed)``, so it is never
-counted twice. Shards (``--shard i/n``) write their own files in one directory, and :func:`merge_logs`
-unions them, refusing two different records for the same episode.
+counted twice. So one log must hold one evaluation: ``geoalign eval`` stores a ``provenance`` in
+every record (checkpoint digest, ``replan_every``, ``max_steps``, variant, first seed) and
+:func:`~geoalign_rl.evaluation.evaluate_to_log` refuses to add episodes of another one. Shards
+(``--shard i/n``) write their own files in one directory, and :func:`merge_logs` unions them,
+refusing two different records for the same episode.
 
 A torn last line (the process died mid-write) is ignored on read and cut off before the next append.
 
