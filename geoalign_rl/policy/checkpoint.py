@@ -10,6 +10,10 @@ actor from ``config.json`` and loads the weights strictly; a weight file that do
 config (missing, unexpected or differently shaped tensors) is refused with a message listing them.
 Nothing is unpickled.
 
+A checkpoint is self-contained: ``model.safetensors`` holds the GEP backbone too, so the GEP files
+named in the config (``gep_checkpoint``, ``gep_base_checkpoint``, often relative to where training
+ran) are kept only as provenance and never read when loading; the directory loads from anywhere.
+
 Example:
     >>> import tempfile
     >>> from geoalign_rl.policy.actor import make_policy, tiny_config
@@ -85,12 +89,20 @@ def _check_state(model: nn.Module, state: dict[str, torch.Tensor], source: str) 
         raise CheckpointMismatchError(f"the weights in {source} do not match the policy config: " + "; ".join(parts))
 
 
+# Config fields that say where weights came from, not what the network is: the weights in
+# model.safetensors win, so a checkpoint loads whatever these paths are (or whether they still exist).
+_PROVENANCE_FIELDS = ("gep_checkpoint", "gep_base_checkpoint")
+
+
 def load_weights(actor: GeoAlignActor, directory: str | os.PathLike) -> GeoAlignActor:
-    """Loads a checkpoint's weights into ``actor`` strictly, refusing a config or weight mismatch."""
+    """Loads a checkpoint's weights into ``actor`` strictly, refusing a config or weight mismatch.
+
+    The GEP file paths of the two configs (provenance only) may differ.
+    """
     directory = Path(directory)
     saved = read_config(directory).to_dict()
     current = actor.config.to_dict()
-    diff = sorted(_diff(saved, current))
+    diff = sorted(d for d in _diff(saved, current) if d[0] not in _PROVENANCE_FIELDS)
     if diff:
         raise CheckpointMismatchError(
             f"checkpoint {directory} was saved with a different config: "
@@ -117,8 +129,16 @@ def _diff(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]
 
 
 def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignActor:
-    """Rebuilds the actor from a checkpoint's config and loads its weights strictly."""
-    actor = make_policy(read_config(directory), **make_policy_kwargs)
+    """Rebuilds the actor from a checkpoint's config and loads its weights strictly.
+
+    The GEP files the config names are not read (the backbone starts random and its weights come
+    from ``model.safetensors``), so a checkpoint loads after they moved or were deleted; the
+    returned actor's config still names them, as provenance.
+    """
+    config = read_config(directory)
+    unread = {name: None for name in _PROVENANCE_FIELDS}
+    actor = make_policy(config.replace(**unread), **make_policy_kwargs)
+    actor.config = actor.config.replace(**{name: getattr(config, name) for name in _PROVENANCE_FIELDS})
     return load_weights(actor, directory)
 
 
