@@ -14,10 +14,18 @@ precomputed frozen GEP features from ``GEP_FEATURES`` (``[*B, V, 96, h, w]``) an
 trainable projection, so a frozen-GEP training run never executes the DA-V2 backbone.
 
 Initial noise: when ``FLOW_NOISE`` (``[*B, H, A]``) is in the input it is used as the sampler's
-starting point (RL fine-tuning needs this); otherwise it is drawn fresh: Gaussian, or zeros under a
-deterministic exploration type (``ExplorationType.DETERMINISTIC``/``MODE``/``MEAN``), which makes
-the actor repeatable. The actor never writes ``FLOW_NOISE`` back, so stale noise cannot be carried
-from one rollout step to the next.
+starting point (RL fine-tuning needs this); otherwise it follows ``config.initial_noise``:
+
+* ``"gaussian"`` (the paper's: the flow starts from ``N(0, I)``): under a deterministic exploration
+  type (``ExplorationType.DETERMINISTIC``/``MODE``/``MEAN``, what evaluation uses) each row's noise
+  comes from a generator seeded with the episode's ``SEED`` (-1 when the input has none) and the
+  bytes of the current raw state, so the actor is repeatable and an episode stays a function of its
+  seed while every chunk gets fresh noise; otherwise from the global RNG;
+* ``"zeros"``: the flow starts at the origin under a deterministic exploration type (Gaussian from
+  the global RNG otherwise), the project's convention before the paper's default was adopted.
+
+The actor never writes ``FLOW_NOISE`` back, so stale noise cannot be carried from one rollout step
+to the next.
 
 Only ``ACTION_CHUNK`` is returned by default; ``keep_intermediates=True`` keeps every stage's output
 (e.g. ``GEO_ATTENTION`` for the attention diagnostics).
@@ -39,6 +47,7 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
 from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
@@ -186,10 +195,11 @@ class SemanticStage(nn.Module):
 class HeadStage(nn.Module):
     """Plumbing around :class:`FlowMatchingHead`: builds ``C = [Z_vlm; Z_geo]`` and its mask, picks the noise."""
 
-    def __init__(self, head: FlowMatchingHead, use_geometry: bool = True):
+    def __init__(self, head: FlowMatchingHead, use_geometry: bool = True, initial_noise: str = "gaussian"):
         super().__init__()
         self.head = head
         self.use_geometry = use_geometry
+        self.noise_mode = initial_noise
 
     @staticmethod
     def context(vlm_tokens: torch.Tensor, vlm_mask: torch.Tensor, geo_tokens: torch.Tensor | None):
@@ -199,14 +209,27 @@ class HeadStage(nn.Module):
         geo_mask = torch.ones(geo_tokens.shape[:2], dtype=torch.bool, device=geo_tokens.device)  # [N, K]
         return torch.cat([vlm_tokens, geo_tokens], dim=1), torch.cat([vlm_mask, geo_mask], dim=1)
 
-    def initial_noise(self, n: int, device: torch.device) -> torch.Tensor:
-        """Gaussian, or zeros under a deterministic exploration type: ``[n, H, A]``."""
+    def initial_noise(self, raw_state: torch.Tensor, seed: torch.Tensor | None = None) -> torch.Tensor:
+        """The sampler's starting point ``[n, H, A]`` for ``raw_state [n, S]`` (see the module docstring)."""
+        n, device = raw_state.shape[0], raw_state.device
         shape = (n, self.head.horizon, self.head.action_dim)
-        if exploration_type() in _DETERMINISTIC:
+        if exploration_type() not in _DETERMINISTIC:
+            return torch.randn(shape, device=device)
+        if self.noise_mode == "zeros":
             return torch.zeros(shape, device=device)
-        return torch.randn(shape, device=device)
+        seeds = [-1] * n if seed is None else seed.reshape(n).tolist()
+        states = raw_state.detach().to("cpu", torch.float32).numpy()
+        rows = []
+        for episode_seed, s in zip(seeds, states):
+            digest = hashlib.blake2b(s.tobytes(), key=int(episode_seed).to_bytes(8, "little", signed=True),
+                                     digest_size=8).digest()
+            g = torch.Generator().manual_seed(int.from_bytes(digest, "little") & (2**63 - 1))
+            rows.append(torch.randn(shape[1:], generator=g))
+        return torch.stack(rows).to(device)  # [n, H, A]
 
     def forward(self, state, vlm_tokens, vlm_mask, *rest):
+        raw_state, seed = rest[-2:]
+        rest = rest[:-2]
         geo_tokens, noise = rest if self.use_geometry else (None, *rest)
         if self.use_geometry and geo_tokens is None:
             raise KeyError(f"the head input {keys.GEO_TOKENS!r} is missing: run the aligner stage first")
@@ -219,7 +242,12 @@ class HeadStage(nn.Module):
             vlm_mask.reshape(-1, vlm_mask.shape[-1]),
             None if geo_tokens is None else geo_tokens.reshape(-1, *geo_tokens.shape[-2:]),
         )  # [N, L, d_v], [N, L]
-        eps = self.initial_noise(s.shape[0], s.device) if noise is None else noise.reshape(-1, *noise.shape[-2:])
+        if noise is None:
+            if raw_state is None:
+                raise KeyError(f"the head input {keys.STATE!r} is missing: the initial noise is drawn per state")
+            eps = self.initial_noise(raw_state.reshape(s.shape[0], -1), None if seed is None else seed.reshape(s.shape[0]))
+        else:
+            eps = noise.reshape(-1, *noise.shape[-2:])
         chunk = self.head(s, c, m, noise=eps)  # [N, H, A]
         return chunk.reshape(*lead, *chunk.shape[1:])
 
@@ -328,10 +356,11 @@ def make_policy(
         SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *(image_keys or [keys.STATE])],
         out_keys=[keys.VLM_TOKENS, keys.VLM_MASK],
     )
-    head_in.append(keys.FLOW_NOISE)
+    head_in += [keys.FLOW_NOISE, keys.STATE, keys.SEED]
     head = FlowMatchingHead(config.head, config.state_dim, config.action_dim, config.horizon, config.d_v)
-    # strict=False: FLOW_NOISE is optional (None when absent); HeadStage checks the required inputs.
-    stages["head"] = TensorDictModule(HeadStage(head, config.uses_geometry()), in_keys=head_in, out_keys=[keys.ACTION_CHUNK_NORMALIZED], strict=False)
+    # strict=False: FLOW_NOISE and SEED are optional (None when absent); HeadStage checks the required inputs.
+    stages["head"] = TensorDictModule(HeadStage(head, config.uses_geometry(), config.initial_noise), in_keys=head_in,
+                                      out_keys=[keys.ACTION_CHUNK_NORMALIZED], strict=False)
     stages["postprocess"] = TensorDictModule(
         processor.action, in_keys=[keys.ACTION_CHUNK_NORMALIZED, keys.STATE], out_keys=[keys.ACTION_CHUNK]
     )

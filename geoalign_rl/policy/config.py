@@ -43,6 +43,7 @@ from geoalign_rl.policy.processor import ProcessorConfig
 
 __all__ = ["GeoAlignConfig", "VARIANTS"]
 
+INITIAL_NOISE = ("gaussian", "zeros")
 VARIANTS = ("geoalign", "no_state_queries", "no_spatial_query", "rgb_only", "no_post_training", "unfrozen_encoder")
 
 # variant -> the aligner's query source (rgb_only has no aligner)
@@ -80,6 +81,13 @@ class GeoAlignConfig(PresetConfig):
     oracle_state: bool = False
     horizon: int = 16  # action chunk length H
     replan_every: int = 8  # actions executed from a chunk before replanning (not given in the paper)
+    # Where the flow sampler starts at evaluation (deterministic exploration): "gaussian", the paper's
+    # N(0, I), drawn from the episode seed and the state so an episode is a function of its seed; or
+    # "zeros", the flow's origin (this project's convention before; both are reported with the results).
+    initial_noise: str = "gaussian"
+    # ACT's temporal ensembling (None: off): query every step and average the overlapping chunks'
+    # predictions for it, the chunk made at step s weighing exp(-ensemble_decay * s) (ACT: 0.01).
+    ensemble_decay: float | None = None
     # Shared width of the decoder context C = [Z_vlm; Z_geo].
     d_v: int = 64
     # GEP weights: the post-trained file, and DA-V2 as released (the no_post_training variant).
@@ -146,6 +154,9 @@ class GeoAlignConfig(PresetConfig):
         check(self.horizon >= 1, "horizon", self.horizon, "at least 1")
         check(1 <= self.replan_every <= self.horizon, "replan_every", self.replan_every,
               f"an integer in [1, horizon={self.horizon}]")
+        check(self.initial_noise in INITIAL_NOISE, "initial_noise", self.initial_noise, f"one of {INITIAL_NOISE}")
+        check(self.ensemble_decay is None or self.ensemble_decay >= 0, "ensemble_decay", self.ensemble_decay,
+              "None (execute chunks) or a decay >= 0")
         check(self.d_v >= 1, "d_v", self.d_v, "a positive width")
         check(self.lr > 0 and self.gep_lr > 0, "lr/gep_lr", (self.lr, self.gep_lr), "positive learning rates")
         check(self.weight_decay >= 0, "weight_decay", self.weight_decay, ">= 0")

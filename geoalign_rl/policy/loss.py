@@ -98,7 +98,8 @@ class FlowMatchingLoss(LossModule):
     @property
     def in_keys(self):
         keys_ = {*self.actor_network.in_keys, self.tensor_keys.state, self.tensor_keys.action_chunk}
-        keys_.discard(keys.FLOW_NOISE)
+        keys_.discard(keys.FLOW_NOISE)  # optional inputs of the actor's sampler, not of the loss
+        keys_.discard(keys.SEED)
         return sorted(keys_, key=str)
 
     @dispatch

@@ -13,6 +13,12 @@ unbatched inputs as a batch of one and removes that dimension again.
 Only the chunk cache is refreshed on partial replans (the wrapper's design): other actor outputs
 (such as intermediates) are not kept, so build the actor without ``keep_intermediates``.
 
+**Temporal ensembling** (ACT, Zhao et al. 2023): with ``ensemble_decay=k`` (or the config's
+``ensemble_decay``) the actor is queried at every step and the action executed at step ``t`` is the
+weighted mean of what every chunk still covering ``t`` predicted for it, the chunk made at step ``s``
+weighing ``exp(-k s)``: older predictions weigh more, as in ACT (``k = 0.01`` there). A sub-env that
+was just reset starts with an empty ensemble.
+
 Example:
     >>> import torch
     >>> from tensordict import TensorDict
@@ -30,6 +36,9 @@ Example:
 
 from __future__ import annotations
 
+import math
+
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.modules import MultiStepActorWrapper
@@ -37,7 +46,7 @@ from torchrl.modules import MultiStepActorWrapper
 from geoalign_rl import keys
 from geoalign_rl.policy.actor import GeoAlignActor
 
-__all__ = ["ReplanningPolicy"]
+__all__ = ["ReplanningPolicy", "TemporalEnsemble"]
 
 
 class ReplanningPolicy(TensorDictModuleBase):
@@ -50,13 +59,18 @@ class ReplanningPolicy(TensorDictModuleBase):
         init_key: the reset marker written by ``InitTracker``.
     """
 
-    def __init__(self, actor: GeoAlignActor, replan_every: int | None = None, init_key: str = "is_init"):
+    def __init__(self, actor: GeoAlignActor, replan_every: int | None = None, init_key: str = "is_init",
+                 ensemble_decay: float | None = None):
         super().__init__()
         horizon = actor.config.horizon
         replan_every = actor.config.replan_every if replan_every is None else int(replan_every)
         if not 1 <= replan_every <= horizon:
             raise ValueError(f"replan_every={replan_every} is invalid: expected an integer in [1, horizon={horizon}]")
-        self.replan_every = replan_every
+        ensemble_decay = getattr(actor.config, "ensemble_decay", None) if ensemble_decay is None else float(ensemble_decay)
+        if ensemble_decay is not None and ensemble_decay < 0:
+            raise ValueError(f"ensemble_decay={ensemble_decay} is invalid: expected None (no ensembling) or >= 0")
+        self.ensemble = None if ensemble_decay is None else TemporalEnsemble(actor, ensemble_decay, init_key)
+        self.replan_every = 1 if self.ensemble is not None else replan_every
         self.wrapper = MultiStepActorWrapper(
             actor,
             n_steps=horizon,
@@ -74,8 +88,44 @@ class ReplanningPolicy(TensorDictModuleBase):
         return self.wrapper.actor
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        step = self.wrapper if self.ensemble is None else self.ensemble
         if tensordict.batch_dims > 0:
-            return self.wrapper(tensordict)
-        batched = self.wrapper(tensordict.unsqueeze(0))  # [1]: avoid the wrapper's 0-d indexing
+            return step(tensordict)
+        batched = step(tensordict.unsqueeze(0))  # [1]: avoid the wrapper's 0-d indexing
         tensordict.update(batched.squeeze(0).select(*self.out_keys, strict=False))
+        return tensordict
+
+
+class TemporalEnsemble(TensorDictModuleBase):
+    """ACT's temporal ensembling of a chunk actor over a batch ``[B]`` of envs (see the module docstring).
+
+    Keeps, per env, the weighted sum of the predictions for each of the next ``H`` steps
+    (``[B, H, A]``) and their total weight (``[B, H]``), emptied where ``init_key`` is True. Weights
+    are relative to the newest chunk (weight 1): every step the older ones are scaled by ``exp(k)``,
+    which keeps ``exp(-k s)`` ratios between chunks and stays below ``exp(k (H - 1))``.
+    """
+
+    def __init__(self, actor: GeoAlignActor, decay: float, init_key: str = "is_init"):
+        super().__init__()
+        self.actor = actor
+        self.decay = float(decay)
+        self.init_key = init_key
+        self.in_keys = [*actor.in_keys, init_key]
+        self.out_keys = [keys.ACTION]
+        self._sum: torch.Tensor | None = None  # [B, H, A]
+        self._weight: torch.Tensor | None = None  # [B, H]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        (B,) = tensordict.batch_size
+        chunk = self.actor(tensordict.copy()).get(keys.ACTION_CHUNK)  # [B, H, A]
+        H, A = chunk.shape[-2:]
+        if self._sum is None or self._sum.shape[0] != B:
+            self._sum, self._weight = chunk.new_zeros(B, H, A), chunk.new_zeros(B, H)
+        keep = (~tensordict.get(self.init_key).reshape(B)).to(chunk.dtype) * math.exp(self.decay)  # [B]
+        self._sum = self._sum * keep[:, None, None] + chunk  # [B, H, A]
+        self._weight = self._weight * keep[:, None] + 1.0  # [B, H]
+        action = self._sum[:, 0] / self._weight[:, :1]  # [B, A]
+        self._sum = torch.cat([self._sum[:, 1:], chunk.new_zeros(B, 1, A)], dim=1)  # [B, H, A] one step on
+        self._weight = torch.cat([self._weight[:, 1:], chunk.new_zeros(B, 1)], dim=1)  # [B, H]
+        tensordict.set(keys.ACTION, action)
         return tensordict

@@ -55,12 +55,29 @@ def test_given_initial_noise_is_used_and_not_written_back(tiny_policy):
     td1[keys.FLOW_NOISE] = noise
     td2[keys.FLOW_NOISE] = noise.clone()
     torch.testing.assert_close(actor(td1)[keys.ACTION_CHUNK], actor(td2)[keys.ACTION_CHUNK])
+    zeros_actor = make_policy(tiny_config(initial_noise="zeros"))
+    zeros_actor.load_state_dict(actor.state_dict())
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        zero = actor(_obs())
+        zero = zeros_actor(_obs())
     assert keys.FLOW_NOISE not in zero.keys(True)
     td3 = _obs()
     td3[keys.FLOW_NOISE] = torch.zeros_like(noise)
     torch.testing.assert_close(actor(td3)[keys.ACTION_CHUNK], zero[keys.ACTION_CHUNK])
+
+
+def test_deterministic_gaussian_noise_is_a_function_of_episode_seed_and_state(tiny_policy):
+    """The paper's Gaussian start at evaluation: repeatable per (seed, state), fresh across both, N(0, 1)."""
+    head = tiny_policy().stage("head")
+    state = torch.randn(64, CFG.state_dim)
+    seed = torch.arange(64)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        a, b = head.initial_noise(state, seed), head.initial_noise(state.clone(), seed.clone())
+        other_seed = head.initial_noise(state, seed + 1)
+        other_state = head.initial_noise(state + 1e-3, seed)
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert not torch.allclose(a, other_seed) and not torch.allclose(a, other_state)
+    assert not torch.allclose(a[0], a[1])  # rows differ
+    assert abs(float(a.mean())) < 0.1 and abs(float(a.std()) - 1.0) < 0.1  # 768 draws of N(0, 1)
 
 
 def test_intermediates_and_attention_shapes(tiny_policy):
