@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_common", "seed_arg"]
+__all__ = ["add_common", "seed_arg", "positive_int", "non_negative_int"]
 
 
 def seed_arg(text: str) -> int:
@@ -30,15 +30,46 @@ def seed_arg(text: str) -> int:
     return value
 
 
+def positive_int(text: str) -> int:
+    """The ``type=`` of every count or size flag (``--episodes``, ``--steps``, ``--batch-size``, ...):
+    an integer >= 1, or a one-line argparse error (a zero would run nothing or fail deep inside).
+
+    Example:
+        >>> positive_int("3")
+        3
+        >>> positive_int("0")
+        Traceback (most recent call last):
+        ...
+        argparse.ArgumentTypeError: '0' is invalid: expected a positive integer
+    """
+    return _int_at_least(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    """The ``type=`` of a flag where 0 means "none" (``--record``, ``--eval-every``): an integer >= 0."""
+    return _int_at_least(text, 0, "a non-negative integer")
+
+
+def _int_at_least(text: str, low: int, expected: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < low:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: expected {expected}")
+    return value
+
+
 _COMMON = {
     "task": dict(type=str, help="task id, e.g. maniskill/PickCube-v1 or aloha/transparent_bottle"),
-    "num": dict(type=int, help="number of items (demonstrations, frames) to produce"),
+    "num": dict(type=positive_int, help="number of items (demonstrations, frames) to produce"),
     "out": dict(type=Path, help="output directory"),
     "preset": dict(type=str, default="cpu", help="config preset: cpu or paper (default: cpu)"),
     "variant": dict(type=str, default="geoalign", help="policy variant (default: geoalign)"),
-    "episodes": dict(type=int, help="evaluation episodes per task"),
+    "episodes": dict(type=positive_int, help="evaluation episodes per task"),
     "seed": dict(type=seed_arg, default=0, help="random seed (default: 0)"),
-    "ckpt": dict(type=Path, help="checkpoint file or directory"),
+    "ckpt": dict(type=Path, help="policy checkpoint directory (geoalign train's RUN/policy), or the "
+                 "model.safetensors inside it"),
 }
 
 

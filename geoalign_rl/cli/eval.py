@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     import contextlib
 
     import torch
+    from geoalign_rl.config import ConfigError
     from geoalign_rl.envs import make_env
     from geoalign_rl.evaluation import evaluate_to_log
     from geoalign_rl.reporting.episode_log import parse_shard
@@ -59,8 +60,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("geoalign eval: give exactly one of --ckpt DIR, --finetuned RUN or --random")
     if bool(args.task) == bool(args.suite):
         raise SystemExit("geoalign eval: give --task (repeatable) or --suite, not both or neither")
-    if args.workers < 1:
-        raise SystemExit(f"geoalign eval: --workers {args.workers} is invalid: expected at least 1")
+    for flag, value, low in (("--workers", args.workers, 1), ("--replan-every", args.replan_every, 1),
+                             ("--max-steps", args.max_steps, 1), ("--record", args.record, 0),
+                             ("--slurm-timeout-min", args.slurm_timeout_min, 1)):
+        if value is not None and value < low:
+            raise ConfigError(f"{flag} {value} is invalid: expected an integer >= {low}")
     out = Path(args.out)
     shard = (0, 1) if args.workers > 1 else parse_shard(args.shard)
 

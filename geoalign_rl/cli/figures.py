@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, non_negative_int
 
 __all__ = ["register"]
 
@@ -33,9 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                             "of the episode reset with --seed).")
         add_common(p, "ckpt", "task", "seed", "out", ckpt={"required": True, "help": "policy checkpoint directory"},
                    task={"required": True}, out={"required": True, "help": "PNG to write"})
-        p.add_argument("--steps", type=int, default=0, help="policy steps taken before the figure's step (default 0)")
+        p.add_argument("--steps", type=non_negative_int, default=0,
+                       help="policy steps taken before the figure's step (default 0)")
         if name == "attention":
-            p.add_argument("--head", type=int, help="one attention head (default: the mean over heads)")
+            p.add_argument("--head", type=non_negative_int, help="one attention head (default: the mean over heads)")
         p.set_defaults(func=_policy_figure, figure=name)
 
     p = gsub.add_parser("success", help="success bar chart across variants and tasks from evaluation folders")
@@ -55,8 +56,6 @@ def _policy_figure(args: argparse.Namespace) -> int:
     from geoalign_rl.diagnostics.figures import attention_panel, depth_panel, rollout_inputs
     from geoalign_rl.policy.checkpoint import load_policy
 
-    if args.steps < 0:
-        raise SystemExit(f"geoalign figures: --steps {args.steps} is invalid: expected >= 0")
     actor = load_policy(args.ckpt, keep_intermediates=True)
     actor.eval()
     x = rollout_inputs(actor, args.task, seed=args.seed, steps=args.steps)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, non_negative_int, positive_int, seed_arg
 
 __all__ = ["register"]
 
@@ -29,26 +29,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--algo", choices=("sac", "ppo"), help="RL algorithm (default: sac)")
     p.add_argument("--reward", choices=("dense", "sparse", "both"),
                    help="dense: the task's normalized dense reward; sparse: success; both: dense + success bonus (default: dense)")
-    p.add_argument("--transitions", type=int, help="total RL transitions, one chunk each (default: the preset's)")
-    p.add_argument("--eval-every", type=int, help="transitions between evaluations; 0: none (default: the preset's)")
-    p.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default: the preset's)")
-    p.add_argument("--eval-seed", type=int, help="first evaluation seed (default: 1000, as geoalign ablate)")
+    p.add_argument("--transitions", type=positive_int,
+                   help="total RL transitions, one chunk each (default: the preset's)")
+    p.add_argument("--eval-every", type=non_negative_int,
+                   help="transitions between evaluations; 0: none (default: the preset's)")
+    p.add_argument("--eval-episodes", type=positive_int, help="episodes per evaluation (default: the preset's)")
+    p.add_argument("--eval-seed", type=seed_arg, help="first evaluation seed (default: 1000, as geoalign ablate)")
     p.add_argument("--noise-bound", type=float, help="latent noise box [-b, b] (default: 1.5)")
     p.add_argument("--utd", type=float, help="SAC gradient steps per transition (default: the preset's)")
-    p.add_argument("--max-steps", type=int, help="cap on steps per episode (default: the task's budget)")
+    p.add_argument("--max-steps", type=positive_int, help="cap on steps per episode (default: the task's budget)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from geoalign_rl.finetune.config import FinetuneConfig
     from geoalign_rl.finetune.dsrl import DSRLTrainer
+    from geoalign_rl.policy.checkpoint import checkpoint_dir
 
     given = (("algorithm", args.algo), ("reward", args.reward), ("total_transitions", args.transitions),
              ("eval_every", args.eval_every), ("eval_episodes", args.eval_episodes), ("eval_seed", args.eval_seed),
              ("noise_bound", args.noise_bound), ("utd_ratio", args.utd), ("seed", args.seed))
     config = FinetuneConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     overrides = {"max_episode_steps": args.max_steps} if args.max_steps else {}
-    trainer = DSRLTrainer(args.ckpt, args.out, config, task=args.task, env_overrides=overrides)
+    trainer = DSRLTrainer(checkpoint_dir(args.ckpt), args.out, config, task=args.task, env_overrides=overrides)
     result = trainer.train()
     out = Path(args.out)
     state = "interrupted (rerun the same command to resume)" if result["interrupted"] else "done"

@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, positive_int
 
 __all__ = ["register"]
 
@@ -33,8 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_common(p, "out", "preset", "episodes", "seed", out={"required": True, "help": "new dataset directory"},
                episodes={"help": "scene randomizations to render (default: the preset's)"})
     p.add_argument("--source", choices=("mixed", "maniskill", "mujoco"), help="scenes (default: the preset's)")
-    p.add_argument("--frames-per-episode", type=int, help="frames per episode (default: the preset's)")
-    p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), help="camera image size (default: the preset's)")
+    p.add_argument("--frames-per-episode", type=positive_int, help="frames per episode (default: the preset's)")
+    p.add_argument("--size", type=positive_int, nargs=2, metavar=("W", "H"), help="camera image size (default: the preset's)")
     p.add_argument("--tasks", nargs="+", help="ManiSkill task ids (default: the preset's)")
     p.add_argument("--no-raw-depth", action="store_true", help="do not store the sensor-like raw depth")
     p.set_defaults(func=_render)
@@ -48,9 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="dataset directory (geoalign geometry render)")
     add_common(p, "out", "preset", out={"required": True, "help": "run directory (resumes if it has train_state.pt)"})
     p.add_argument("--init", type=Path, help="official-layout starting weights (default: random init)")
-    p.add_argument("--epochs", type=int, help="override the preset's epochs")
-    p.add_argument("--batch-size", type=int, help="override the preset's batch size")
-    p.add_argument("--image-size", type=int, help="override the preset's image size (multiple of 14)")
+    p.add_argument("--epochs", type=positive_int, help="override the preset's epochs")
+    p.add_argument("--batch-size", type=positive_int, help="override the preset's batch size")
+    p.add_argument("--image-size", type=positive_int, help="override the preset's image size (multiple of 14)")
     p.add_argument("--precision", choices=("float32", "bfloat16", "auto"), help="override the preset's precision")
     p.set_defaults(func=_train)
 
@@ -59,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_common(p, "ckpt", ckpt={"required": True, "help": "run directory (post_trained.pth + before.pth) or a weights file"})
     p.add_argument("--before", type=Path, help="weights before post-training (default: RUN/before.pth)")
     p.add_argument("--split", default="test", choices=("train", "val", "test", "all"), help="split (default: test)")
-    p.add_argument("--image-size", type=int, help="input size (default: the run's, else 518)")
+    p.add_argument("--image-size", type=positive_int, help="input size (default: the run's, else 518)")
     p.add_argument("--json", type=Path, help="also write the table as JSON here")
     p.set_defaults(func=_eval)
 
@@ -67,7 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demos", type=Path, required=True, help="memmapped TensorDict store with observation/image/<camera>, or a uint8 .npy [N, V, 3, H, W]")
     add_common(p, "out", "preset", "ckpt", out={"required": True, "help": "new cache directory"}, ckpt={"help": "GEP weights (official layout); default: random init"})
     p.add_argument("--cameras", nargs="+", help="camera names, in view order (default: all, sorted)")
-    p.add_argument("--batch-size", type=int, default=8, help="frames per encoder call (default: 8)")
+    p.add_argument("--batch-size", type=positive_int, default=8, help="frames per encoder call (default: 8)")
     p.add_argument("--precision", choices=("float32", "bfloat16", "auto"), default="auto", help="encoder precision (default: auto)")
     p.set_defaults(func=_cache)
 

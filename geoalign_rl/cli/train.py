@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, positive_int
 
 __all__ = ["register"]
 
@@ -26,15 +26,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demos", type=Path, required=True, help="demonstration store (geoalign demos collect)")
     add_common(p, "out", "preset", "variant", "seed", out={"required": True, "help": "run directory"},
                seed={"default": None, "help": "training seed (default: the preset's, 42)"})
-    p.add_argument("--steps", type=int, help="optimizer steps (default: the preset's)")
-    p.add_argument("--batch-size", type=int, help="batch size (default: the preset's)")
+    p.add_argument("--steps", type=positive_int, help="optimizer steps (default: the preset's)")
+    p.add_argument("--batch-size", type=positive_int, help="batch size (default: the preset's)")
+    p.add_argument("--ckpt-every", type=positive_int, metavar="N",
+                   help="optimizer steps between resumable checkpoints (default: the preset's)")
     p.add_argument("--gep-checkpoint", type=str, help="post-trained GEP weights (geoalign geometry train)")
     p.add_argument("--gep-base-checkpoint", type=str, help="GEP weights before post-training (no_post_training)")
     p.add_argument("--feature-cache", type=Path, help="GEP feature cache of the same store (geoalign geometry cache)")
     p.add_argument("--strategy", choices=("ddp", "fsdp"),
                    help="data parallelism under torchrun: ddp (replicated) or fsdp (FSDP2, sharded); "
                    "default: the preset's (fsdp for paper, ddp otherwise)")
-    p.add_argument("--grad-accum", type=int, help="micro-batches per optimizer step on each rank (default 1)")
+    p.add_argument("--grad-accum", type=positive_int, help="micro-batches per optimizer step on each rank (default 1)")
     p.add_argument("--precision", choices=("float32", "bfloat16"), help="default: the preset's (bfloat16 for paper)")
     p.add_argument("--device", choices=("auto", "cuda", "cpu"), default="auto",
                    help="under torchrun: one GPU per process with NCCL (auto, when CUDA is available) or CPU with "
@@ -48,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from geoalign_rl.training.distributed import destroy_distributed, init_distributed, launched_by_torchrun
 
     given = (("steps", args.steps), ("batch_size", args.batch_size), ("seed", args.seed), ("strategy", args.strategy),
-             ("grad_accum", args.grad_accum), ("precision", args.precision))
+             ("grad_accum", args.grad_accum), ("precision", args.precision), ("ckpt_every", args.ckpt_every))
     train_config = TrainConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     policy_overrides = {k: v for k, v in (("gep_checkpoint", args.gep_checkpoint),
                                           ("gep_base_checkpoint", args.gep_base_checkpoint)) if v}

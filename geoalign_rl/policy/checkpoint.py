@@ -41,8 +41,8 @@ from geoalign_rl.config import ConfigError
 from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
 
-__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "weights_digest", "CheckpointMismatchError",
-           "FORMAT"]
+__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "weights_digest", "checkpoint_dir",
+           "CheckpointMismatchError", "FORMAT"]
 
 FORMAT = "geoalign_rl.policy/1"
 WEIGHTS = "model.safetensors"
@@ -64,11 +64,30 @@ def save_policy(actor: GeoAlignActor, directory: str | os.PathLike) -> Path:
     return directory
 
 
+def checkpoint_dir(path: str | os.PathLike) -> Path:
+    """The checkpoint directory that ``path`` names: the directory itself, or the directory of the
+    ``model.safetensors`` (or ``config.json``) given instead. Every loader here accepts either.
+
+    Example:
+        >>> checkpoint_dir("runs/a/policy/model.safetensors").as_posix()
+        'runs/a/policy'
+    """
+    path = Path(path)
+    if path.name in (WEIGHTS, CONFIG) and not path.is_dir():
+        return path.parent
+    if path.is_file():
+        raise ConfigError(f"{path} is not a policy checkpoint: expected its directory (holding {CONFIG} and "
+                          f"{WEIGHTS}) or the {WEIGHTS} inside it")
+    return path
+
+
 def read_config(directory: str | os.PathLike) -> GeoAlignConfig:
-    """The :class:`GeoAlignConfig` stored in a checkpoint directory."""
-    path = Path(directory) / CONFIG
+    """The :class:`GeoAlignConfig` stored in a checkpoint directory (or given by its weights file)."""
+    directory = checkpoint_dir(directory)
+    path = directory / CONFIG
     if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist: expected a checkpoint directory written by save_policy")
+        hint = f" (a training run's is {directory / 'policy'})" if (directory / "policy" / CONFIG).is_file() else ""
+        raise FileNotFoundError(f"{path} does not exist: expected a checkpoint directory written by save_policy{hint}")
     meta = json.loads(path.read_text())
     if meta.get("format") != FORMAT:
         raise ConfigError(f"{path} has format {meta.get('format')!r}: expected {FORMAT!r}")
@@ -99,7 +118,7 @@ def load_weights(actor: GeoAlignActor, directory: str | os.PathLike) -> GeoAlign
 
     The GEP file paths of the two configs (provenance only) may differ.
     """
-    directory = Path(directory)
+    directory = checkpoint_dir(directory)
     saved = read_config(directory).to_dict()
     current = actor.config.to_dict()
     diff = sorted(d for d in _diff(saved, current) if d[0] not in _PROVENANCE_FIELDS)
@@ -135,6 +154,7 @@ def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignA
     from ``model.safetensors``), so a checkpoint loads after they moved or were deleted; the
     returned actor's config still names them, as provenance.
     """
+    directory = checkpoint_dir(directory)
     config = read_config(directory)
     unread = {name: None for name in _PROVENANCE_FIELDS}
     actor = make_policy(config.replace(**unread), **make_policy_kwargs)
@@ -144,7 +164,7 @@ def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignA
 
 def weights_digest(directory: str | os.PathLike) -> str:
     """The sha256 (hex) of a checkpoint's ``model.safetensors``: which weights produced a result."""
-    path = Path(directory) / WEIGHTS
+    path = checkpoint_dir(directory) / WEIGHTS
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: expected the weights written by save_policy")
     digest = hashlib.sha256()

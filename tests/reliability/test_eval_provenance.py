@@ -41,10 +41,14 @@ def _argv(policy_dir, out, *more):
 
 
 def _refusal(argv, capsys) -> str:
-    """Runs `geoalign` expecting a refused evaluation; returns the message."""
-    with pytest.raises((ConfigError, RunLockedError)) as info:
-        main(argv)
-    return str(info.value)
+    """Runs `geoalign` expecting a refused evaluation (one line, exit code 2); returns the message."""
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    with pytest.raises((ConfigError, RunLockedError)):  # what the line says, raised under --debug
+        main(["--debug", *argv])
+    return err[0]
 
 
 def _lines(path):
