@@ -173,10 +173,15 @@ def train_policy(
     result = trainer.train()
     policy_dir = run_dir / "policy"
     if not ctx.is_distributed:
+        if trainer.ema is not None:  # the moving average is the policy
+            loss.load_state_dict(trainer.averaged_state_dict())
         save_policy(actor, policy_dir)
     elif ctx.is_main:  # the actor is wrapped or sharded: export the full weights of the final checkpoint
         final = FlowMatchingLoss(make_policy(config, use_cached_features=cache is not None))
-        final.load_state_dict(load_train_state(trainer.checkpoint_path)["model"])
+        state = load_train_state(trainer.checkpoint_path)
+        final.load_state_dict(state["model"])
+        if "ema" in state:  # AveragedModel's state: "module.<name>" weights and n_averaged
+            final.load_state_dict({k[len("module."):]: v for k, v in state["ema"].items() if k.startswith("module.")})
         save_policy(final.actor_network, policy_dir)
     ctx.barrier()
     if ctx.is_main:

@@ -33,6 +33,9 @@ class TrainConfig(PresetConfig):
     # lr (5e-6, Table "Geometry post-training configuration") over its policy lr (1e-4).
     encoder_lr_scale: float = 0.05
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
+    # Exponential moving average of the weights, exported as the policy when > 0 (0: off; the paper
+    # does not say). Diffusion Policy's warm-up: decay_t = min(ema_decay, 1 - (1 + t)^-0.75).
+    ema_decay: float = 0.0
 
     # Execution (do not change the result, up to floating-point order: a run may resume with others).
     grad_accum: int = 1  # micro-batches per optimizer step on each rank (batch_size % (world * grad_accum) == 0)
@@ -72,6 +75,7 @@ class TrainConfig(PresetConfig):
         check(self.batch_size % self.grad_accum == 0, "grad_accum", self.grad_accum,
               f"a divisor of batch_size={self.batch_size}")
         check(self.strategy in ("ddp", "fsdp"), "strategy", self.strategy, "'ddp' or 'fsdp'")
+        check(0.0 <= self.ema_decay < 1.0, "ema_decay", self.ema_decay, "a decay in [0, 1) (0 disables the EMA)")
         check(self.ckpt_every > 0, "ckpt_every", self.ckpt_every, "a positive step interval")
         check(self.log_every > 0, "log_every", self.log_every, "a positive step interval")
 

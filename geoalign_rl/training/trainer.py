@@ -134,6 +134,21 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
+def _ema_avg_fn(max_decay: float):
+    """``AveragedModel`` update with Diffusion Policy's warm-up: ``decay_t = min(max, 1 - (1 + t)^-0.75)``.
+
+    >>> f = _ema_avg_fn(0.999)
+    >>> round(float(f(torch.tensor(0.0), torch.tensor(1.0), torch.tensor(1))), 4)  # t = 1: decay 1 - 2^-0.75
+    0.5946
+    """
+
+    def avg(averaged: torch.Tensor, current: torch.Tensor, num_averaged: torch.Tensor) -> torch.Tensor:
+        decay = min(max_decay, 1.0 - (1.0 + float(num_averaged)) ** -0.75)
+        return averaged * decay + current * (1.0 - decay)
+
+    return avg
+
+
 def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
     """Loads a training checkpoint safely (``weights_only=True``)."""
     return torch.load(path, map_location="cpu", weights_only=True)
@@ -212,6 +227,13 @@ class Trainer:
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: cosine_with_warmup(s, config.steps, config.warmup_steps)
         )
+        self.ema = None  # the weights' moving average (TrainConfig.ema_decay > 0)
+        if config.ema_decay > 0:
+            if self.dist.is_distributed and config.strategy == "fsdp":
+                raise ValueError("TrainConfig.ema_decay > 0 is not supported with strategy='fsdp' (sharded weights): "
+                                 "use ema_decay=0 or strategy='ddp'")
+            self.ema = torch.optim.swa_utils.AveragedModel(loss_module, avg_fn=_ema_avg_fn(config.ema_decay),
+                                                           use_buffers=True)
         self.data_rng = torch.Generator().manual_seed(config.seed)
         self.step = 0
         self.last_loss = float("nan")  # loss of the last optimizer step
@@ -234,6 +256,7 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "data_rng": self.data_rng.get_state(),
             "config": json.dumps(self.config.to_dict()),
+            **({} if self.ema is None else {"ema": self.ema.state_dict()}),
         }
 
     def save(self) -> Path:
@@ -260,6 +283,8 @@ class Trainer:
         load_full_state_dicts(self.loss_module, self.optimizer, state["model"], state["optimizer"],
                               self.config.strategy, self.dist, self.group_names)
         self.scheduler.load_state_dict(state["scheduler"])
+        if self.ema is not None:
+            self.ema.load_state_dict(state["ema"])
         torch.set_rng_state(state["torch_rng"])
         self.data_rng.set_state(state["data_rng"])
         self.step = int(state["step"])
@@ -336,6 +361,8 @@ class Trainer:
                     )
                 self.optimizer.step()
                 self.scheduler.step()
+                if self.ema is not None:
+                    self.ema.update_parameters(self.loss_module)
                 self.step += 1
                 seen += self.config.batch_size
                 last_loss = self.last_loss = float(loss.detach())
@@ -365,6 +392,12 @@ class Trainer:
         finally:
             bar.close()
         return {"step": self.step, "loss": last_loss, "wall_s": time.perf_counter() - t0}
+
+    def averaged_state_dict(self) -> dict[str, Any]:
+        """The loss module's state dict with the EMA weights (the plain weights without an EMA)."""
+        if self.ema is None:
+            return self.loss_module.state_dict()
+        return self.ema.module.state_dict()
 
     def _plot(self) -> None:
         """Redraws ``loss.png`` from the metrics CSV (the last value per step wins after a resume)."""

@@ -118,3 +118,19 @@ def test_resuming_a_finished_run_reports_its_final_loss(tmp_path):
     first = Trainer(NoisyRegression(), sample, cfg(), tmp_path, show_progress=False).train()
     again = Trainer(NoisyRegression(), sample, cfg(), tmp_path, show_progress=False).train()
     assert again["step"] == 12 and again["loss"] == first["loss"]
+
+
+def test_ema_weights_resume_exactly_and_lag_the_raw_weights(tmp_path):
+    straight = NoisyRegression()
+    a = Trainer(straight, sample, cfg(ema_decay=0.9), tmp_path / "a", show_progress=False)
+    a.train()
+    ema = a.averaged_state_dict()
+    raw = straight.state_dict()
+    assert any(not torch.equal(ema[k], raw[k]) for k in raw)  # an average, not the last weights
+
+    with pytest.raises(KeyboardInterrupt):
+        Trainer(NoisyRegression(), Interrupt(at=8), cfg(ema_decay=0.9), tmp_path / "b", show_progress=False).train()
+    b = Trainer(NoisyRegression(), sample, cfg(ema_decay=0.9), tmp_path / "b", show_progress=False)
+    b.train()
+    for k, v in b.averaged_state_dict().items():  # the average resumes with the run
+        torch.testing.assert_close(v, ema[k], rtol=0, atol=0)
