@@ -38,6 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--slurm-timeout-min", type=int, help="Slurm time limit per shard job, in minutes")
     p.add_argument("--replan-every", type=int, help="actions executed per predicted chunk (default: the policy's)")
     p.add_argument("--max-steps", type=int, help="cap on steps per episode (default: the task's budget)")
+    p.add_argument("--ensemble-decay", type=float,
+                   help="ACT temporal ensembling: query every step, older chunks weigh exp(k) more (default: the policy's)")
+    p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
+                   help="where the flow sampler starts (default: the policy's; gaussian is the paper's)")
     p.add_argument("--label", help="name of this policy in the tables (default: its variant)")
     p.add_argument("--record", type=int, default=0, metavar="N",
                    help="also write rerun recordings of the first N seeds of each task to OUT/recordings/ "
@@ -94,10 +98,13 @@ def run(args: argparse.Namespace) -> int:
 
             actor = load_policy(args.ckpt)
             actor.eval()
+            actor.set_inference(initial_noise=args.initial_noise, ensemble_decay=args.ensemble_decay)
             policy = ReplanningPolicy(actor, args.replan_every)
             cfg = actor.config
-            extra = {"variant": args.label or cfg.variant, "checkpoint": str(Path(args.ckpt).resolve())}
-            provenance.update(checkpoint=weights_digest(args.ckpt), replan_every=policy.replan_every)
+            extra = {"variant": args.label or cfg.variant, "checkpoint": str(Path(args.ckpt).resolve()),
+                     "initial_noise": cfg.initial_noise, "ensemble_decay": cfg.ensemble_decay}
+            provenance.update(checkpoint=weights_digest(args.ckpt), replan_every=policy.replan_every,
+                              initial_noise=cfg.initial_noise, ensemble_decay=cfg.ensemble_decay)
             overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
             if cfg.oracle_state:
                 overrides["oracle"] = True

@@ -28,6 +28,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                seed={"default": None, "help": "training seed (default: the preset's, 42)"})
     p.add_argument("--steps", type=positive_int, help="optimizer steps (default: the preset's)")
     p.add_argument("--batch-size", type=positive_int, help="batch size (default: the preset's)")
+    p.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
+    p.add_argument("--ema-decay", type=float, help="moving average of the weights, exported as the policy (0: off)")
+    p.add_argument("--val-episodes", type=int, metavar="K",
+                   help="hold out the last K demonstrations of each task; their open-loop action error is logged "
+                   "every --val-every steps (scalars/val_action_error.csv)")
+    p.add_argument("--val-every", type=positive_int, metavar="N", help="steps between validations (default 500)")
+    p.add_argument("--horizon", type=positive_int, help="action chunk length H (default: the preset's, 16)")
+    p.add_argument("--replan-every", type=positive_int,
+                   help="actions executed per chunk at evaluation, stored with the policy (default: the preset's)")
+    p.add_argument("--ensemble-decay", type=float,
+                   help="ACT temporal ensembling at evaluation (query every step), stored with the policy")
+    p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
+                   help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
                    help="optimizer steps between resumable checkpoints (default: the preset's)")
     p.add_argument("--gep-checkpoint", type=str, help="post-trained GEP weights (geoalign geometry train)")
@@ -50,10 +63,15 @@ def run(args: argparse.Namespace) -> int:
     from geoalign_rl.training.distributed import destroy_distributed, init_distributed, launched_by_torchrun
 
     given = (("steps", args.steps), ("batch_size", args.batch_size), ("seed", args.seed), ("strategy", args.strategy),
-             ("grad_accum", args.grad_accum), ("precision", args.precision), ("ckpt_every", args.ckpt_every))
+             ("grad_accum", args.grad_accum), ("precision", args.precision), ("ckpt_every", args.ckpt_every),
+             ("lr", args.lr), ("ema_decay", args.ema_decay), ("val_episodes", args.val_episodes),
+             ("val_every", args.val_every))
     train_config = TrainConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     policy_overrides = {k: v for k, v in (("gep_checkpoint", args.gep_checkpoint),
-                                          ("gep_base_checkpoint", args.gep_base_checkpoint)) if v}
+                                          ("gep_base_checkpoint", args.gep_base_checkpoint),
+                                          ("horizon", args.horizon), ("replan_every", args.replan_every),
+                                          ("ensemble_decay", args.ensemble_decay),
+                                          ("initial_noise", args.initial_noise)) if v is not None}
     ctx = init_distributed(args.device) if launched_by_torchrun() or args.device != "auto" else None
     try:
         policy_dir = train_policy(args.demos, args.out, preset=args.preset, variant=args.variant,

@@ -57,6 +57,8 @@ class ActionChunkSampler:
         obs_keys: observation keys to read (default: every key under ``keys.OBSERVATION``);
             e.g. drop depth for an RGB-only policy, which also skips reading it from disk.
         successful_only: sample only from episodes whose ``success`` is True.
+        episodes: sample only from these episode indices (e.g. a held-out validation split);
+            ``None``: every episode.
     """
 
     def __init__(
@@ -67,6 +69,7 @@ class ActionChunkSampler:
         seed: int | None = None,
         obs_keys: Sequence[tuple[str, ...]] | None = None,
         successful_only: bool = True,
+        episodes: Sequence[int] | None = None,
     ) -> None:
         from torchrl.envs.transforms import ActionChunkTransform
 
@@ -77,7 +80,12 @@ class ActionChunkSampler:
         self.store = store
         self.horizon = int(horizon)
         self.batch_size = int(batch_size)
-        episodes = [e for e in store.episodes if e.success or not successful_only]
+        chosen = None if episodes is None else {int(i) for i in episodes}
+        if chosen is not None and not chosen <= set(range(store.num_episodes)):
+            raise ValueError(f"episodes {sorted(chosen - set(range(store.num_episodes)))} are not in {store.root}: "
+                             f"expected indices in [0, {store.num_episodes})")
+        episodes = [e for e in store.episodes if (e.success or not successful_only)
+                    and (chosen is None or e.index in chosen)]
         if not episodes:
             raise DemoStoreError(
                 f"{store.root} has no {'successful ' if successful_only else ''}episodes to sample from"

@@ -262,6 +262,18 @@ class GeoAlignActor(TensorDictSequential):
         """The state/action processor of this actor (a view onto its preprocess/postprocess stages)."""
         return PolicyProcessor(state=self.stage("preprocess"), action=self.stage("postprocess"))
 
+    def set_inference(self, *, initial_noise: str | None = None, ensemble_decay: float | None = None,
+                      replan_every: int | None = None) -> "GeoAlignActor":
+        """Changes how the actor is deployed (not its weights): the sampler's initial noise and the
+        chunk execution that :class:`~geoalign_rl.policy.replanning.ReplanningPolicy` reads from
+        the config; ``None`` keeps a setting. Returns the actor."""
+        changes = {k: v for k, v in (("initial_noise", initial_noise), ("ensemble_decay", ensemble_decay),
+                                     ("replan_every", replan_every)) if v is not None}
+        if changes:
+            self.config = self.config.replace(**changes)  # checks the values
+            self.stage("head").noise_mode = self.config.initial_noise
+        return self
+
     def stage(self, name: str) -> nn.Module:
         """The plain ``nn.Module`` of stage ``name`` (``gep``, ``aligner``, ``semantic``, ``head``, ...)."""
         return self.module[name].module

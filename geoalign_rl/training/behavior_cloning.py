@@ -36,7 +36,7 @@ from geoalign_rl.training.config import TrainConfig
 from geoalign_rl.training.distributed import DistributedContext, policy_activation_bytes
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
-__all__ = ["train_policy", "policy_config_for_store"]
+__all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error"]
 
 log = get_logger(__name__)
 
@@ -141,9 +141,11 @@ def train_policy(
     actor = make_policy(config, use_cached_features=cache is not None)
 
     obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
-    sampler = ActionChunkSampler(store, horizon=config.horizon, batch_size=train_config.batch_size, obs_keys=obs_keys)
-    # Normalization statistics over every frame of the successful episodes (states and chunks only).
-    stats_sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=[keys.STATE])
+    train_episodes, val_episodes = split_episodes(store, train_config.val_episodes)
+    sampler = ActionChunkSampler(store, horizon=config.horizon, batch_size=train_config.batch_size, obs_keys=obs_keys,
+                                 episodes=train_episodes)
+    # Normalization statistics over every frame of the training episodes (states and chunks only).
+    stats_sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=[keys.STATE], episodes=train_episodes)
     everything = stats_sampler.sample_at(stats_sampler.rows)
     actor.processor.fit(everything[keys.STATE], everything[keys.ACTION_CHUNK], everything[keys.ACTION_IS_PAD])
     starts = torch.tensor([e.start for e in store.episodes])
@@ -163,13 +165,26 @@ def train_policy(
             batch.set(keys.image_key(cam), jitter(batch.get(keys.image_key(cam)), generator=generator))
         return loss.draw_sample_randomness(batch, generator)
 
+    validate = None
+    if val_episodes:
+        val_sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=val_episodes)
+        val_rows = val_sampler.rows[torch.linspace(0, len(val_sampler) - 1, min(256, len(val_sampler))).long()]
+        val_batch = val_sampler.sample_at(val_rows)  # a fixed set of held-out frames
+        if cache is not None:
+            index = starts[val_batch[keys.EPISODE]] + val_batch[keys.STEP].reshape(-1)
+            val_batch.set(keys.GEP_FEATURES, cache[index.numpy()])
+
+        def validate(module) -> dict[str, float]:
+            return {"val_action_error": open_loop_action_error(module.actor_network, val_batch)}
+
     groups = actor.parameter_groups()
     for group in groups:  # the training config owns the learning rates
         group["lr"] = train_config.lr * (train_config.encoder_lr_scale if group.get("name") == "gep_backbone" else 1.0)
         group["weight_decay"] = train_config.weight_decay
     trainer = Trainer(loss, sample, train_config, run_dir, param_groups=groups, transform=augment,
                       show_progress=show_progress, distributed=ctx,
-                      activation_bytes_per_sample=policy_activation_bytes(config, train_config.precision))
+                      activation_bytes_per_sample=policy_activation_bytes(config, train_config.precision),
+                      validate=validate)
     result = trainer.train()
     policy_dir = run_dir / "policy"
     if not ctx.is_distributed:
@@ -188,6 +203,45 @@ def train_policy(
         log.info("trained %s (%s) for %d steps, final loss %.4f: %s", variant, preset, result["step"], result["loss"],
                  policy_dir)
     return policy_dir
+
+
+def split_episodes(store, val_episodes: int) -> tuple[list[int], list[int]]:
+    """``(train, held_out)`` episode indices: the last ``val_episodes`` successful episodes of each task
+    are held out (``[]`` when 0). Every task keeps at least one training episode.
+
+    >>> class S: episodes = [type("E", (), dict(index=i, task="t", success=True))() for i in range(5)]
+    >>> split_episodes(S(), 2)
+    ([0, 1, 2], [3, 4])
+    """
+    by_task: dict[str, list[int]] = {}
+    for e in store.episodes:
+        if e.success:
+            by_task.setdefault(e.task, []).append(e.index)
+    train, held = [], []
+    for task, indices in by_task.items():
+        if val_episodes and len(indices) <= val_episodes:
+            raise ConfigError(f"TrainConfig.val_episodes={val_episodes} is invalid for {task!r}: the store has only "
+                              f"{len(indices)} successful episodes of it (keep at least one for training)")
+        cut = len(indices) - val_episodes
+        train += indices[:cut]
+        held += indices[cut:]
+    return sorted(train), sorted(held)
+
+
+@torch.no_grad()
+def open_loop_action_error(actor, batch: TensorDictBase) -> float:
+    """Mean ``|sampled chunk - demonstrated chunk|`` over the unpadded steps of ``batch``, in action units.
+
+    The chunk is sampled as at evaluation (deterministic exploration: the config's initial noise),
+    from each frame's own observation: an open-loop check that needs no simulator.
+    """
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        pred = actor(batch.exclude(keys.ACTION_CHUNK)).get(keys.ACTION_CHUNK)  # [N, H, A]
+    target = batch.get(keys.ACTION_CHUNK)  # [N, H, A]
+    valid = ~batch.get(keys.ACTION_IS_PAD)  # [N, H]
+    return float((pred - target).abs()[valid].mean())
 
 
 def _pin_run_config(run_dir: Path, run: dict[str, Any]) -> None:

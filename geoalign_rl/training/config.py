@@ -44,6 +44,11 @@ class TrainConfig(PresetConfig):
     # Augmentation (paper: color jitter brightness 0.3, contrast 0.4, saturation 0.5, hue 0.08).
     color_jitter: tuple[float, float, float, float] = (0.3, 0.4, 0.5, 0.08)
 
+    # Held-out demonstrations: the last `val_episodes` successful episodes of each task are not trained
+    # on; every `val_every` steps the policy's open-loop action error on them is logged
+    # (scalars/val_action_error.csv: mean |sampled chunk - demonstrated chunk| in action units).
+    val_episodes: int = 0
+    val_every: int = 500
     # Bookkeeping.
     seed: int = 42  # paper: data seed 42
     log_every: int = 10  # steps between metric rows
@@ -76,6 +81,8 @@ class TrainConfig(PresetConfig):
               f"a divisor of batch_size={self.batch_size}")
         check(self.strategy in ("ddp", "fsdp"), "strategy", self.strategy, "'ddp' or 'fsdp'")
         check(0.0 <= self.ema_decay < 1.0, "ema_decay", self.ema_decay, "a decay in [0, 1) (0 disables the EMA)")
+        check(self.val_episodes >= 0, "val_episodes", self.val_episodes, ">= 0 held-out episodes per task")
+        check(self.val_every > 0, "val_every", self.val_every, "a positive step interval")
         check(self.ckpt_every > 0, "ckpt_every", self.ckpt_every, "a positive step interval")
         check(self.log_every > 0, "log_every", self.log_every, "a positive step interval")
 

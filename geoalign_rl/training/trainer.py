@@ -173,6 +173,9 @@ class Trainer:
             The module is moved to its device (also in one process) and, in several, wrapped with
             ``config.strategy``.
         activation_bytes_per_sample: for the memory estimate logged at start (0: weights only).
+        validate: ``validate(module) -> {name: value}``, called with the loss module (its moving
+            average when ``ema_decay > 0``) in eval mode every ``config.val_every`` steps and at the
+            end; each value is logged as ``scalars/<name>.csv``. It must not draw from the global RNG.
     """
 
     def __init__(
@@ -187,8 +190,10 @@ class Trainer:
         show_progress: bool = True,
         distributed: DistributedContext | None = None,
         activation_bytes_per_sample: float = 0.0,
+        validate: Callable[[torch.nn.Module], dict[str, float]] | None = None,
     ) -> None:
         self.loss_module = loss_module
+        self.validate = validate
         self.sample = sample
         self.config = config
         self.run_dir = Path(run_dir)
@@ -375,6 +380,9 @@ class Trainer:
                     logger.log_scalar("samples_per_s", rate, step=self.step)
                     bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")
                 bar.update(1)
+                if self.validate is not None and ctx.is_main and (
+                        self.step % self.config.val_every == 0 or self.step == self.config.steps):
+                    self._run_validation(logger)
                 if self.step % self.config.ckpt_every == 0 or self.step in (last, self.config.steps):
                     self.save()
                     if ctx.is_main:
@@ -392,6 +400,19 @@ class Trainer:
         finally:
             bar.close()
         return {"step": self.step, "loss": last_loss, "wall_s": time.perf_counter() - t0}
+
+    def _run_validation(self, logger) -> None:
+        module = self.loss_module if self.ema is None else self.ema.module
+        module.eval()
+        try:
+            with torch.no_grad():
+                metrics = self.validate(module)
+        finally:
+            self.loss_module.train()
+        for name, value in metrics.items():
+            if logger is not None:
+                logger.log_scalar(name, float(value), step=self.step)
+        log.info("step %d: %s", self.step, ", ".join(f"{k} {v:.4f}" for k, v in metrics.items()))
 
     def averaged_state_dict(self) -> dict[str, Any]:
         """The loss module's state dict with the EMA weights (the plain weights without an EMA)."""

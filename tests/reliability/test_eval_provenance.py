@@ -63,7 +63,7 @@ def test_every_record_carries_its_provenance_and_a_rerun_resumes(policies, tmp_p
     assert [r["seed"] for r in records] == [0, 1]
     for r in records:
         assert r["provenance"] == {"checkpoint": digest, "replan_every": 2, "max_steps": 3, "variant": "rgb_only",
-                                   "seed": 0}
+                                   "seed": 0, "initial_noise": "gaussian", "ensemble_decay": None}
     # The same settings resume (nothing run twice); more episodes of the same range extend the log.
     assert main(_argv(policies[0], out)) == 0
     assert len(_lines(out / "episodes.jsonl")) == 2

@@ -81,3 +81,18 @@ def test_policy_config_follows_the_store(tmp_path, aloha_shaped_store):
     assert (cfg.state_dim, cfg.action_dim) == (9, 7)
     aloha = policy_config_for_store(DemoStore(aloha_shaped_store), "cpu", "geoalign")
     assert aloha.gep.num_views == 2 and len(aloha.processor.relative_action_dims) == 12
+
+
+def test_held_out_episodes_are_not_trained_on_and_their_action_error_is_logged(store, tmp_path):
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.training.behavior_cloning import split_episodes
+
+    train, held = split_episodes(DemoStore(store), 1)
+    assert len(held) == 1 and held[0] not in train
+    cfg = TrainConfig.from_preset("tiny", steps=4, ckpt_every=2, log_every=1, val_episodes=1, val_every=2)
+    train_policy(store, tmp_path / "run", variant="rgb_only", train_config=cfg, show_progress=False, **TINY)
+    rows = [line.split(",") for line in (tmp_path / "run" / "scalars" / "val_action_error.csv").read_text().split()]
+    assert [int(float(r[0])) for r in rows] == [2, 4]
+    assert all(float(r[1]) > 0 for r in rows)  # a random-ish policy is off the demonstrations
+    with pytest.raises(ConfigError, match="val_episodes=3"):
+        split_episodes(DemoStore(store), 3)  # every task keeps a training episode
