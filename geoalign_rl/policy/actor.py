@@ -53,7 +53,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential, dispatch
 from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
@@ -64,6 +65,7 @@ from geoalign_rl.models.instruction_encoder import InstructionEncoder
 from geoalign_rl.models.semantic_encoder import SemanticEncoder, build_semantic_encoder
 from geoalign_rl.models.state_query_aligner import StateQueryAligner
 from geoalign_rl.policy.config import VARIANTS, GeoAlignConfig
+from geoalign_rl.policy.input_check import check_observation
 from geoalign_rl.policy.processor import PolicyProcessor
 
 __all__ = ["make_policy", "GeoAlignActor", "tiny_config", "TINY_COMPONENTS", "GEPStage", "AlignerStage", "SemanticStage", "HeadStage"]
@@ -253,9 +255,20 @@ class HeadStage(nn.Module):
 
 
 class GeoAlignActor(TensorDictSequential):
-    """The composed actor; ``config`` is the resolved config (its ``variant`` is the one built)."""
+    """The composed actor; ``config`` is the resolved config (its ``variant`` is the one built).
+
+    Its forward first checks the observation (:func:`~geoalign_rl.policy.input_check.check_observation`:
+    uint8 images of ``config.image_size``, a finite state of ``config.state_dim``). Code that runs
+    :meth:`conditioning_stages` itself (the training loss) skips that check.
+    """
 
     config: GeoAlignConfig
+
+    @dispatch(auto_batch_size=False)
+    def forward(self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None,
+                **kwargs: Any) -> TensorDictBase:
+        check_observation(tensordict, self.config)
+        return super().forward(tensordict, tensordict_out, **kwargs)
 
     @property
     def processor(self) -> PolicyProcessor:
