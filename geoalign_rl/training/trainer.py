@@ -61,6 +61,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.progress import get_logger, progress
 from geoalign_rl.run_lock import run_lock
 from geoalign_rl.training.config import TrainConfig
@@ -98,6 +99,20 @@ def _atomic_save(obj: Any, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+def _scalar_row_step(line: str) -> int | None:
+    """The step of a CSVLogger row ``"step,value"``; ``None`` for a line that is not one.
+
+    >>> _scalar_row_step("12,0.5"), _scalar_row_step("12"), _scalar_row_step("")
+    (12, None, None)
+    """
+    step, sep, value = line.partition(",")
+    try:
+        float(value)
+        return int(float(step)) if sep else None
+    except ValueError:
+        return None
 
 
 class _Terminated(KeyboardInterrupt):
@@ -319,6 +334,8 @@ class Trainer:
         torch.manual_seed(self.config.seed)
         self.resume()
         cfg, ctx = self.config, self.dist
+        if ctx.is_main:  # rows logged after the checkpoint (a crash, a kill) are logged again from here on
+            self._drop_scalar_rows_after(self.step)
         logger = CSVLogger(exp_name=".", log_dir=str(self.run_dir)) if ctx.is_main else None
         if self.device is not None:
             device_type = self.device.type
@@ -413,6 +430,18 @@ class Trainer:
             if logger is not None:
                 logger.log_scalar(name, float(value), step=self.step)
         log.info("step %d: %s", self.step, ", ".join(f"{k} {v:.4f}" for k, v in metrics.items()))
+
+    def _drop_scalar_rows_after(self, step: int) -> None:
+        """Rewrites each ``scalars/*.csv`` (atomically) without its rows past ``step``, so a resumed run
+        logs every step once; a torn last row (the process died mid-write) goes too."""
+        for path in sorted((self.run_dir / "scalars").glob("*.csv")):
+            text = path.read_text()
+            lines = text.split("\n")
+            complete, torn = lines[:-1], lines[-1]  # the text after the last newline is an unfinished row
+            steps = [_scalar_row_step(line) for line in complete]
+            kept = [line for line, s in zip(complete, steps) if s is not None and s <= step]
+            if len(kept) != len(complete) or torn:
+                atomic_write_text(path, "".join(line + "\n" for line in kept))
 
     def averaged_state_dict(self) -> dict[str, Any]:
         """The loss module's state dict with the EMA weights (the plain weights without an EMA)."""
