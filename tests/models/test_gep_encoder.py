@@ -1,4 +1,4 @@
-"""GEP encoder: shapes, truncated features, embeddings, frozen/unfrozen, precision, checkpoint wiring."""
+"""GEP encoder: shapes, features against the official DA-V2 code, embeddings, frozen/unfrozen, precision, checkpoint wiring."""
 
 from __future__ import annotations
 
@@ -6,9 +6,12 @@ import pytest
 import torch
 
 from geoalign_rl.config import ConfigError
-from geoalign_rl.geometry.preprocess import preprocess_images
 from geoalign_rl.models.depth_anything_v2 import save_state_dict
 from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder, sincos_pos_embed_2d
+
+# The official depth_anything_v2 package (code only) and the seeded official-layout checkpoint, shared
+# with the DA-V2 parity tests (pytest puts this folder on sys.path).
+from test_depth_anything_v2 import NEEDS_OFFICIAL, TOL, official_model, seeded_state_dict
 
 
 def tiny(**kw) -> GEPEncoder:
@@ -35,15 +38,68 @@ def test_paper_grid_and_token_count():
     assert phi.shape == (1, 3 * 5476, 256)
 
 
-def test_features_equal_backbone_stage1_on_preprocessed_views():
+def official_stage1_by_hand(official, x: torch.Tensor) -> torch.Tensor:
+    """The official model's stage-1 reassembly, computed module by module (no ``get_intermediate_layers``).
+
+    Patch embedding + CLS + interpolated position embedding, blocks 0-5 (the tap after block 5, the
+    official ``intermediate_layer_idx['vits'][1]``), the final LayerNorm, patch tokens only, then the
+    DPT head's ``projects[1]`` (1x1 conv 384 -> 96) and ``resize_layers[1]`` (2x transposed conv).
+    """
+    vit, head = official.pretrained, official.depth_head
+    gh, gw = x.shape[-2] // 14, x.shape[-1] // 14
+    t = vit.prepare_tokens_with_masks(x)  # [B, 1 + gh*gw, 384]
+    for block in vit.blocks[:6]:
+        t = block(t)
+    t = vit.norm(t)[:, 1:]  # [B, gh*gw, 384]
+    t = t.permute(0, 2, 1).reshape(x.shape[0], 384, gh, gw)  # [B, 384, gh, gw]
+    return head.resize_layers[1](head.projects[1](t))  # [B, 96, 2gh, 2gw]
+
+
+def imagenet_normalised(images: torch.Tensor) -> torch.Tensor:
+    """uint8 ``[N, 3, H, W]`` -> the official ``NormalizeImage`` of ``image / 255`` (constants typed here)."""
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+    return (images.float() / 255.0 - mean) / std
+
+
+@NEEDS_OFFICIAL
+def test_features_equal_official_stage1_computed_by_hand():
+    """GEP features = the official DA-V2 model's stage-1 reassembly for the same weights and input."""
     enc = tiny()
-    images = torch.randint(0, 256, (2, 2, 3, 30, 45), dtype=torch.uint8)
+    sd = seeded_state_dict(seed=4)
+    enc.backbone.load_state_dict(sd, strict=True)
+    official = official_model(None)  # the head's last activation does not touch stage 1
+    official.load_state_dict(sd, strict=True)
+    images = torch.randint(0, 256, (2, 2, 3, 28, 28), dtype=torch.uint8, generator=torch.Generator().manual_seed(5))
     feats = enc.features(images)
     assert feats.shape == (2, 2, 96, 4, 4) and feats.dtype == torch.float32
     with torch.no_grad():
-        ref = enc.backbone.gep_features(preprocess_images(images.flatten(0, 1), 28))
-    torch.testing.assert_close(feats, ref.unflatten(0, (2, 2)))
+        ref = official_stage1_by_hand(official, imagenet_normalised(images.flatten(0, 1))).unflatten(0, (2, 2))
+    assert ref.std() > 0.01  # not a degenerate fixture
+    assert (feats - ref).abs().max().item() < TOL
     torch.testing.assert_close(enc.features(images.float()), feats)  # uint8 and float 0-255 agree
+
+
+@NEEDS_OFFICIAL
+def test_non_square_views_are_resized_like_official_then_center_cropped():
+    """A 30x45 view: the official lower-bound Resize size (28x42), bicubic, centre crop to 28x28, then stage 1."""
+    enc = tiny()
+    sd = seeded_state_dict(seed=4)
+    enc.backbone.load_state_dict(sd, strict=True)
+    official = official_model(None)
+    official.load_state_dict(sd, strict=True)
+    from depth_anything_v2.util.transform import Resize
+
+    resize = Resize(28, 28, keep_aspect_ratio=True, ensure_multiple_of=14, resize_method="lower_bound")
+    w, h = resize.get_size(45, 30)  # official (width, height)
+    assert (h, w) == (28, 42)
+    images = torch.randint(0, 256, (1, 2, 3, 30, 45), dtype=torch.uint8, generator=torch.Generator().manual_seed(6))
+    x = torch.nn.functional.interpolate(images[0].float(), size=(h, w), mode="bicubic", align_corners=False,
+                                        antialias=True).clamp(0, 255)  # [2, 3, 28, 42]
+    x = x[..., :, 7:35]  # centre 28 of 42 columns
+    with torch.no_grad():
+        ref = official_stage1_by_hand(official, imagenet_normalised(x))
+    assert (enc.features(images)[0] - ref).abs().max().item() < TOL
 
 
 def test_embed_is_projection_plus_sincos_plus_view_embedding():
