@@ -10,9 +10,11 @@ A run lives in one directory::
 Resuming is exact: the checkpoint holds the global torch RNG (flow noise, flow time, dropout,
 augmentation) and the data generator, so an interrupted run that resumes from ``last.pt`` reaches
 the same weights as an uninterrupted one with the same seed. Checkpoints are written atomically
-(temporary file + ``os.replace``), at every ``ckpt_every`` steps, at the end, and when the run is
-interrupted with Ctrl-C or SIGTERM (``kill``, ``timeout``, a scheduler's preemption, ``docker stop``),
-which then raises ``KeyboardInterrupt`` so the process exits non-zero.
+(:func:`~geoalign_rl.atomic.atomic_write_stream`: on a full disk, one ``OSError`` naming the file,
+the previous ``last.pt`` kept and no temporary file left), at every ``ckpt_every`` steps, at the
+end, and when the run is interrupted with Ctrl-C or SIGTERM (``kill``, ``timeout``, a scheduler's
+preemption, ``docker stop``), which then raises ``KeyboardInterrupt`` so the process exits non-zero.
+A resumed run drops the metric rows logged after its checkpoint, so each step is logged once.
 
 Data parallelism (``torchrun --nproc-per-node N``, see :mod:`geoalign_rl.training.distributed`):
 every rank draws the same global batch of ``batch_size`` from the same data generator (with the
@@ -61,7 +63,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
-from geoalign_rl.atomic import atomic_write_text
+from geoalign_rl.atomic import atomic_write, atomic_write_stream, atomic_write_text
 from geoalign_rl.progress import get_logger, progress
 from geoalign_rl.run_lock import run_lock
 from geoalign_rl.training.config import TrainConfig
@@ -95,10 +97,9 @@ def cosine_with_warmup(step: int, total: int, warmup: int) -> float:
 
 
 def _atomic_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    """``torch.save`` through :func:`~geoalign_rl.atomic.atomic_write_stream`: a full disk raises
+    ``OSError`` "cannot write PATH: no space left on device", the previous file kept, no temporary left."""
+    atomic_write_stream(path, lambda f: torch.save(obj, f))
 
 
 def _scalar_row_step(line: str) -> int | None:
@@ -474,7 +475,7 @@ class Trainer:
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        tmp = self.run_dir / ".loss.png.tmp.png"
-        fig.savefig(tmp, dpi=100)
-        plt.close(fig)
-        os.replace(tmp, self.run_dir / "loss.png")
+        try:
+            atomic_write(self.run_dir / "loss.png", lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+        finally:
+            plt.close(fig)

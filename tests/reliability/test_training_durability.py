@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import os
+import shutil
+import subprocess
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -63,3 +69,60 @@ def test_a_resumed_run_logs_every_step_once(tmp_path):
         assert logged == sorted(set(logged)), f"{name} logs steps {logged}"
     assert steps["loss.csv"] == [2, 4, 6, 8, 10]
     assert steps["val_w.csv"] == [3, 6, 9, 10]
+
+
+def leftovers(run_dir):
+    """Temporary files anywhere in the run directory."""
+    return sorted(str(p.relative_to(run_dir)) for p in run_dir.rglob("*") if ".tmp" in p.name)
+
+
+def test_a_full_disk_while_checkpointing_names_the_file_and_leaves_no_temporary(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    make_trainer(run, CrashingSample()).train(stop_after=4)
+    checkpoint = run / "checkpoints" / "last.pt"
+    before = checkpoint.read_bytes()
+
+    def full_disk(obj, f):  # torch.save that runs out of space half-way through
+        with contextlib.ExitStack() as stack:
+            if isinstance(f, (str, os.PathLike)):
+                f = stack.enter_context(open(f, "wb"))
+            f.write(b"half a checkpoint")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(torch, "save", full_disk)
+    with pytest.raises(OSError) as info:
+        make_trainer(run, CrashingSample()).train()
+    message = str(info.value)
+    assert info.value.errno == errno.ENOSPC
+    assert str(checkpoint) in message and "no space left on device" in message and "\n" not in message
+    assert leftovers(run) == []
+    assert checkpoint.read_bytes() == before  # the last good checkpoint is kept
+
+
+@pytest.fixture
+def tiny_filesystem(tmp_path):
+    """A 256 KiB tmpfs at ``tmp_path / "tiny"`` (needs root, or CAP_SYS_ADMIN)."""
+    mount_point = tmp_path / "tiny"
+    mount_point.mkdir()
+    if shutil.which("mount") is None or os.geteuid() != 0:
+        pytest.skip("mounting a size-limited tmpfs needs root")
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mount_point)],
+                          capture_output=True, text=True)
+    if done.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    try:
+        yield mount_point
+    finally:
+        subprocess.run(["umount", str(mount_point)], check=False)
+
+
+def test_a_real_full_disk_while_checkpointing(tiny_filesystem):
+    run = tiny_filesystem / "run"
+    # w, and Adam's two moments: 1.2 MB of checkpoint for a 256 KiB file system
+    trainer = make_trainer(run, CrashingSample(size=100_000), size=100_000, steps=4, val_every=100)
+    with pytest.raises(OSError) as info:
+        trainer.train()
+    message = str(info.value)
+    assert info.value.errno == errno.ENOSPC
+    assert str(run / "checkpoints" / "last.pt") in message and "no space left on device" in message
+    assert leftovers(run) == []
