@@ -14,7 +14,8 @@ the same weights as an uninterrupted one with the same seed. Checkpoints are wri
 the previous ``last.pt`` kept and no temporary file left), at every ``ckpt_every`` steps, at the
 end, and when the run is interrupted with Ctrl-C or SIGTERM (``kill``, ``timeout``, a scheduler's
 preemption, ``docker stop``), which then raises ``KeyboardInterrupt`` so the process exits non-zero.
-A resumed run drops the metric rows logged after its checkpoint, so each step is logged once.
+A damaged ``last.pt`` is refused by name (:class:`UnreadableCheckpointError`); a resumed run drops
+the metric rows logged after its checkpoint, so each step is logged once.
 
 Data parallelism (``torchrun --nproc-per-node N``, see :mod:`geoalign_rl.training.distributed`):
 every rank draws the same global batch of ``batch_size`` from the same data generator (with the
@@ -77,7 +78,7 @@ from geoalign_rl.training.distributed import (
     wrap_model,
 )
 
-__all__ = ["Trainer", "cosine_with_warmup", "load_train_state"]
+__all__ = ["Trainer", "UnreadableCheckpointError", "cosine_with_warmup", "load_train_state"]
 
 log = get_logger(__name__)
 
@@ -165,9 +166,38 @@ def _ema_avg_fn(max_decay: float):
     return avg
 
 
+class UnreadableCheckpointError(ValueError):
+    """A training checkpoint that does not load (truncated, overwritten, not a checkpoint at all)."""
+
+
+# what every checkpoint written by Trainer.state_dict holds
+_CHECKPOINT_KEYS = ("step", "model", "optimizer", "scheduler", "torch_rng", "data_rng", "config")
+
+
 def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
-    """Loads a training checkpoint safely (``weights_only=True``)."""
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """Loads a training checkpoint safely (``weights_only=True``).
+
+    Raises:
+        UnreadableCheckpointError: ``path`` is damaged or is no training checkpoint (one line, naming it).
+    """
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError):
+        raise  # the file system's own message names the path
+    except Exception as err:  # unpickling, zip, EOF and storage errors of a damaged file
+        first = str(err).strip().split(". ")[0].splitlines()[0][:120] if str(err).strip() else ""
+        size = os.path.getsize(path)
+        reason = f"{type(err).__name__}{': ' + first if first else ''}; {size} bytes"
+        raise UnreadableCheckpointError(_unreadable(path, reason)) from err
+    missing = [k for k in _CHECKPOINT_KEYS if k not in state] if isinstance(state, dict) else None
+    if missing is None or missing:
+        reason = f"a {type(state).__name__}" if missing is None else f"no {missing}"
+        raise UnreadableCheckpointError(_unreadable(path, reason))
+    return state
+
+
+def _unreadable(path: str | os.PathLike, reason: str) -> str:
+    return f"{path} is not a readable training checkpoint ({reason}): delete it to start over, or restore it"
 
 
 class Trainer:

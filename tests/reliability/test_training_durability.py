@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import gc
 import os
 import shutil
 import subprocess
@@ -113,7 +114,9 @@ def tiny_filesystem(tmp_path):
     try:
         yield mount_point
     finally:
-        subprocess.run(["umount", str(mount_point)], check=False)
+        gc.collect()  # the failed run's metric files, held open by its logger
+        if subprocess.run(["umount", str(mount_point)], capture_output=True).returncode:
+            subprocess.run(["umount", "-l", str(mount_point)], check=False)  # detached once the last file closes
 
 
 def test_a_real_full_disk_while_checkpointing(tiny_filesystem):
@@ -126,3 +129,25 @@ def test_a_real_full_disk_while_checkpointing(tiny_filesystem):
     assert info.value.errno == errno.ENOSPC
     assert str(run / "checkpoints" / "last.pt") in message and "no space left on device" in message
     assert leftovers(run) == []
+
+
+@pytest.mark.parametrize("damage", ["random bytes", "truncated", "empty", "not a checkpoint"])
+def test_a_damaged_checkpoint_is_refused_by_name(tmp_path, damage):
+    run = tmp_path / "run"
+    make_trainer(run, CrashingSample()).train(stop_after=4)
+    checkpoint = run / "checkpoints" / "last.pt"
+    good = checkpoint.read_bytes()
+    if damage == "random bytes":
+        checkpoint.write_bytes(bytes(torch.randint(0, 256, (len(good),), generator=torch.Generator().manual_seed(0),
+                                                   dtype=torch.uint8).tolist()))
+    elif damage == "truncated":
+        checkpoint.write_bytes(good[: len(good) // 2])
+    elif damage == "empty":
+        checkpoint.write_bytes(b"")
+    else:
+        torch.save({"weights": torch.zeros(3)}, checkpoint)
+    with pytest.raises(ValueError) as info:
+        make_trainer(run, CrashingSample()).train()
+    message = str(info.value)
+    assert message.startswith(f"{checkpoint} is not a readable training checkpoint (")
+    assert message.endswith("): delete it to start over, or restore it") and "\n" not in message
