@@ -68,7 +68,7 @@ log = get_logger(__name__)
 def _mujoco():
     from geoalign_rl.rendering import configure_rendering
 
-    configure_rendering()
+    configure_rendering()  # MUJOCO_GL for whoever imports mujoco next; the renderers choose their own context
     import mujoco
 
     if mujoco.get_mju_user_warning() is None:
@@ -217,21 +217,18 @@ class MujocoEnv(EnvBase):
             model.vis.global_.offheight = max(h, model.vis.global_.offheight)
             model.vis.global_.offwidth = max(w, model.vis.global_.offwidth)
         self._renderer = self._depth_renderer = None
-        try:
-            if self.camera_names:  # state only (no camera): no renderer, no GL context needed
-                self._renderer = mujoco.Renderer(model, h, w)
-            if self.config.depth and self.camera_names:
-                self._depth_renderer = mujoco.Renderer(model, h, w)
-                self._depth_renderer.enable_depth_rendering()
-        except Exception as error:  # mujoco.FatalError: no OpenGL context
-            import os
+        from geoalign_rl.rendering import mujoco_renderer
 
-            raise RuntimeError(
-                f"MuJoCo cannot render offscreen with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({error}). "
-                "MuJoCo reads MUJOCO_GL when it is first imported (and `import torchrl` imports it): "
-                "import geoalign_rl first, or export MUJOCO_GL=egl (or osmesa) before starting Python; "
-                "`geoalign doctor` shows which backends work here"
-            ) from error
+        try:
+            # The renderers get an offscreen context chosen here (EGL, else OSMesa), not the one MuJoCo
+            # picked from MUJOCO_GL at its import, so the import order does not matter.
+            if self.camera_names:  # state only (no camera): no renderer, no GL context needed
+                self._renderer = mujoco_renderer(model, h, w)
+            if self.config.depth and self.camera_names:
+                self._depth_renderer = mujoco_renderer(model, h, w)
+                self._depth_renderer.enable_depth_rendering()
+        except Exception as error:  # mujoco.FatalError or RuntimeError: no OpenGL context
+            raise RuntimeError(f"{type(self).__name__} cannot render its cameras {self.camera_names}: {error}") from error
         self._elapsed = 0
         self._next_seed: int | None = None
         self._episode_seed = -1
