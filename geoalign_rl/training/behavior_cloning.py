@@ -29,6 +29,7 @@ import torch
 from tensordict import TensorDictBase
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.config import ConfigError
 from geoalign_rl.progress import get_logger
 from geoalign_rl.training.augment import ColorJitter
@@ -124,9 +125,10 @@ def train_policy(
     config = policy_config_for_store(store, policy_preset, variant, **policy_overrides)
     train_config = train_config or TrainConfig.from_preset(preset)
     ctx = distributed or DistributedContext()
-    if ctx.is_main:
-        _pin_run_config(run_dir, {"policy": config.to_dict(), "train": train_config.result_dict(),
-                                  "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")})
+    run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
+                    "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
+    if ctx.is_main:  # refuse a resume with other settings now; pin them once the run starts
+        _pin_run_config(run_dir, run_settings, write=False)
     ctx.barrier()
 
     cache = None
@@ -185,6 +187,8 @@ def train_policy(
                       show_progress=show_progress, distributed=ctx,
                       activation_bytes_per_sample=policy_activation_bytes(config, train_config.precision),
                       validate=validate)
+    if ctx.is_main:  # everything the run needs is built: a run that failed before here pinned nothing
+        _pin_run_config(run_dir, run_settings)
     result = trainer.train()
     policy_dir = run_dir / "policy"
     if not ctx.is_distributed:
@@ -244,8 +248,10 @@ def open_loop_action_error(actor, batch: TensorDictBase) -> float:
     return float((pred - target).abs()[valid].mean())
 
 
-def _pin_run_config(run_dir: Path, run: dict[str, Any]) -> None:
-    """Writes ``run.json`` on the first start; a resume with other settings is refused."""
+def _pin_run_config(run_dir: Path, run: dict[str, Any], write: bool = True) -> None:
+    """Refuses a resume of ``run_dir`` with other settings than its ``run.json``; writes ``run.json``
+    (atomically) when there is none and ``write`` (once the run starts: a run that fails to start
+    leaves its directory free for the corrected settings)."""
     path = run_dir / "run.json"
     if path.exists():
         saved = json.loads(path.read_text())
@@ -254,7 +260,5 @@ def _pin_run_config(run_dir: Path, run: dict[str, Any]) -> None:
             raise ConfigError(f"{run_dir} holds a run with other settings ({changed} differ): "
                               "use a new run directory, or the same settings to resume")
         return
-    run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(".run.json.tmp")
-    tmp.write_text(json.dumps(run, indent=2))
-    os.replace(tmp, path)
+    if write:
+        atomic_write_text(path, json.dumps(run, indent=2))
