@@ -108,7 +108,8 @@ def load_stats(path: str | os.PathLike) -> dict[str, FeatureStats]:
 
 
 def summarize(store: DemoStore) -> dict:
-    """Counts, lengths, tasks, expert attempts, cameras and state/action statistics of ``store``."""
+    """Counts, lengths, tasks, expert attempts, cameras and state/action statistics of ``store``, and
+    which episodes hold NaN or inf states or actions (``non_finite``)."""
     lengths = [e.length for e in store.episodes]
     attempts = store.attempts
     summary = {
@@ -123,11 +124,18 @@ def summarize(store: DemoStore) -> dict:
         "attempts": len(attempts),
         "attempt_successes": sum(bool(a["success"]) for a in attempts),
         "stats": {},
+        "non_finite": {},  # name -> {"nan", "inf", "episodes"}: only features that hold NaN or inf
     }
     for key in (keys.STATE, keys.ACTION):
         name = _key_name(key if isinstance(key, tuple) else (key,))
         if name in store.schema and store.num_frames:
             summary["stats"][name] = compute_stats(store, [key], successful_only=False)[name].to_dict()
+            x = store.frames.get(key).reshape(store.num_frames, -1)
+            bad_rows = (~torch.isfinite(x)).any(1)
+            if bool(bad_rows.any()):
+                episodes = sorted(set(store.frames.get(keys.EPISODE)[bad_rows].tolist()))
+                summary["non_finite"][name] = {"nan": int(torch.isnan(x).sum()), "inf": int(torch.isinf(x).sum()),
+                                               "episodes": [store.episodes[i].name for i in episodes]}
     return summary
 
 
@@ -150,4 +158,8 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{name} [{len(st['mean'])}]:")
         for field in ("mean", "std", "min", "max"):
             lines.append(f"  {field:>4}: " + " ".join(f"{v:+.3f}" for v in st[field]))
+    for name, bad in summary.get("non_finite", {}).items():
+        shown = ", ".join(bad["episodes"][:5]) + (f" and {len(bad['episodes']) - 5} more" if len(bad["episodes"]) > 5 else "")
+        lines.append(f"warning: {name} holds {bad['nan']} NaN and {bad['inf']} inf values (in {shown}): "
+                     "training on them gives a NaN loss")
     return "\n".join(lines)

@@ -6,6 +6,10 @@ committed bytes; episodes tile the frame table in order; per-episode sha256 over
 only there; actions and states are finite; images are uint8 ``[3, H, W]``, depth float32 and
 finite; the recorded ``success`` flag agrees with the last frame's ``next/success`` when stored.
 
+:func:`check_frames` runs the part of these checks that training needs (files, checksums, finite
+actions and states): ``geoalign train`` refuses a store that fails them, naming the episode, rather
+than training on changed frames or reaching a NaN loss.
+
 Example:
     >>> import tempfile
     >>> [str(p) for p in validate_store(tempfile.mkdtemp())]  # doctest: +ELLIPSIS
@@ -17,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -31,7 +36,7 @@ from geoalign_rl.demos.store import (
     _to_bytes,
 )
 
-__all__ = ["Problem", "validate_store"]
+__all__ = ["Problem", "check_frames", "validate_store"]
 
 
 @dataclasses.dataclass
@@ -55,16 +60,41 @@ def validate_store(root: str | os.PathLike) -> list[Problem]:
     problems: list[Problem] = []
     if store.manifest.get("checksum") != _manifest_checksum(store.manifest):
         problems.append(Problem("store", "manifest checksum mismatch (manifest.json was edited or damaged)"))
-    # Files: present and long enough for the committed rows.
-    short_files = []
+    layout = _check_layout(store)
+    problems.extend(layout)
+    if any(p.where == "store" for p in layout):
+        return problems  # mapping the frames would read past the files
+    frames = store.frames
+    for e in store.episodes:
+        problems.extend(_check_episode(store, frames, e))
+    return problems
+
+
+def check_frames(store: DemoStore, episodes: Sequence[int] | None = None) -> list[Problem]:
+    """The problems that make ``store``'s frames unfit to train on: frame files shorter than the
+    committed rows, and in ``episodes`` (indices; default all) rows changed since their commit
+    (sha256) or non-finite actions and states."""
+    problems = _check_layout(store)
+    if any(p.where == "store" for p in problems):
+        return problems  # mapping the frames would read past the files
+    frames = store.frames
+    for i in range(store.num_episodes) if episodes is None else episodes:
+        e = store.episodes[i]
+        ep = frames[e.start : e.stop]
+        problems.extend(_check_checksum(store, ep, e) + _check_finite(store, ep, e))
+    return problems
+
+
+def _check_layout(store: DemoStore) -> list[Problem]:
+    """Frame files present and long enough for the committed rows; episodes tiling the table.
+    A problem of the ``store`` (short file, rows not covered) means the frames cannot be mapped."""
+    problems = []
     for name, spec in store.schema.items():
         path = store.file_of(name)
         need = store.num_frames * _row_bytes(spec)
         size = path.stat().st_size if path.is_file() else -1
         if size < need:
-            short_files.append(name)
             problems.append(Problem("store", f"frame file {path} holds {max(size, 0)} bytes: expected {need}"))
-    # Episodes tile the table.
     row = 0
     for e in store.episodes:
         if e.start != row:
@@ -74,23 +104,39 @@ def validate_store(root: str | os.PathLike) -> list[Problem]:
         row = e.start + e.length
     if row != store.num_frames:
         problems.append(Problem("store", f"episodes cover {row} frames but num_frames={store.num_frames}"))
-    if short_files or row != store.num_frames:
-        return problems  # mapping the frames would read past the files
-    frames = store.frames
-    for e in store.episodes:
-        problems.extend(_check_episode(store, frames, e))
     return problems
 
 
-def _check_episode(store: DemoStore, frames, e) -> list[Problem]:
-    out = []
-    ep = frames[e.start : e.stop]
+def _check_checksum(store: DemoStore, ep, e) -> list[Problem]:
+    """The episode's rows hash to the sha256 recorded when it was committed."""
     digest = hashlib.sha256()
     for name in sorted(store.schema):
         digest.update(name.encode())
         digest.update(_to_bytes(ep.get(tuple(name.split("/")))))
     if digest.hexdigest() != e.sha256:
-        out.append(Problem(e.name, "checksum mismatch: its frames changed on disk after they were committed"))
+        return [Problem(e.name, "checksum mismatch: its frames changed on disk after they were committed")]
+    return []
+
+
+def _check_finite(store: DemoStore, ep, e) -> list[Problem]:
+    """No NaN or inf in the episode's actions and states (they would make the loss NaN)."""
+    out = []
+    for key in (keys.ACTION, keys.STATE):
+        name = _key_name(key if isinstance(key, tuple) else (key,))
+        if name in store.schema:
+            x = ep.get(key).reshape(e.length, -1)
+            bad = ~torch.isfinite(x)
+            if bool(bad.any()):
+                nan, inf = int(torch.isnan(x).sum()), int(torch.isinf(x).sum())
+                steps = bad.any(1).nonzero().flatten().tolist()
+                out.append(Problem(e.name, f"{name} has {nan} NaN and {inf} inf values, at steps {steps[:10]}"
+                                           f"{'...' if len(steps) > 10 else ''}: expected finite numbers"))
+    return out
+
+
+def _check_episode(store: DemoStore, frames, e) -> list[Problem]:
+    ep = frames[e.start : e.stop]
+    out = _check_checksum(store, ep, e)
     episode = ep.get(keys.EPISODE)
     if not bool((episode == e.index).all()):
         out.append(Problem(e.name, f"'episode' column holds {sorted(set(episode.tolist()))}: expected {e.index}"))
@@ -102,11 +148,7 @@ def _check_episode(store: DemoStore, frames, e) -> list[Problem]:
         out.append(Problem(e.name, "last frame is not marked done"))
     if bool(done[:-1].any()):
         out.append(Problem(e.name, f"done is set before the last frame at steps {done[:-1].nonzero().flatten().tolist()}"))
-    for key in (keys.ACTION, keys.STATE):
-        if _key_name(key if isinstance(key, tuple) else (key,)) in store.schema:
-            x = ep.get(key)
-            if not bool(torch.isfinite(x).all()):
-                out.append(Problem(e.name, f"{key!r} has non-finite values"))
+    out.extend(_check_finite(store, ep, e))
     for name, spec in store.schema.items():
         if name.startswith(_key_name(keys.IMAGE) + "/"):
             if spec["dtype"] != "uint8" or len(spec["shape"]) != 3 or spec["shape"][0] != 3:

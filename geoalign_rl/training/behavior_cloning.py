@@ -114,13 +114,20 @@ def train_policy(
             (:func:`~geoalign_rl.training.distributed.init_distributed`); ``None``: one process.
         policy_overrides: :class:`GeoAlignConfig` field overrides (e.g. ``gep_checkpoint``).
     """
-    from geoalign_rl.demos import ActionChunkSampler, DemoStore
+    from geoalign_rl.demos import ActionChunkSampler, DemoStore, DemoStoreError
+    from geoalign_rl.demos.validate import check_frames
     from geoalign_rl.policy.actor import make_policy
     from geoalign_rl.policy.checkpoint import save_policy
     from geoalign_rl.policy.loss import FlowMatchingLoss
 
     run_dir = Path(run_dir)
     store = DemoStore(demos)
+    # The frames training reads are the committed ones (sha256) and finite, or the run stops here, by episode.
+    problems = check_frames(store, [e.index for e in store.episodes if e.success])
+    if problems:
+        more = f"; {len(problems) - 1} more problem(s)" if len(problems) > 1 else ""
+        raise DemoStoreError(f"{demos} cannot be trained on: {problems[0]}{more} "
+                             f"(`geoalign demos validate {demos}` lists them)")
     policy_preset = "cpu" if preset == "tiny" else preset
     config = policy_config_for_store(store, policy_preset, variant, **policy_overrides)
     train_config = train_config or TrainConfig.from_preset(preset)
