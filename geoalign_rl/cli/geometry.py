@@ -6,7 +6,7 @@ Subcommands::
     geoalign geometry import FOLDER --out DATA             # external RGB-D folder -> dataset
     geoalign geometry train  --data DATA --out RUN [--preset cpu] [--init depth_anything_v2_vits.pth]
     geoalign geometry eval   --data DATA --ckpt RUN [--split test]
-    geoalign geometry cache  --demos STORE|IMAGES.npy --out CACHE [--ckpt post_trained.pth]
+    geoalign geometry cache  --demos STORE|IMAGES.npy --out CACHE [--ckpt post_trained.pth]   # resumable
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = gsub.add_parser("cache", help="precompute GEP features for a demonstration store (memory-mapped)")
     p.add_argument("--demos", type=Path, required=True, help="memmapped TensorDict store with observation/image/<camera>, or a uint8 .npy [N, V, 3, H, W]")
-    add_common(p, "out", "preset", "ckpt", out={"required": True, "help": "new cache directory"}, ckpt={"help": "GEP weights (official layout); default: random init"})
+    add_common(p, "out", "preset", "ckpt", out={"required": True, "help": "new cache directory (run again, an interrupted build resumes)"}, ckpt={"help": "GEP weights (official layout); default: random init"})
     p.add_argument("--cameras", nargs="+", help="camera names, in view order (default: all, sorted)")
     p.add_argument("--batch-size", type=positive_int, default=8, help="frames per encoder call (default: 8)")
     p.add_argument("--precision", choices=("float32", "bfloat16", "auto"), default="auto", help="encoder precision (default: auto)")

@@ -8,9 +8,16 @@ change: :func:`build_feature_cache` runs :meth:`GEPEncoder.features` once over e
       meta.json      format, frames, views, cameras, grid, image_size, checkpoint (path + sha256), dtype
 
 ``float16`` halves the disk and page-cache footprint (GEP features are small-magnitude LayerNorm
-outputs through two linear layers; the round-off is reported by the tests). The file is written to a
-temporary name and renamed when complete. :class:`GEPFeatureCache` reads it back as float32 tensors
-and refuses a cache whose image size or checkpoint differ from the encoder it stands in for.
+outputs through two linear layers; the round-off is reported by the tests). :class:`GEPFeatureCache`
+reads it back as float32 tensors and refuses a cache whose image size or checkpoint differ from the
+encoder it stands in for.
+
+The cache is built in ``.CACHE.partial`` next to ``CACHE`` (one writer at a time: it is locked) and
+renamed to ``CACHE`` when complete, so ``CACHE`` is either absent or whole. After each batch of
+frames the features are flushed and ``progress.json`` records how many frames are done, together
+with what they were computed from (the encoder's config and weights, the images' shape and first
+and last frames): a build that was killed or failed resumes from there when run again with the same
+inputs, and starts over when they differ.
 
 Images come from a ``uint8`` array ``[N, V, 3, H, W]`` (or ``[N, V, H, W, 3]``) or from a memory-mapped
 TensorDict (a demonstration store) holding ``keys.IMAGE`` with one ``[..., 3, H, W]`` entry per camera.
@@ -36,12 +43,17 @@ import numpy as np
 import torch
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder
-from geoalign_rl.progress import progress
+from geoalign_rl.progress import get_logger, progress
+from geoalign_rl.run_lock import run_lock
 
-__all__ = ["build_feature_cache", "GEPFeatureCache", "images_from_tensordict", "file_sha256", "CACHE_FORMAT"]
+__all__ = ["build_feature_cache", "GEPFeatureCache", "images_from_tensordict", "file_sha256", "partial_dir", "CACHE_FORMAT"]
 
 CACHE_FORMAT = "geoalign-gep-cache/1"
+PROGRESS = "progress.json"  # in the partial directory: frames done and what they were computed from
+
+log = get_logger(__name__)
 
 
 def file_sha256(path: str | os.PathLike) -> str:
@@ -89,6 +101,30 @@ def images_from_tensordict(path: str | os.PathLike, cameras: list[str] | None = 
     return _StackedViews(per_cam), cameras
 
 
+def partial_dir(out: str | os.PathLike) -> Path:
+    """Where the cache ``out`` is built before it is renamed to ``out`` (``.NAME.partial`` beside it)."""
+    out = Path(out)
+    return out.with_name(f".{out.name}.partial")
+
+
+def _weights_sha256(module: torch.nn.Module) -> str:
+    """SHA-256 of ``module``'s state dict (names, dtypes, shapes and bytes)."""
+    h = hashlib.sha256()
+    for name, tensor in sorted(module.state_dict().items()):
+        t = tensor.detach().to("cpu").contiguous().reshape(-1)
+        h.update(f"{name}:{t.dtype}:{tuple(tensor.shape)};".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def _images_fingerprint(images, n: int) -> str:
+    """SHA-256 of the first and last frames (cheap: a resumed build must read the same images)."""
+    h = hashlib.sha256()
+    for i in sorted({0, n - 1}):
+        h.update(np.ascontiguousarray(np.asarray(images[i : i + 1])).tobytes())
+    return h.hexdigest()
+
+
 def build_feature_cache(
     encoder: GEPEncoder,
     images: torch.Tensor | np.ndarray | _StackedViews,
@@ -96,7 +132,11 @@ def build_feature_cache(
     batch_size: int = 8,
     cameras: list[str] | None = None,
 ) -> GEPFeatureCache:
-    """Runs ``encoder.features`` over ``images`` ``[N, V, 3, H, W]`` uint8 and writes the cache ``out``."""
+    """Runs ``encoder.features`` over ``images`` ``[N, V, 3, H, W]`` uint8 and writes the cache ``out``.
+
+    Resumes the partial build of an earlier call with the same encoder and images (see the module
+    docstring); ``RunLockedError`` when another process is building ``out``.
+    """
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"cache directory {str(out)!r} already exists: choose a new --out or remove it")
@@ -105,17 +145,6 @@ def build_feature_cache(
     channels_last = images.shape[-1] == 3 and images.shape[2] != 3
     N, V = images.shape[:2]
     h, w = encoder.grid_size
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    tmp.mkdir(parents=True)
-    feats = np.lib.format.open_memmap(tmp / "features.npy", mode="w+", dtype=np.float16, shape=(N, V, 96, h, w))
-    encoder.eval()
-    for start in progress(range(0, N, batch_size), desc="gep cache", total=(N + batch_size - 1) // batch_size):
-        batch = torch.as_tensor(np.asarray(images[start : start + batch_size]))
-        if channels_last:
-            batch = batch.permute(0, 1, 4, 2, 3)
-        feats[start : start + batch.shape[0]] = encoder.features(batch).cpu().numpy().astype(np.float16)
-    feats.flush()
-    del feats
     ckpt = encoder.config.checkpoint
     meta = {
         "format": CACHE_FORMAT,
@@ -129,9 +158,58 @@ def build_feature_cache(
         "checkpoint": ckpt,
         "checkpoint_sha256": file_sha256(ckpt) if ckpt else None,
     }
-    (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, out)
+    source = {
+        "meta": meta,
+        "encoder": encoder.config.to_dict(),
+        "weights_sha256": _weights_sha256(encoder),
+        "images": {"shape": [int(d) for d in images.shape], "fingerprint": _images_fingerprint(images, N)},
+    }
+    tmp = partial_dir(out)
+    with run_lock(tmp):  # creates tmp; one writer
+        if out.exists():  # finished by another process before this one took the lock
+            raise FileExistsError(f"cache directory {str(out)!r} already exists: choose a new --out or remove it")
+        done = _resumable_frames(tmp, source)
+        shape = (N, V, 96, h, w)
+        if done is None:
+            for leftover in (tmp / "features.npy", tmp / PROGRESS, tmp / "meta.json"):
+                leftover.unlink(missing_ok=True)
+            feats = np.lib.format.open_memmap(tmp / "features.npy", mode="w+", dtype=np.float16, shape=shape)
+            done = 0
+        else:
+            feats = np.load(tmp / "features.npy", mmap_mode="r+")
+            log.info("resuming the GEP cache %s at frame %d of %d", out, done, N)
+        encoder.eval()
+        starts = range(done, N, batch_size)
+        for start in progress(starts, desc="gep cache", total=len(starts)):
+            chunk = images[start : start + batch_size]
+            batch = chunk if isinstance(chunk, torch.Tensor) else torch.from_numpy(np.array(chunk))  # a writable copy of a read-only mmap slice
+            if channels_last:
+                batch = batch.permute(0, 1, 4, 2, 3)
+            feats[start : start + batch.shape[0]] = encoder.features(batch).cpu().numpy().astype(np.float16)
+            feats.flush()  # the frames are on disk before progress.json says so
+            atomic_write_text(tmp / PROGRESS, json.dumps({**source, "frames_done": start + batch.shape[0]}))
+        feats.flush()
+        del feats
+        atomic_write_text(tmp / "meta.json", json.dumps(meta, indent=1))
+        (tmp / PROGRESS).unlink()
+        os.replace(tmp, out)
+        (out / ".lock").unlink(missing_ok=True)  # run_lock's file, renamed with the directory
     return GEPFeatureCache(out)
+
+
+def _resumable_frames(tmp: Path, source: dict) -> int | None:
+    """Frames already done in the partial build ``tmp`` when it was computed from ``source``, else ``None``."""
+    try:
+        recorded = json.loads((tmp / PROGRESS).read_text())
+        feats = np.load(tmp / "features.npy", mmap_mode="r")
+    except (OSError, ValueError):  # no partial build, or one killed before its first batch
+        return None
+    frames_done = recorded.pop("frames_done", None)
+    expected_shape = (source["meta"]["frames"], source["meta"]["views"], 96, *source["meta"]["grid"])
+    if recorded != json.loads(json.dumps(source)) or feats.shape != expected_shape or feats.dtype != np.float16:
+        log.warning("discarding the partial GEP cache %s: it was computed from other images or another encoder", tmp)
+        return None
+    return int(frames_done)
 
 
 class GEPFeatureCache:
