@@ -167,9 +167,12 @@ def import_libero_hdf5(
 
     from geoalign_rl.tasks.registry import get_task
 
+    from geoalign_rl.demos.maniskill_import import removing_new_empty_store
+
     size = as_image_size(image_size)
     report = LiberoImportReport()
-    with DemoWriter(out, metadata={"source": "libero_hdf5", "image_flip": image_flip}) as writer:
+    # a failed import that committed nothing removes the store it created
+    with removing_new_empty_store(out), DemoWriter(out, metadata={"source": "libero_hdf5", "image_flip": image_flip}) as writer:
         done = {(e.extra.get("file_name"), e.extra.get("demo")) for e in writer.episodes}
         for path in map(Path, files):
             task = task_id or libero_task_of_file(path)

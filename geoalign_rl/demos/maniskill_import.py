@@ -9,7 +9,9 @@ with ``keep_failed``). Actions recorded in another control mode are first conver
 ManiSkill's ``replay_trajectory -c`` (:func:`geoalign_rl.tasks.maniskill.experts.convert_control_mode`).
 
 Every episode becomes one committed store episode or one recorded failed attempt, with its reason;
-episodes whose seed the store already holds are skipped, so an interrupted import resumes.
+episodes whose seed the store already holds are skipped, so an interrupted import resumes. An
+import that fails before it recorded anything removes the store directory it created
+(:func:`removing_new_empty_store`, also used by the LIBERO importer).
 
 Example:
     >>> read_trajectory_index("missing.h5")
@@ -20,10 +22,13 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
+import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +36,10 @@ import torch
 
 from geoalign_rl import keys
 from geoalign_rl.demos.recording import record_episode
-from geoalign_rl.demos.store import DemoWriter
+from geoalign_rl.demos.store import MANIFEST, DemoWriter
 from geoalign_rl.progress import get_logger, progress
 
-__all__ = ["import_maniskill", "read_trajectory_index", "ImportReport"]
+__all__ = ["import_maniskill", "read_trajectory_index", "ImportReport", "removing_new_empty_store"]
 
 log = get_logger("geoalign_rl.demos.import")
 # objects must start within this distance (m, quaternion units) of the file's first state
@@ -56,11 +61,50 @@ def read_trajectory_index(traj_path: str | os.PathLike) -> dict:
     meta = traj_path.with_suffix(".json")
     if not meta.is_file():
         raise FileNotFoundError(f"no ManiSkill trajectory metadata at {meta} (expected next to {traj_path})")
-    index = json.loads(meta.read_text())
+    try:
+        index = json.loads(meta.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{meta} is not a ManiSkill trajectory index: it is not valid JSON ({error})") from None
     for field in ("env_info", "episodes"):
         if field not in index:
             raise ValueError(f"{meta} is not a ManiSkill trajectory index: it has no {field!r}")
     return index
+
+
+@contextlib.contextmanager
+def removing_new_empty_store(out: str | os.PathLike) -> Iterator[None]:
+    """Removes the store directory ``out`` when the block raises, if the block created it and nothing
+    was recorded in it (no committed episode, no attempt): a failed import leaves no empty store.
+    Run the importer's ``DemoWriter`` inside the block, so that it is closed first."""
+    root = Path(out)
+    created = not root.exists()
+    try:
+        yield
+    except BaseException:
+        if created and root.is_dir() and _records_nothing(root):
+            shutil.rmtree(root, ignore_errors=True)
+        raise
+
+
+def _records_nothing(root: Path) -> bool:
+    """Whether the store at ``root`` has no committed episode and no recorded attempt."""
+    try:
+        manifest = json.loads((root / MANIFEST).read_text())
+    except FileNotFoundError:
+        return True
+    except (OSError, ValueError):  # unreadable: not ours to judge
+        return False
+    return not manifest.get("episodes") and not manifest.get("attempts")
+
+
+def _check_hdf5(traj_path: Path) -> None:
+    """A one-line error naming ``traj_path`` unless it is an HDF5 file (h5py's own names no file)."""
+    import h5py
+
+    if not traj_path.is_file():
+        raise FileNotFoundError(f"no ManiSkill trajectory file {traj_path}")
+    if not h5py.is_hdf5(traj_path):
+        raise ValueError(f"{traj_path} is not an HDF5 file: expected a ManiSkill trajectory .h5 (its .json next to it)")
 
 
 def _file_control_mode(index: dict) -> str:
@@ -100,6 +144,7 @@ def import_maniskill(
     from geoalign_rl.tasks.registry import get_task
 
     traj_path = Path(traj_path)
+    _check_hdf5(traj_path)
     index = read_trajectory_index(traj_path)
     env_id = index["env_info"]["env_id"]
     task_id = task_id or f"maniskill/{env_id}"
@@ -108,7 +153,7 @@ def import_maniskill(
         raise ValueError(f"trajectory file {traj_path} is for ManiSkill {env_id!r}: task_id={task_id!r} does not match")
     target = control_mode or (env.config.control_mode if env is not None else spec.control_mode)
     report = ImportReport()
-    with DemoWriter(out) as writer:
+    with removing_new_empty_store(out), DemoWriter(out) as writer:
         tried = writer.attempted_seeds(task_id)
         wanted = [e for e in index["episodes"] if int(e["episode_seed"]) not in tried]
         report.skipped = [int(e["episode_seed"]) for e in index["episodes"] if int(e["episode_seed"]) in tried]
