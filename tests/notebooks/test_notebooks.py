@@ -112,12 +112,7 @@ def check_04(text: str, images: int, run_dir: Path) -> None:
 
 
 CHECKS = {"01": check_01, "02": check_02, "03": check_03, "04": check_04}
-BROKEN = {
-    # b917412 added STATE and SEED to HeadStage's inputs (the seeded initial noise); the notebook's
-    # hand-built head TensorDictModule still lists the old five in_keys, so its forward fails.
-    "01": "notebook 01 builds HeadStage without keys.STATE/keys.SEED in its in_keys (HeadStage.forward "
-          "unpacks raw_state, seed since b917412): ValueError: not enough values to unpack",
-}
+BROKEN: dict[str, str] = {}  # notebook number -> why it is expected to fail (xfail, strict)
 
 
 @pytest.mark.parametrize(
