@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="actions executed per chunk at evaluation, stored with the policy (default: the preset's)")
     p.add_argument("--ensemble-decay", type=float,
                    help="ACT temporal ensembling at evaluation (query every step), stored with the policy")
+    p.add_argument("--absolute-actions", action="store_true",
+                   help="predict absolute joint targets on every action dim (default for ALOHA: the paper's relative "
+                   "arm-joint deltas and absolute grippers)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
@@ -72,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
                                           ("horizon", args.horizon), ("replan_every", args.replan_every),
                                           ("ensemble_decay", args.ensemble_decay),
                                           ("initial_noise", args.initial_noise)) if v is not None}
+    if args.absolute_actions:
+        policy_overrides["processor"] = {"relative_action_dims": ()}
     ctx = init_distributed(args.device) if launched_by_torchrun() or args.device != "auto" else None
     try:
         policy_dir = train_policy(args.demos, args.out, preset=args.preset, variant=args.variant,

@@ -154,12 +154,19 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 def _ema_avg_fn(max_decay: float):
     """``AveragedModel`` update with Diffusion Policy's warm-up: ``decay_t = min(max, 1 - (1 + t)^-0.75)``.
 
+    Integer and bool tensors (index buffers such as the action codec's relative dims) are copied:
+    averaging them would truncate ``7 * 0.999 + 7 * 0.001`` to 6.
+
     >>> f = _ema_avg_fn(0.999)
+    >>> f(torch.tensor([7, 3]), torch.tensor([7, 3]), torch.tensor(500)).tolist()
+    [7, 3]
     >>> round(float(f(torch.tensor(0.0), torch.tensor(1.0), torch.tensor(1))), 4)  # t = 1: decay 1 - 2^-0.75
     0.5946
     """
 
     def avg(averaged: torch.Tensor, current: torch.Tensor, num_averaged: torch.Tensor) -> torch.Tensor:
+        if not current.is_floating_point():  # integer and bool buffers (indices, flags) are copied, never averaged
+            return current
         decay = min(max_decay, 1.0 - (1.0 + float(num_averaged)) ** -0.75)
         return averaged * decay + current * (1.0 - decay)
 

@@ -134,3 +134,12 @@ def test_ema_weights_resume_exactly_and_lag_the_raw_weights(tmp_path):
     b.train()
     for k, v in b.averaged_state_dict().items():  # the average resumes with the run
         torch.testing.assert_close(v, ema[k], rtol=0, atol=0)
+
+
+def test_ema_copies_integer_buffers_instead_of_averaging_them(tmp_path):
+    """Averaging a long index buffer truncates it (7 * 0.999 + 7 * 0.001 -> 6): the EMA must copy it."""
+    loss = NoisyRegression()
+    loss.register_buffer("index", torch.arange(13))
+    trainer = Trainer(loss, sample, cfg(ema_decay=0.999), tmp_path, show_progress=False)
+    trainer.train()
+    assert trainer.averaged_state_dict()["index"].tolist() == list(range(13))

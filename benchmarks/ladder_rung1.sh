@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The learning ladder's first rung (benchmarks/LADDER.md): state-only policies with the oracle
+# observation (the task objects' poses in the state), the same flow-matching head, `geoalign train`
+# and `geoalign eval` through the TorchRL collector, on held-out seeds 1000-1049.
+#
+#   bash benchmarks/ladder_rung1.sh ROOT [TASK ...]     (default: transfer_cube and the 8 geometry tasks)
+#
+# Every stage resumes when rerun (collection skips tried seeds, training resumes from its checkpoint,
+# evaluation from its episode log). One task after the other: one heavy job at a time on 2 cores.
+# Demonstration seeds are 0.. (100 successes); the recipe was chosen on transfer_cube's validation
+# seeds 2000-2029 (benchmarks/execution_sweep.py); no seed >= 1000 is used before this evaluation.
+set -euo pipefail
+ROOT=${1:?usage: ladder_rung1.sh ROOT [TASK ...]}
+shift
+TASKS=("$@")
+[ ${#TASKS[@]} -gt 0 ] || TASKS=(transfer_cube plate_top plate_front plate_behind plate_left plate_right clear_tape
+                                 transparent_bottle tape_roll_insertion)
+GEOALIGN=${GEOALIGN:-.venv/bin/geoalign}
+for t in "${TASKS[@]}"; do
+  $GEOALIGN demos collect --task "aloha/$t" --num 100 --seed 0 --no-images --oracle --out "$ROOT/demos/$t"
+  $GEOALIGN --threads 1 train --demos "$ROOT/demos/$t" --out "$ROOT/train/$t" --variant rgb_only \
+      --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every 1000 --initial-noise zeros
+  $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" --episodes 50 --seed 1000 \
+      --out "$ROOT/eval"
+done
