@@ -56,6 +56,8 @@ class AlignerConfig(PresetConfig):
     PRESETS: ClassVar[dict] = {
         # K = 8 queries, 8 heads (Appendix "GEP feature branch details").
         "paper": {"num_queries": 8, "num_heads": 8, "state_hidden": 256},
+        # CPU: the paper's 8 queries, but 4 heads of 16 dims at d_v = 64 instead of 8 heads of 8: the
+        # first ablation (benchmarks/RESULTS.md) ran with 4 and its pinned config stays resumable.
         "cpu": {"num_queries": 8, "num_heads": 4, "state_hidden": 64},
     }
 
