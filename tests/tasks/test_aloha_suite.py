@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from tensordict.nn import TensorDictModule
 
 from geoalign_rl import keys
 from geoalign_rl.envs import make_env
@@ -37,7 +38,10 @@ def test_smoke_reset_step_render_score(task_id):
         env.set_seed(0)
         td = env.reset()
         assert td[keys.INSTRUCTION] == spec.instruction
-        rollout = env.rollout(3, tensordict=td, auto_reset=False)
+        # Hold the start pose (the 14-D action is laid out like the state): random absolute joint targets
+        # can make gym-aloha's arms diverge, which ends the episode early at random (a flaky test).
+        hold = TensorDictModule(torch.clone, in_keys=[keys.STATE], out_keys=[keys.ACTION])
+        rollout = env.rollout(3, policy=hold, tensordict=td, auto_reset=False)
         assert rollout.shape == (3,)
         for cam in CAMERAS:
             image = rollout["next", *keys.image_key(cam)]
