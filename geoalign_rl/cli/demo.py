@@ -10,6 +10,11 @@ The default (under 30 minutes on a 2-core CPU machine):
    metrics before and after.
 4. ``geoalign train``: a small GeoAlign policy (``cpu`` preset) on the post-trained GEP features.
 5. ``geoalign eval``: the policy in a TorchRL collector on fixed seeds, as a success table.
+6. The control check (the learning ladder's first rung, ``benchmarks/LADDER.md``): a state-only
+   policy on the oracle observation (the cube's pose in the state, no image) of
+   ``aloha/transfer_cube``, trained with the same flow-matching head, loss and trainer, evaluated in
+   the same collector on held-out seeds. It shows the training loop solves a task on this machine;
+   the GeoAlign pixel run above is smoke-scale and is not expected to (``--skip-control`` skips it).
 
 Every stage is resumable: rerunning the command skips what is finished (demonstrations, the GEP run,
 the policy run, evaluated episodes). The stages are the ordinary subcommands, so a longer run is the
@@ -26,6 +31,8 @@ from geoalign_rl.cli.common import add_common
 
 __all__ = ["register"]
 
+CONTROL_TASK = "aloha/transfer_cube"  # the control check's task (the ladder's rung 1)
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -40,6 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=400, help="policy training steps (default: 400)")
     p.add_argument("--gep-epochs", type=int, default=1, help="GEP post-training epochs (default: 1)")
     p.add_argument("--skip-doctor", action="store_true", help="do not run the doctor first")
+    p.add_argument("--skip-control", action="store_true",
+                   help="skip the control check (a state-only oracle policy on aloha/transfer_cube)")
+    p.add_argument("--control-steps", type=int, default=4000,
+                   help="training steps of the control check's policy (default: 4000)")
     p.set_defaults(func=run)
 
 
@@ -81,6 +92,18 @@ def run(args: argparse.Namespace) -> int:
                              "--gep-base-checkpoint", str(gep_run / "before.pth")])
     step("evaluation", ["eval", "--ckpt", str(policy_run / "policy"), "--task", args.task,
                         "--episodes", str(args.episodes), "--seed", "1000", "--out", str(out / "eval")])
+    if not args.skip_control:
+        control = out / "control"
+        step("control: oracle demonstrations", [
+            "demos", "collect", "--task", CONTROL_TASK, "--num", "100", "--seed", str(args.seed), "--no-images",
+            "--oracle", "--out", str(control / "demos")])
+        step("control: state-only policy", [
+            "--threads", "1", "train", "--demos", str(control / "demos"), "--out", str(control / "policy_run"),
+            "--variant", "rgb_only", "--steps", str(args.control_steps), "--absolute-actions", "--ema-decay", "0.999",
+            "--initial-noise", "zeros"])
+        step("control: evaluation", [
+            "--threads", "1", "eval", "--ckpt", str(control / "policy_run" / "policy"), "--task", CONTROL_TASK,
+            "--episodes", "20", "--seed", "1000", "--out", str(control / "eval")])
     print("\n=== done")
     for name, seconds in timings.items():
         print(f"  {name:20s} {seconds / 60:6.1f} min")
@@ -90,6 +113,7 @@ outputs in {out}/:
   gep/                GEP post-training run (post_trained.pth, before.pth); depth_metrics.json
   policy_run/loss.png the policy's loss curve; policy_run/policy/ its checkpoint
   eval/results.md     success with Wilson 95% intervals; eval/overview.png the bar chart
+  control/eval/       the control check: a state-only oracle policy on {CONTROL_TASK} (benchmarks/LADDER.md)
 
 This default is a smoke-scale run: {args.num} demonstrations, {args.steps} training steps and a
 one-epoch GEP post-training from random weights (no official DA-V2 file here), so expect a low
