@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from geoalign_rl.geometry.precision import cpu_has_amx_bf16, resolve_precision
+from geoalign_rl.models.precision import cpu_has_amx as cpu_has_amx_bf16, resolve_precision
 from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2
 from geoalign_rl.models.dinov2 import DINOv2
 from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder

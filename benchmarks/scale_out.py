@@ -139,7 +139,7 @@ def main() -> None:
     parser.add_argument("--skip-eval", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as in each torchrun rank (OMP_NUM_THREADS=1): one core per process
-    from geoalign_rl.training.distributed import cpu_has_amx
+    from geoalign_rl.models.precision import cpu_has_amx
 
     lines = ["# Scale-out on this machine", "",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "

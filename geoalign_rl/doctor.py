@@ -88,24 +88,15 @@ def _subprocess_check(code: str, env: dict[str, str], timeout: float = 60.0) -> 
 def _check_torch() -> Check:
     import torch
 
-    amx = "amx_bf16" in _cpu_flags()
+    from geoalign_rl.models.precision import cpu_has_amx
+
+    amx = cpu_has_amx()
     detail = (
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
         f"CUDA {'yes: ' + torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'no'}, "
         f"AMX bf16 {'yes' if amx else 'no'}"
     )
     return Check("torch", True, detail, True)
-
-
-def _cpu_flags() -> set[str]:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
 
 
 def _check_module(name: str, required: bool, hint: str, label: str | None = None) -> Check:

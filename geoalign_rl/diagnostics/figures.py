@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from geoalign_rl.diagnostics.recording import attention_overlay, gep_view, predicted_depth
-from geoalign_rl.geometry.preprocess import preprocess_depth
+from geoalign_rl.models.preprocess import preprocess_depth
 
 __all__ = ["depth_panel", "attention_panel", "success_chart", "training_curves", "rollout_inputs"]
 

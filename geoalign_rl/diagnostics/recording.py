@@ -45,7 +45,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from geoalign_rl import keys
-from geoalign_rl.geometry.preprocess import IMAGENET_MEAN, IMAGENET_STD, preprocess_depth, preprocess_images
+from geoalign_rl.models.preprocess import IMAGENET_MEAN, IMAGENET_STD, preprocess_depth, preprocess_images
 from geoalign_rl.policy.actor import GeoAlignActor
 
 __all__ = ["RecordedEpisode", "record_episode", "predicted_depth", "gep_view", "attention_overlay"]

@@ -3,9 +3,7 @@
 * :mod:`~geoalign_rl.geometry.dataset`: the ``geoalign-rgbd/1`` on-disk format, episode splits, external folders.
 * :mod:`~geoalign_rl.geometry.render`: RGB-D frames from ManiSkill and MuJoCo (ALOHA + glass) scenes.
 * :mod:`~geoalign_rl.geometry.raw_depth`: sensor-like raw depth (glass holes, thin-object and edge dropout, noise).
-* :mod:`~geoalign_rl.geometry.preprocess`: lower-bound resize, crop, ImageNet normalisation.
 * :mod:`~geoalign_rl.geometry.losses` / :mod:`~geoalign_rl.geometry.metrics`: SiLog and the paper's depth table.
 * :mod:`~geoalign_rl.geometry.train`: resumable post-training and evaluation.
 * :mod:`~geoalign_rl.geometry.cache`: memory-mapped GEP features for frozen-encoder policy training.
-* :mod:`~geoalign_rl.geometry.precision`: float32 / bfloat16 autocast chosen at run time (AMX detection).
 """

@@ -42,9 +42,9 @@ from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.geometry.dataset import RGBDDataset
 from geoalign_rl.geometry.losses import silog_loss, valid_mask
 from geoalign_rl.geometry.metrics import MetricAccumulator
-from geoalign_rl.geometry.precision import PRECISIONS, autocast_context
-from geoalign_rl.geometry.preprocess import preprocess_depth, preprocess_images
 from geoalign_rl.models.depth_anything_v2 import DepthAnythingV2, load_depth_anything_v2, save_state_dict
+from geoalign_rl.models.precision import PRECISIONS, autocast_context
+from geoalign_rl.models.preprocess import preprocess_depth, preprocess_images
 from geoalign_rl.progress import get_logger, progress
 
 __all__ = ["PostTrainConfig", "post_train", "evaluate", "load_batch", "constant_baseline", "default_device"]

@@ -7,7 +7,7 @@ Token sequence (GR00T ``FlowmatchingActionHead``)::
 
 Action tokens embed the noised chunk together with a sinusoidal embedding of the discretized flow
 time (GR00T's ``MultiEmbodimentActionEncoder``), plus a learned position embedding. The DiT's
-adaptive norms see the same discretized time. Training is driven by :mod:`geoalign_rl.policy.flow`
+adaptive norms see the same discretized time. Training is driven by :mod:`geoalign_rl.models.flow`
 (the loss lives in :class:`geoalign_rl.policy.loss.FlowMatchingLoss`); :meth:`FlowMatchingHead.forward`
 samples a chunk with ``N_ode`` Euler steps from given initial noise.
 
@@ -38,7 +38,7 @@ from torch import nn
 
 from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.models.dit import DiT, sinusoidal_embedding
-from geoalign_rl.policy.flow import discretize_time, euler_integrate
+from geoalign_rl.models.flow import discretize_time, euler_integrate
 
 __all__ = ["FlowHeadConfig", "ActionEncoder", "FlowMatchingHead"]
 

@@ -34,9 +34,9 @@ import torch
 import torch.nn as nn
 
 from geoalign_rl.config import PresetConfig, check
-from geoalign_rl.geometry.precision import PRECISIONS, autocast_context
-from geoalign_rl.geometry.preprocess import preprocess_images
 from geoalign_rl.models.depth_anything_v2 import GEP_CHANNELS, DepthAnythingV2, load_depth_anything_v2
+from geoalign_rl.models.precision import PRECISIONS, autocast_context
+from geoalign_rl.models.preprocess import preprocess_images
 
 __all__ = ["GEPConfig", "GEPEncoder", "sincos_pos_embed_2d"]
 

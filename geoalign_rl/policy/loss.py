@@ -46,8 +46,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from geoalign_rl import keys
-from geoalign_rl.policy.actor import GeoAlignActor
-from geoalign_rl.policy.flow import (
+from geoalign_rl.models.flow import (
     discretize_time,
     interpolate,
     masked_flow_loss,
@@ -55,6 +54,7 @@ from geoalign_rl.policy.flow import (
     sample_noise,
     target_velocity,
 )
+from geoalign_rl.policy.actor import GeoAlignActor
 
 __all__ = ["FlowMatchingLoss"]
 

@@ -51,7 +51,6 @@ __all__ = [
     "MemoryEstimate",
     "estimate_memory",
     "policy_activation_bytes",
-    "cpu_has_amx",
 ]
 
 log = get_logger(__name__)
@@ -315,12 +314,3 @@ def policy_activation_bytes(config, precision: str = "float32") -> float:
         cross = not (head.interleave_self_attention and i % 2 == 1)
         total += _layer_bytes(tokens, head.width, head.num_heads, vision + geo if cross else 0)
     return total * (2.0 if precision == "float32" else 1.0)
-
-
-def cpu_has_amx() -> bool:
-    """True when this CPU has AMX tiles for bf16 (``amx_bf16`` in ``/proc/cpuinfo``), where bf16 autocast pays."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            return "amx_bf16" in f.read()
-    except OSError:
-        return False

@@ -65,12 +65,12 @@ from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
 from geoalign_rl.atomic import atomic_write, atomic_write_stream, atomic_write_text
+from geoalign_rl.models.precision import cpu_has_amx
 from geoalign_rl.progress import get_logger, progress
 from geoalign_rl.run_lock import run_lock
 from geoalign_rl.training.config import TrainConfig
 from geoalign_rl.training.distributed import (
     DistributedContext,
-    cpu_has_amx,
     estimate_memory,
     full_state_dicts,
     gradient_sync,

@@ -15,7 +15,7 @@ import torch
 from geoalign_rl.diagnostics import figures
 from geoalign_rl.diagnostics.figures import attention_panel, depth_panel, success_chart, training_curves
 from geoalign_rl.diagnostics.recording import attention_overlay, gep_view
-from geoalign_rl.geometry.preprocess import preprocess_depth
+from geoalign_rl.models.preprocess import preprocess_depth
 
 
 @pytest.fixture

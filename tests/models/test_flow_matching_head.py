@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from geoalign_rl.models import flow
 from geoalign_rl.models.dit import DiT
 from geoalign_rl.models.flow_matching_head import FlowHeadConfig, FlowMatchingHead
-from geoalign_rl.policy import flow
 
 CFG = FlowHeadConfig(width=16, depth=3, num_heads=2, output_dim=16, num_future_tokens=2)
 

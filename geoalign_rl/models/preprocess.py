@@ -31,7 +31,6 @@ __all__ = [
     "preprocess_images",
     "preprocess_depth",
     "normalize_imagenet",
-    "crop_intrinsics",
 ]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -92,14 +91,3 @@ def preprocess_depth(depth: torch.Tensor, size: int = 518) -> torch.Tensor:
     h, w = resized_shape(H, W, size)
     d = F.interpolate(depth[:, None].float(), size=(h, w), mode="nearest-exact")[:, 0]  # [B, h, w]
     return _center_crop(d, size)  # [B, size, size]
-
-
-def crop_intrinsics(K: torch.Tensor, height: int, width: int, size: int = 518) -> torch.Tensor:
-    """OpenCV intrinsics ``[..., 3, 3]`` of an ``height x width`` image after :func:`preprocess_images`."""
-    h, w = resized_shape(height, width, size)
-    K = K.clone().float()
-    K[..., 0, :] *= w / width
-    K[..., 1, :] *= h / height
-    K[..., 0, 2] -= (w - size) // 2
-    K[..., 1, 2] -= (h - size) // 2
-    return K

@@ -1,10 +1,11 @@
-"""Run-time choice of float32 or bfloat16 autocast for the GEP branch.
+"""Run-time choice of float32 or bfloat16 autocast, and the one AMX check the package uses.
 
 bfloat16 pays off on CPUs with AMX tile units (Intel Sapphire Rapids and later: roughly 4x the float32
 matrix-multiply rate) and on CUDA GPUs; elsewhere bfloat16 matmuls are emulated and slower than
 float32. ``"auto"`` therefore picks bfloat16 only where it is detected at run time: a CUDA device, or
 a CPU whose ``/proc/cpuinfo`` flags include ``amx_bf16`` or whose torch CPU capability names AMX.
-Nothing is assumed about the machine.
+Nothing is assumed about the machine. :func:`cpu_has_amx` is the only AMX check in the package: the
+trainer's bf16 warning, ``geoalign doctor`` and the benchmarks all call it.
 
 Example:
     >>> resolve_precision("float32")
@@ -25,13 +26,13 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["PRECISIONS", "cpu_has_amx_bf16", "resolve_precision", "autocast_context"]
+__all__ = ["PRECISIONS", "cpu_has_amx", "resolve_precision", "autocast_context"]
 
 PRECISIONS = ("float32", "bfloat16", "auto")
 
 
 @functools.cache
-def cpu_has_amx_bf16() -> bool:
+def cpu_has_amx() -> bool:
     """Whether this CPU has AMX bfloat16 tiles (``/proc/cpuinfo`` flag ``amx_bf16`` or torch's capability)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
@@ -52,7 +53,7 @@ def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str
         return precision
     if torch.device(device).type == "cuda":
         return "bfloat16"
-    return "bfloat16" if cpu_has_amx_bf16() else "float32"
+    return "bfloat16" if cpu_has_amx() else "float32"
 
 
 def autocast_context(precision: str, device: torch.device | str = "cpu") -> contextlib.AbstractContextManager:
