@@ -303,6 +303,7 @@ def evaluate_to_log(
     Returns:
         This shard's records for ``task`` now in the log (old and new), in seed order.
     """
+    from geoalign_rl.progress import progress
     from geoalign_rl.reporting.episode_log import EpisodeLog, shard_of
 
     check(_is_seed(seed), "seed", seed, _SEED, owner="evaluate_to_log")
@@ -320,10 +321,29 @@ def evaluate_to_log(
     if len(todo) < len(scheduled):
         log.info("%s: %d of %d episodes already in %s", task, len(scheduled) - len(todo), len(scheduled), log_path)
 
+    # the running success rate counts this shard's episodes of ``task`` already in the log too
+    tally = {"done": 0, "succeeded": 0}
+    if len(todo) < len(scheduled):
+        wanted_done = set(scheduled) - set(todo)
+        old = [r for r in episode_log.records() if r["task"] == task and int(r["seed"]) in wanted_done]
+        tally = {"done": len(old), "succeeded": sum(bool(r["success"]) for r in old)}
+    bar = progress(desc=f"eval {task}", total=len(scheduled), initial=tally["done"], unit="ep")
+
     def append(record: EpisodeRecord) -> None:
         episode_log.append({**record.to_dict(), **fields})
+        tally["done"] += 1
+        tally["succeeded"] += bool(record.success)
+        # one line per finished episode (INFO; GEOALIGN_LOG_LEVEL=WARNING silences it)
+        log.info("%s seed %d: %s in %d steps; success %d/%d so far (of %d episodes)", task, record.seed,
+                 "success" if record.success else "failure", record.steps, tally["succeeded"], tally["done"],
+                 len(scheduled))
+        bar.update(1)
+        bar.set_postfix(success=f"{tally['succeeded']}/{tally['done']}")
 
-    evaluate(env, policy, seeds=todo, task=task, on_record=append)
+    try:
+        evaluate(env, policy, seeds=todo, task=task, on_record=append)
+    finally:
+        bar.close()
     wanted = set(scheduled)
     return [r for r in episode_log.records() if r["task"] == task and int(r["seed"]) in wanted]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, positive_int
 
 __all__ = ["register"]
 
@@ -24,10 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--suite", default="aloha_geometry", help="task suite (default: aloha_geometry)")
     p.add_argument("--tasks", nargs="+", help="a subset of the suite's tasks")
     p.add_argument("--variants", nargs="+", help="a subset of the variants (default: all six)")
-    p.add_argument("--steps", type=int, help="training steps per variant (default: the training preset's)")
-    p.add_argument("--num-demos", type=int, help="demonstrations per task instead of the paper's regime")
+    p.add_argument("--steps", type=positive_int, help="training steps per variant (default: the training preset's)")
+    p.add_argument("--num-demos", type=positive_int, help="demonstrations per task instead of the paper's regime")
     p.add_argument("--gep-init", help="official depth_anything_v2_vits.pth to post-train from (default: random init)")
-    p.add_argument("--max-steps", type=int, help="cap on steps per evaluation episode")
+    p.add_argument("--max-steps", type=positive_int, help="cap on steps per evaluation episode")
     p.add_argument("--no-feature-cache", action="store_true", help="run the frozen GEP encoder at every training step")
     p.set_defaults(func=run)
 

@@ -27,7 +27,7 @@ import argparse
 import time
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, positive_int
 
 __all__ = ["register"]
 
@@ -44,12 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                task={"default": "aloha/transparent_bottle"}, out={"default": Path("outputs/demo")},
                episodes={"default": 10, "help": "evaluation episodes (default: 10)"},
                num={"default": 12, "help": "demonstrations to collect (default: 12)"})
-    p.add_argument("--steps", type=int, default=400, help="policy training steps (default: 400)")
-    p.add_argument("--gep-epochs", type=int, default=1, help="GEP post-training epochs (default: 1)")
+    p.add_argument("--steps", type=positive_int, default=400, help="policy training steps (default: 400)")
+    p.add_argument("--gep-epochs", type=positive_int, default=1, help="GEP post-training epochs (default: 1)")
     p.add_argument("--skip-doctor", action="store_true", help="do not run the doctor first")
     p.add_argument("--skip-control", action="store_true",
                    help="skip the control check (a state-only oracle policy on aloha/transfer_cube)")
-    p.add_argument("--control-steps", type=int, default=4000,
+    p.add_argument("--control-steps", type=positive_int, default=4000,
                    help="training steps of the control check's policy (default: 4000)")
     p.set_defaults(func=run)
 

@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, positive_int
 
 __all__ = ["register"]
 
@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                            "demonstrations; seeds already tried are skipped, so rerunning resumes.")
     add_common(c, "task", "num", "out", "seed", "preset", task={"required": True}, out={"required": True},
                num={"help": "successful demonstrations wanted (default: the preset's: 5 for cpu, the paper's data regime for paper)"})
-    c.add_argument("--max-attempts", type=int, help="stop after this many seeds tried in all (default 3 * num + 10)")
+    c.add_argument("--max-attempts", type=positive_int, help="stop after this many seeds tried in all (default 3 * num + 10)")
     _add_env_flags(c)
     c.set_defaults(func=_clean_errors(run_collect))
 
@@ -91,7 +91,7 @@ def _add_env_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-mode", help="action space to store (default: the task's)")
     p.add_argument("--cameras", nargs="+", help="cameras to record (default: the task's)")
     p.add_argument("--no-images", action="store_true", help="record no camera at all (state-only demonstrations)")
-    p.add_argument("--image-size", type=int, help="square image size (default: the env preset's)")
+    p.add_argument("--image-size", type=positive_int, help="square image size (default: the env preset's)")
     p.add_argument("--no-depth", action="store_true", help="do not record depth")
     p.add_argument("--oracle", action="store_true",
                    help="ALOHA tasks: append the task objects' poses to the state (privileged, for state-only policies)")

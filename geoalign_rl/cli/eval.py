@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common
+from geoalign_rl.cli.common import add_common, non_negative_int, positive_int
 
 __all__ = ["register", "report"]
 
@@ -28,22 +28,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="evaluate a `geoalign finetune` run instead of --ckpt: its base policy driven by the learned "
                    "noise policy (deterministic mean), chunks executed as in training unless --replan-every")
     p.add_argument("--shard", default="0/1", help="run shard i of n (i/n); shards' logs merge in OUT")
-    p.add_argument("--workers", type=int, default=1,
+    p.add_argument("--workers", type=positive_int, default=1,
                    help="run N shards at once on --engine (default 1: this process only); the report is merged once")
     p.add_argument("--engine", choices=("ray", "slurm"), default="ray",
                    help="with --workers: Ray tasks (local, or the cluster at --ray-address / RAY_ADDRESS) or a "
                    "Slurm job array through submitit (logs in OUT/slurm)")
     p.add_argument("--ray-address", help="a running Ray cluster (e.g. auto); default: a local Ray instance")
     p.add_argument("--slurm-partition", help="Slurm partition of the job array")
-    p.add_argument("--slurm-timeout-min", type=int, help="Slurm time limit per shard job, in minutes")
-    p.add_argument("--replan-every", type=int, help="actions executed per predicted chunk (default: the policy's)")
-    p.add_argument("--max-steps", type=int, help="cap on steps per episode (default: the task's budget)")
+    p.add_argument("--slurm-timeout-min", type=positive_int, help="Slurm time limit per shard job, in minutes")
+    p.add_argument("--replan-every", type=positive_int, help="actions executed per predicted chunk (default: the policy's)")
+    p.add_argument("--max-steps", type=positive_int, help="cap on steps per episode (default: the task's budget)")
     p.add_argument("--ensemble-decay", type=float,
                    help="ACT temporal ensembling: query every step, older chunks weigh exp(k) more (default: the policy's)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts (default: the policy's; gaussian is the paper's)")
     p.add_argument("--label", help="name of this policy in the tables (default: its variant)")
-    p.add_argument("--record", type=int, default=0, metavar="N",
+    p.add_argument("--record", type=non_negative_int, default=0, metavar="N",
                    help="also write rerun recordings of the first N seeds of each task to OUT/recordings/ "
                    "(extra rollouts with the same seeds, measured depth on, run after the evaluation; needs --ckpt)")
     p.set_defaults(func=run)

@@ -217,14 +217,26 @@ def _collect_with_planner(expert, config: CollectConfig, seeds: list[int], out: 
             for attempt in run.attempts:
                 if not attempt.success:
                     writer.record_attempt(config.task, attempt.seed, False, attempt.reason)
+                    _log_demo(writer, config, attempt.seed, f"dropped: {attempt.reason}")
         if run.traj_path is None:
             return 0
         overrides = config.env_overrides()
         report = import_maniskill(run.traj_path, out, task_id=config.task, source="motionplanning",
                                   control_mode=overrides.pop("control_mode", None), **overrides)
+    with DemoWriter(out) as writer:
+        have = _successes(writer, config.task)
     for failure in report.failed:
-        log.info("seed %d dropped: %s", failure["seed"], failure["reason"])
+        log.info("%s seed %d: dropped: %s (%d/%d demonstrations)", config.task, failure["seed"], failure["reason"],
+                 have, config.num)
+    for name in report.committed:
+        log.info("%s %s: kept, from a motion plan (%d/%d demonstrations)", config.task, name, have, config.num)
     return len(report.committed)
+
+
+def _log_demo(writer: DemoWriter, config: CollectConfig, seed: int, outcome: str) -> None:
+    """One progress line per tried seed: kept, or why it was dropped, and the store's count k/num."""
+    log.info("%s seed %d: %s (%d/%d demonstrations)", config.task, seed, outcome, _successes(writer, config.task),
+             config.num)
 
 
 def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], out: Path) -> int:
@@ -241,13 +253,16 @@ def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], 
                 actions, info = expert.joint_trajectory(seed)
                 if not bool(info.get("success", True)):
                     writer.record_attempt(config.task, seed, False, "the scripted run did not solve the task")
+                    _log_demo(writer, config, seed, "dropped: the scripted run did not solve the task")
                     continue
                 frames, success = record_episode(env, seed, actions=torch.as_tensor(actions, dtype=torch.float32))
                 if not success:
                     writer.record_attempt(config.task, seed, False, "replaying the scripted actions did not solve the task")
+                    _log_demo(writer, config, seed, "dropped: replaying the scripted actions did not solve the task")
                     continue
                 writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
                                    extra={"source": "scripted", "expert": type(expert).__name__})
+                _log_demo(writer, config, seed, "kept")
                 added += 1
     finally:
         expert.close()
@@ -268,9 +283,11 @@ def _collect_with_policy(config: CollectConfig, seeds: list[int], out: Path) -> 
                 frames, success = record_episode(env, seed, policy=policy, stop_on_success=False)
                 if not success:
                     writer.record_attempt(config.task, seed, False, "scripted expert did not solve the task")
+                    _log_demo(writer, config, seed, "dropped: scripted expert did not solve the task")
                     continue
                 writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
                                    extra={"source": "scripted"})
+                _log_demo(writer, config, seed, "kept")
                 added += 1
     finally:
         env.close()

@@ -145,6 +145,8 @@ def _render_maniskill(cfg: RenderConfig, writer: RGBDWriter, rng: np.random.Gene
                     depth = data["depth"][0, ..., 0].cpu().numpy().astype(np.float32) / 1000.0
                     K = obs["sensor_param"][cam]["intrinsic_cv"][0].cpu().numpy()
                     _add(writer, cfg, rgb, depth, K, ep, f"{task}/{cam}", rng)
+            log.info("render maniskill: episode %d/%d (%s) done, %d frames rendered", ep + 1, cfg.episodes, task,
+                     len(writer))
     finally:
         for env in envs.values():
             env.close()
@@ -237,5 +239,6 @@ def _render_mujoco(cfg: RenderConfig, writer: RGBDWriter, rng: np.random.Generat
                 body_seg = np.where(geom_id >= 0, model.geom_bodyid[np.maximum(geom_id, 0)] + 1, 0)
                 K = _intrinsic_from_fovy(float(model.cam_fovy[model.camera(cam).id]), cfg.width, cfg.height)
                 _add(writer, cfg, rgb, depth, K, first_episode + ep, f"aloha/{cam}", rng, transparent=transparent, segmentation=body_seg)
+            log.info("render mujoco: episode %d/%d done, %d frames rendered", ep + 1, cfg.episodes, len(writer))
     finally:
         renderer.close()
