@@ -42,8 +42,6 @@ FAILURES = {
     "keyerror with a message": (lambda t, p: ["eval", "--random", "--suite", "nope", "--out", str(t / "e")],
                                 "no suite 'nope': expected one of"),
     "not a checkpoint": (lambda t, p: ["policy", "info", "--ckpt", str(t / "weights.pt")], "is not a policy checkpoint"),
-    "bad eval flag": (lambda t, p: ["eval", "--random", "--task", "aloha/plate_top", "--workers", "0", "--out",
-                                    str(t / "e")], "--workers 0 is invalid: expected an integer >= 1"),
 }
 
 
@@ -111,6 +109,7 @@ def test_debug_flag_and_env_show_the_traceback(tmp_path, monkeypatch, capsys):
 
 ZERO_COUNTS = [
     ["eval", "--random", "--task", "t", "--out", "o", "--episodes", "0"],
+    ["eval", "--random", "--task", "t", "--out", "o", "--workers", "0"],
     ["train", "--demos", "d", "--out", "o", "--steps", "0"],
     ["train", "--demos", "d", "--out", "o", "--batch-size", "0"],
     ["train", "--demos", "d", "--out", "o", "--grad-accum", "0"],
