@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                num={"help": "successful demonstrations wanted (default: the preset's: 5 for cpu, the paper's data regime for paper)"})
     c.add_argument("--max-attempts", type=positive_int, help="stop after this many seeds tried in all (default 3 * num + 10)")
     _add_env_flags(c)
-    c.set_defaults(func=_clean_errors(run_collect))
+    c.set_defaults(func=run_collect)
 
     i = actions.add_parser("import", help="import ManiSkill trajectories or LIBERO demo files into a store",
                            description="ManiSkill (--format maniskill, default): replays each episode of a trajectory "
@@ -54,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                task={"help": "task id (default: maniskill/<env_id of the file>, or <suite>/<name> of a LIBERO file name)"})
     i.add_argument("--keep-failed", action="store_true", help="also store episodes that do not end in success")
     _add_env_flags(i)
-    i.set_defaults(func=_clean_errors(run_import))
+    i.set_defaults(func=run_import)
 
     n = actions.add_parser("info", help="print episodes, successes, lengths and action/state statistics")
     n.add_argument("dir", type=Path, help="store directory")
@@ -69,22 +69,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("dir", type=Path, help="store directory")
     add_common(s, "out", out={"required": True, "help": "output JSON file"})
     s.set_defaults(func=run_stats)
-
-
-def _clean_errors(run):
-    """Bad input (unknown task, bad config, damaged store, missing file) prints one line, exit code 2."""
-
-    def wrapped(args: argparse.Namespace) -> int:
-        from geoalign_rl.config import ConfigError
-        from geoalign_rl.demos.store import DemoStoreError
-
-        try:
-            return run(args)
-        except (ConfigError, DemoStoreError, KeyError, NotImplementedError, FileNotFoundError, ValueError) as err:
-            print(f"error: {err.args[0] if isinstance(err, KeyError) and err.args else err}", file=sys.stderr)
-            return 2
-
-    return wrapped
 
 
 def _add_env_flags(p: argparse.ArgumentParser) -> None:
