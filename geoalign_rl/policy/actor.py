@@ -230,6 +230,8 @@ class HeadStage(nn.Module):
         return torch.stack(rows).to(device)  # [n, H, A]
 
     def forward(self, state, vlm_tokens, vlm_mask, *rest):
+        """Inputs in ``make_policy``'s order: normalized state, VLM tokens and mask, [geometry tokens],
+        then the optional flow noise, the raw state and the episode seed (both only for the initial noise)."""
         raw_state, seed = rest[-2:]
         rest = rest[:-2]
         geo_tokens, noise = rest if self.use_geometry else (None, *rest)
