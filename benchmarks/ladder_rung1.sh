@@ -22,4 +22,7 @@ for t in "${TASKS[@]}"; do
       --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every 1000 --initial-noise zeros
   $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" --episodes 50 --seed 1000 \
       --out "$ROOT/eval"
+  # ACT temporal ensembling (chosen on transfer_cube's validation seeds 2000-2029)
+  $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" --episodes 50 --seed 1000 \
+      --ensemble-decay 0.01 --out "$ROOT/eval_ensemble"
 done
