@@ -114,6 +114,8 @@ class CollectConfig(PresetConfig):
         check(self.num is not None, "num", self.num, "a number of demonstrations (or a regime that names this task)")
         check(self.num > 0, "num", self.num, "a positive number of demonstrations")
         check(self.seed >= 0, "seed", self.seed, "a non-negative seed")
+        check(not self.oracle or self.task.startswith("aloha/"), "oracle", self.oracle,
+              f"False for {self.task!r}: the oracle observation exists for aloha/ tasks only")
         if self.max_attempts is None:
             self.max_attempts = 3 * self.num + 10
         check(self.max_attempts >= self.num, "max_attempts", self.max_attempts, f">= num ({self.num})")

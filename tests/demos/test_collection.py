@@ -145,3 +145,12 @@ def test_cli_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
     assert main(["demos", "import", str(tmp_path / "x.h5"), "--out", str(out)]) == 2
     assert main(["demos", "info", str(out)]) == 1
     assert "not a demonstration store" in capsys.readouterr().err
+
+
+def test_the_oracle_observation_is_refused_before_collecting_for_a_task_without_it():
+    from geoalign_rl.config import ConfigError
+    from geoalign_rl.demos.collection import CollectConfig
+
+    with pytest.raises(ConfigError, match="aloha/ tasks only"):
+        CollectConfig(task="maniskill/PushCube-v1", num=1, oracle=True)
+    assert CollectConfig(task="aloha/transfer_cube", num=1, oracle=True).env_overrides()["oracle"] is True
