@@ -12,8 +12,8 @@ gym-aloha's ``top``, ``left_wrist`` and ``right_wrist``; the model's other camer
 **State layout (14-D, the paper's).** ``left_waist, left_shoulder, left_elbow, left_forearm_roll,
 left_wrist_angle, left_wrist_rotate`` (rad), ``left_gripper`` (normalized finger opening, 0 closed
 .. 1 open), then the same seven for the right arm. With ``oracle=True`` the state also holds the
-pose of every task object (each free joint's ``x, y, z, qw, qx, qy, qz``, named
-``oracle/<joint>/<coordinate>``): privileged information for state-only policies, which tells the
+pose of every task object (each free joint's ``x, y, z, qw, qx, qy, qz`` and its yaw as
+``cos, sin`` of 1, 2 and 4 times it, named ``oracle/<joint>/<coordinate>``): privileged information for state-only policies, which tells the
 control problem apart from the perception problem.
 
 **Control rate.** gym-aloha keeps MuJoCo's default 2 ms physics timestep and controls at 50 Hz
@@ -69,7 +69,13 @@ ALOHA_STATE_LAYOUT = tuple(
     f"{side}_{j}" for side in ("left", "right") for j in (*_ARM_JOINTS, "gripper")
 )
 CONTROL_MODES = ("joint_pos", "ee_mocap")
-ORACLE_COORDINATES = ("x", "y", "z", "qw", "qx", "qy", "qz")  # a free joint's qpos
+# A free joint's qpos (position, quaternion w x y z), then its yaw (heading about the table's z
+# axis) as harmonics cos/sin(k yaw) for k = 1, 2, 4: a box's grasp follows its yaw modulo 90 deg
+# and a yaw-symmetric object's modulo 180 deg, which the k = 4 and k = 2 pairs give as continuous
+# features (the quaternion's (qw, qz) = (cos, sin)(yaw / 2) would need a 4-tooth saw for it).
+ORACLE_QPOS = ("x", "y", "z", "qw", "qx", "qy", "qz")
+ORACLE_YAW_HARMONICS = (1, 2, 4)
+ORACLE_COORDINATES = ORACLE_QPOS + tuple(f"{f}{k}yaw" for k in ORACLE_YAW_HARMONICS for f in ("cos", "sin"))
 # gym-aloha's start pose: per arm 6 joints + two finger positions.
 START_ARM_POSE = (0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239) * 2
 # Finger position limits of the puppet gripper (gym_aloha.constants), for the 0..1 normalization.
@@ -118,7 +124,8 @@ class AlohaConfig(MujocoConfig):
     control_mode: str = "joint_pos"  # joint_pos (14-D absolute) or ee_mocap (16-D mocap targets)
     mocap_torque_scale: float = 10.0  # weld torque scale for ee_mocap on MuJoCo >= 3
     # Privileged observation (the learning ladder's first rung): append every task object's pose,
-    # position (m) and orientation quaternion (w, x, y, z) of each free joint, to the 14-D state.
+    # position (m), orientation quaternion (w, x, y, z) and yaw harmonics of each free joint
+    # (ORACLE_COORDINATES), to the 14-D state.
     oracle: bool = False
 
     PRESETS: ClassVar[dict] = {
@@ -228,7 +235,14 @@ class AlohaEnv(MujocoEnv):
         for side in ("left", "right"):
             parts.append(qpos[self._qpos_arm[side]])
             parts.append(normalize_gripper(qpos[self._qpos_finger[side][:1]]))
-        parts.append(qpos[self._oracle_qpos])  # empty without the oracle
+        if len(self._oracle_qpos):
+            poses = qpos[self._oracle_qpos].reshape(-1, 7)  # [objects, x y z qw qx qy qz]
+            w, x, y, z = poses[:, 3:].T
+            yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))  # [objects]
+            k = np.asarray(ORACLE_YAW_HARMONICS, dtype=float)
+            angles = yaw[:, None] * k  # [objects, harmonics]
+            harmonics = np.stack([np.cos(angles), np.sin(angles)], axis=-1).reshape(len(poses), -1)
+            parts.append(np.concatenate([poses, harmonics], axis=1).reshape(-1))
         return np.concatenate(parts)
 
     def _initialize_episode(self, rng: np.random.Generator) -> None:

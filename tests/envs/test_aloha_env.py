@@ -171,3 +171,26 @@ def test_policy_expectations_are_checked_against_the_env(env):
 def test_unknown_camera_is_a_clear_error():
     with pytest.raises(ConfigError, match="camera 'cam_nope' is not in the model"):
         make_env("aloha/transfer_cube", image_size=16, cameras=("cam_nope",))
+
+
+def test_oracle_state_holds_each_objects_pose_and_yaw_harmonics():
+    from geoalign_rl.envs.aloha import ORACLE_COORDINATES
+    from geoalign_rl.tasks.aloha._suite import quat_yaw
+
+    env = make_env("aloha/plate_top", oracle=True, cameras=())
+    try:
+        env.set_seed(3)
+        td = env.reset()
+        layout = env.state_layout
+        state = td.get(keys.STATE).numpy()
+        assert state.shape == (len(layout),) and layout[: len(ALOHA_STATE_LAYOUT)] == ALOHA_STATE_LAYOUT
+        for body in ("block", "plate"):
+            entry = {c: state[layout.index(f"oracle/{body}/joint/{c}")] for c in ORACLE_COORDINATES}
+            np.testing.assert_allclose([entry[c] for c in "xyz"], env.physics.body_pos(body), atol=1e-5)
+            yaw = quat_yaw([entry[c] for c in ("qw", "qx", "qy", "qz")])
+            for k in (1, 2, 4):  # a box's grasp repeats every 90 deg: cos/sin(4 yaw) are continuous in it
+                np.testing.assert_allclose(
+                    [entry[f"cos{k}yaw"], entry[f"sin{k}yaw"]], [np.cos(k * yaw), np.sin(k * yaw)], atol=1e-5
+                )
+    finally:
+        env.close()
