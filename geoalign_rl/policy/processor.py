@@ -55,7 +55,11 @@ class ProcessorConfig(PresetConfig):
     relative_state_index: tuple[int, ...] | None = None
     # "mean_std" (z-score with dataset statistics) or "none".
     normalization: str = "mean_std"
-    eps: float = 1e-6  # floor on the standard deviation
+    # Floor on the standard deviation (in the dimension's own unit: rad, m, quaternion). A dimension
+    # that varies less than this across the data set (a resting object's height, a flat object's
+    # tilt, an idle joint) is divided by the floor, not blown up to unit variance: at 1e-6 such sim
+    # noise became O(1) per-episode features, an episode id to memorize (benchmarks/LADDER.md).
+    eps: float = 1e-3
 
     PRESETS: ClassVar[dict] = {
         # ALOHA: 12 arm joints relative, 2 grippers absolute.
