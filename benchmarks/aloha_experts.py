@@ -22,13 +22,13 @@ import argparse
 import json
 import os
 import platform
-import tempfile
 import time
 
 from geoalign_rl.rendering import configure_rendering
 
 configure_rendering()
 
+from geoalign_rl.atomic import atomic_write_text  # noqa: E402
 from geoalign_rl.tasks.registry import BENCHMARK_SUITES  # noqa: E402
 
 SUITE = tuple(BENCHMARK_SUITES["aloha_geometry"])  # the paper's eight tasks
@@ -98,11 +98,7 @@ def main(argv=None) -> None:
             f"{r['median_episode_steps']} | {r['median_seconds']:.1f} | {r['failed_seeds'] or '-'} |"
         )
     if args.out:
-        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(args.out)) or ".", suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump({"args": vars(args), "results": results}, f, indent=1)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, args.out)
+        atomic_write_text(args.out, json.dumps({"args": vars(args), "results": results}, indent=1))
 
 
 if __name__ == "__main__":

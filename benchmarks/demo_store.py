@@ -26,6 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.demos import ActionChunkSampler, DemoStore, DemoWriter
 
 CAMERAS = ("base_camera", "hand_camera")
@@ -104,9 +105,7 @@ def main(argv=None) -> int:
         f"Chunked batches vs full slices: {med['slices'] / med['chunks']:.1f}x faster "
         "(one observation per sample instead of 16).",
     ]
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(args.out)
+    atomic_write_text(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -30,6 +30,7 @@ import time
 import torch
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.envs import make_batched_env, make_env
 
 
@@ -172,10 +173,7 @@ def main(argv=None) -> int:
             result["batched"].append(row)
     result["machine"]["load_avg_at_end"] = os.getloadavg()
     if args.out:
-        tmp = args.out + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(result, f, indent=2)
-        os.replace(tmp, args.out)
+        atomic_write_text(args.out, json.dumps(result, indent=2))
     return 0
 
 

@@ -24,6 +24,7 @@ from geoalign_rl.rendering import configure_rendering
 
 configure_rendering()
 
+from geoalign_rl.atomic import atomic_write_text  # noqa: E402
 from geoalign_rl.demos.maniskill_import import import_maniskill, read_trajectory_index  # noqa: E402
 from geoalign_rl.tasks.maniskill.experts import MotionPlanningExpert, convert_control_mode  # noqa: E402
 from geoalign_rl.tasks.maniskill.standard import STANDARD_SUITE  # noqa: E402
@@ -117,9 +118,7 @@ def write_table(rows: list[dict], args: argparse.Namespace) -> None:
             f"{r['converted'] / r['seeds']:.0%} | {replayed} | {fails} | {r['plan_s'] / r['seeds']:.2f} | "
             f"{r['conv_s'] / max(r['planned'], 1):.2f} |"
         )
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(args.out)
+    atomic_write_text(args.out, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -224,10 +224,9 @@ def main(argv=None) -> int:
               f"{row['raw_fast_render']['steps_per_s']:.2f} | {'-' if par is None else f'{par:.2f} (N={args.workers})'} | "
               f"{w['reset_s']:.2f} | {protocol_hours(w['steps_per_s'], row['raw_fast_render']['reset_s']):.0f} / "
               f"{protocol_hours(w['steps_per_s'], row['raw_fast_render']['reset_s'], fraction=0.5):.0f} |")
-    tmp = args.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(tmp, args.out)
+    from geoalign_rl.atomic import atomic_write_text
+
+    atomic_write_text(args.out, json.dumps(results, indent=1))
     return 0
 
 

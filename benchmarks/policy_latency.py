@@ -23,7 +23,6 @@ import gc
 import os
 import platform
 import statistics
-import tempfile
 import time
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.policy.actor import make_policy
 from geoalign_rl.policy.config import QUERY_SOURCE, VARIANTS, GeoAlignConfig
 
@@ -186,11 +186,7 @@ def main() -> None:
     text = header + "\n\n" + table(results, presets) + "\n"
     print("\n" + text)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=args.out.parent, prefix=f".{args.out.name}.", suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, args.out)
+        atomic_write_text(args.out, text)
 
 
 if __name__ == "__main__":

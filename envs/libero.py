@@ -74,6 +74,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.config import ConfigError, PresetConfig, check
 from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
 from geoalign_rl.tasks.libero import SUITE_MAX_STEPS  # policy steps per episode, after the settle steps
@@ -169,10 +170,7 @@ def write_libero_config(package_dir: str | os.PathLike, cache_dir: str | os.Path
     paths = {"benchmark_root": root, "bddl_files": root / "bddl_files", "init_states": root / "init_files",
              "datasets": root.parent / "datasets", "assets": root / "assets"}  # fmt: skip
     path = Path(cache_dir) / "config.yaml"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".config.yaml.{os.getpid()}")
-    tmp.write_text(json.dumps({k: str(v) for k, v in paths.items()}, indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps({k: str(v) for k, v in paths.items()}, indent=1))
     return path
 
 

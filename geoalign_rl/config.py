@@ -36,13 +36,17 @@ import json
 import typing
 from typing import Any, ClassVar, TypeVar
 
-__all__ = ["PresetConfig", "check", "ConfigError"]
+__all__ = ["PresetConfig", "check", "ConfigError", "CheckpointMismatchError"]
 
 C = TypeVar("C", bound="PresetConfig")
 
 
 class ConfigError(ValueError):
     """A config value is invalid, or a config does not match what it is used with."""
+
+
+class CheckpointMismatchError(ConfigError):
+    """The weights in a checkpoint do not match the model they are loaded into (keys, shapes or config)."""
 
 
 def check(condition: bool, field: str, value: Any, expected: str, owner: str | None = None) -> None:

@@ -51,6 +51,7 @@ import torch
 from tensordict import TensorDict
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_file
 from geoalign_rl.demos.store import DemoWriter
 from geoalign_rl.envs._schema import as_image_size
 
@@ -218,8 +219,7 @@ def write_libero_hdf5(path, agentview, eye_in_hand, states, actions, instruction
     import h5py
 
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as h5:
+    with atomic_file(path) as tmp, h5py.File(tmp, "w") as h5:
         data = h5.create_group("data")
         data.attrs["problem_info"] = json.dumps({"problem_name": "libero_tabletop_manipulation", "language_instruction": instruction})
         data.attrs["macros_image_convention"] = image_convention
@@ -234,5 +234,4 @@ def write_libero_hdf5(path, agentview, eye_in_hand, states, actions, instruction
             rewards = np.zeros(len(u), np.uint8)
             rewards[-1] = 1
             demo["rewards"], demo["dones"] = rewards, rewards
-    os.replace(tmp, path)
     return path

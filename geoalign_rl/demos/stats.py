@@ -24,7 +24,8 @@ from typing import Sequence
 import torch
 
 from geoalign_rl import keys
-from geoalign_rl.demos.store import DemoStore, _atomic_write_text, _key_name
+from geoalign_rl.atomic import atomic_write_text
+from geoalign_rl.demos.store import DemoStore, _key_name
 
 __all__ = ["FeatureStats", "compute_stats", "save_stats", "load_stats", "summarize", "format_summary"]
 
@@ -97,9 +98,7 @@ def compute_stats(
 
 def save_stats(stats: dict[str, FeatureStats], path: str | os.PathLike) -> None:
     """Writes ``stats`` as JSON, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(path, json.dumps({k: v.to_dict() for k, v in stats.items()}, indent=1))
+    atomic_write_text(path, json.dumps({k: v.to_dict() for k, v in stats.items()}, indent=1), fsync=True)
 
 
 def load_stats(path: str | os.PathLike) -> dict[str, FeatureStats]:

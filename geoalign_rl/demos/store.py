@@ -57,7 +57,6 @@ import fcntl
 import hashlib
 import json
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -67,6 +66,7 @@ import torch
 from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 
 __all__ = ["DemoStore", "DemoWriter", "EpisodeInfo", "DemoStoreError", "FORMAT", "VERSION"]
 
@@ -156,19 +156,6 @@ def _row_bytes(spec: dict) -> int:
 def _manifest_checksum(manifest: dict) -> str:
     body = {k: v for k, v in manifest.items() if k != "checksum"}
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _read_manifest(root: Path) -> dict:
@@ -480,7 +467,7 @@ class DemoWriter:
 
     def _commit(self) -> None:
         self.manifest["checksum"] = _manifest_checksum(self.manifest)
-        _atomic_write_text(self.root / MANIFEST, json.dumps(self.manifest, indent=1))
+        atomic_write_text(self.root / MANIFEST, json.dumps(self.manifest, indent=1), fsync=True)
 
     def close(self) -> None:
         if not self._lock.closed:

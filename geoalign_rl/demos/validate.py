@@ -19,7 +19,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,10 +29,10 @@ from geoalign_rl import keys
 from geoalign_rl.demos.store import (
     DemoStore,
     DemoStoreError,
+    _episode_hash,
     _key_name,
     _manifest_checksum,
     _row_bytes,
-    _to_bytes,
 )
 
 __all__ = ["Problem", "check_frames", "validate_store"]
@@ -109,11 +108,7 @@ def _check_layout(store: DemoStore) -> list[Problem]:
 
 def _check_checksum(store: DemoStore, ep, e) -> list[Problem]:
     """The episode's rows hash to the sha256 recorded when it was committed."""
-    digest = hashlib.sha256()
-    for name in sorted(store.schema):
-        digest.update(name.encode())
-        digest.update(_to_bytes(ep.get(tuple(name.split("/")))))
-    if digest.hexdigest() != e.sha256:
+    if _episode_hash({name: ep.get(tuple(name.split("/"))) for name in store.schema}) != e.sha256:
         return [Problem(e.name, "checksum mismatch: its frames changed on disk after they were committed")]
     return []
 

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from geoalign_rl.atomic import atomic_write
 from geoalign_rl.diagnostics.recording import attention_overlay, gep_view, predicted_depth
 from geoalign_rl.models.preprocess import preprocess_depth
 
@@ -52,11 +53,10 @@ def _plt():
 
 def _save(fig, path: str | os.PathLike) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=110)
-    _plt().close(fig)
-    os.replace(tmp, path)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    finally:
+        _plt().close(fig)
     return path
 
 

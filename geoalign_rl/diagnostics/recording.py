@@ -45,6 +45,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_file
 from geoalign_rl.models.preprocess import IMAGENET_MEAN, IMAGENET_STD, preprocess_depth, preprocess_images
 from geoalign_rl.policy.actor import GeoAlignActor
 
@@ -151,54 +152,49 @@ def record_episode(
     gep_size = actor.stage("gep").encoder.config.image_size if has_gep else None
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    rec = rr.RecordingStream(application_id, recording_id=path.stem)
-    rec.save(str(tmp))
-    steps, replans, ret, success = 0, 0, 0.0, False
-    chunk = None
-    try:
-        td = env.reset(TensorDict({keys.SEED: torch.tensor([int(seed)])}, []))
-        with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            while max_steps is None or steps < max_steps:
-                rec.set_time("step", sequence=steps)
-                images = torch.stack([td.get(keys.image_key(c)) for c in cams])  # [V, 3, H, W]
-                for v, c in enumerate(cams):
-                    rec.log(f"camera/{c}/rgb", rr.Image(_np(images[v].permute(1, 2, 0))))
-                    depth = td.get(keys.depth_key(c), None)
-                    if depth is not None:
-                        rec.log(f"camera/{c}/depth", rr.DepthImage(_np(depth.float()), meter=1.0))
-                rec.log("state", rr.Scalars(_np(td.get(keys.STATE).float())))
-                if steps % replan_every == 0:
-                    out = actor(td.clone())
-                    chunk = out.get(keys.ACTION_CHUNK)  # [H, A]
-                    replans += 1
-                    rec.log("action/chunk", rr.Tensor(_np(chunk), dim_names=["step", "action_dim"]))
-                    if has_gep:
-                        _log_geometry(rec, rr, actor, out, images, cams, gep_size)
-                action = chunk[steps % replan_every]  # [A]
-                rec.log("action/executed", rr.Scalars(_np(action)))
-                td.set(keys.ACTION, action.clone())
-                td = env.step(td)
-                nxt = td.get(keys.NEXT)
-                reward = float(nxt.get(keys.REWARD).sum())
-                hit = bool(nxt.get(keys.SUCCESS).any())
-                ret += reward
-                success |= hit
-                steps += 1
-                rec.set_time("step", sequence=steps)
-                rec.log("reward", rr.Scalars(reward))
-                rec.log("success", rr.Scalars(float(hit)))
-                done = bool(nxt.get(keys.DONE).any())
-                td = step_mdp(td)
-                if done:
-                    break
-    except BaseException:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)  # no half-written recording is left behind
-        raise
-    rec.disconnect()
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:  # no half-written recording is left behind
+        rec = rr.RecordingStream(application_id, recording_id=path.stem)
+        rec.save(tmp)
+        steps, replans, ret, success = 0, 0, 0.0, False
+        chunk = None
+        try:
+            td = env.reset(TensorDict({keys.SEED: torch.tensor([int(seed)])}, []))
+            with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                while max_steps is None or steps < max_steps:
+                    rec.set_time("step", sequence=steps)
+                    images = torch.stack([td.get(keys.image_key(c)) for c in cams])  # [V, 3, H, W]
+                    for v, c in enumerate(cams):
+                        rec.log(f"camera/{c}/rgb", rr.Image(_np(images[v].permute(1, 2, 0))))
+                        depth = td.get(keys.depth_key(c), None)
+                        if depth is not None:
+                            rec.log(f"camera/{c}/depth", rr.DepthImage(_np(depth.float()), meter=1.0))
+                    rec.log("state", rr.Scalars(_np(td.get(keys.STATE).float())))
+                    if steps % replan_every == 0:
+                        out = actor(td.clone())
+                        chunk = out.get(keys.ACTION_CHUNK)  # [H, A]
+                        replans += 1
+                        rec.log("action/chunk", rr.Tensor(_np(chunk), dim_names=["step", "action_dim"]))
+                        if has_gep:
+                            _log_geometry(rec, rr, actor, out, images, cams, gep_size)
+                    action = chunk[steps % replan_every]  # [A]
+                    rec.log("action/executed", rr.Scalars(_np(action)))
+                    td.set(keys.ACTION, action.clone())
+                    td = env.step(td)
+                    nxt = td.get(keys.NEXT)
+                    reward = float(nxt.get(keys.REWARD).sum())
+                    hit = bool(nxt.get(keys.SUCCESS).any())
+                    ret += reward
+                    success |= hit
+                    steps += 1
+                    rec.set_time("step", sequence=steps)
+                    rec.log("reward", rr.Scalars(reward))
+                    rec.log("success", rr.Scalars(float(hit)))
+                    done = bool(nxt.get(keys.DONE).any())
+                    td = step_mdp(td)
+                    if done:
+                        break
+        finally:
+            rec.disconnect()
     return RecordedEpisode(str(path), int(seed), steps, success, ret, replans)
 
 

@@ -42,13 +42,11 @@ Example:
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import math
 import os
 import shutil
 import signal
-import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -65,12 +63,13 @@ from torchrl.objectives import ClipPPOLoss, SACLoss, SoftUpdate
 from torchrl.objectives.value import GAE
 
 from geoalign_rl import keys
-from geoalign_rl.atomic import atomic_write
+from geoalign_rl.atomic import atomic_dir, atomic_torch_save, atomic_write, atomic_write_text
 from geoalign_rl.config import ConfigError
 from geoalign_rl.finetune.config import FinetuneConfig
 from geoalign_rl.finetune.latent_policy import FinetunedActor, FrozenBase, make_latent_actor, make_qvalue, make_value
 from geoalign_rl.finetune.noise_env import make_noise_env
 from geoalign_rl.progress import get_logger, progress
+from geoalign_rl.run_dir import file_sha256
 from geoalign_rl.run_lock import run_lock
 
 __all__ = ["DSRLTrainer", "load_finetuned_policy", "FORMAT"]
@@ -88,7 +87,7 @@ _TRANSITION_KEYS = [
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    atomic_write(path, lambda p: Path(p).write_text(json.dumps(obj, indent=2) + "\n"))
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
 def _interrupt_on_sigterm():
@@ -101,14 +100,6 @@ def _interrupt_on_sigterm():
         raise KeyboardInterrupt(f"signal {signum}")
 
     return signal.signal(signal.SIGTERM, interrupt)
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 class _BehaviorPolicy(TensorDictModuleBase):
@@ -166,18 +157,16 @@ class DSRLTrainer:
             if diff or saved["task"] != task:
                 raise ConfigError(f"{self.run_dir} was started with other settings (run vs now: {diff}, task "
                                   f"{saved['task']!r} vs {task!r}): rerun with the same ones to resume, or use a new --out")
-            same = read_config(policy_dir).to_dict() == read_config(base_copy).to_dict() and _sha256(
-                Path(policy_dir) / "model.safetensors") == _sha256(base_copy / "model.safetensors")
+            same = read_config(policy_dir).to_dict() == read_config(base_copy).to_dict() and file_sha256(
+                Path(policy_dir) / "model.safetensors") == file_sha256(base_copy / "model.safetensors")
             if not same:
                 raise ConfigError(f"{policy_dir} is not the base policy of {self.run_dir} (its copy is {base_copy})")
             if saved["config"] != meta["config"]:
                 _write_json(run_json, {**saved, "config": meta["config"]})  # the new schedule
         else:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(dir=self.run_dir, prefix=".base_policy."))
-            for name in ("model.safetensors", "config.json"):
-                shutil.copy2(Path(policy_dir) / name, tmp / name)
-            os.replace(tmp, base_copy)
+            with atomic_dir(base_copy) as tmp:
+                for name in ("model.safetensors", "config.json"):
+                    shutil.copy2(Path(policy_dir) / name, tmp / name)
             _write_json(run_json, meta)
         self.task = task
         self.base = FrozenBase(load_policy(base_copy))
@@ -227,7 +216,7 @@ class DSRLTrainer:
         state = {"format": FORMAT, "transitions": self.transitions, "updates": self.updates, "next_eval": self.next_eval,
                  "loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(), "rng": torch.get_rng_state(),
                  "buffer": buffer, "scalars": self.scalars, "config": self.config.to_dict()}
-        atomic_write(self.checkpoint_path, lambda p: torch.save(state, p))
+        atomic_torch_save(self.checkpoint_path, state)
         weights = {k: v.detach().cpu().contiguous() for k, v in self.actor.state_dict().items()}
         folder = self.run_dir / "latent_policy"
         atomic_write(folder / "model.safetensors", lambda p: save_file(weights, p, metadata={"format": FORMAT}))
@@ -298,7 +287,7 @@ class DSRLTrainer:
         text = (f"# Fine-tuning evaluations of {self.run_dir}\n\nSeeds {self.config.eval_seed} .. "
                 f"{self.config.eval_seed + self.config.eval_episodes - 1}; success % [Wilson 95% interval]. "
                 "`base`: the frozen policy before fine-tuning; `tN`: after N transitions.\n\n" + table + "\n")
-        atomic_write(self.run_dir / "eval" / "results.md", lambda p: Path(p).write_text(text))
+        atomic_write_text(self.run_dir / "eval" / "results.md", text)
 
     # -- updates ------------------------------------------------------------------------------
     def _sac_updates(self, batch: TensorDictBase) -> dict[str, float]:

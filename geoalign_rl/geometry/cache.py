@@ -46,23 +46,15 @@ from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder
 from geoalign_rl.progress import get_logger, progress
+from geoalign_rl.run_dir import file_sha256
 from geoalign_rl.run_lock import run_lock
 
-__all__ = ["build_feature_cache", "GEPFeatureCache", "images_from_tensordict", "file_sha256", "partial_dir", "CACHE_FORMAT"]
+__all__ = ["build_feature_cache", "GEPFeatureCache", "images_from_tensordict", "partial_dir", "CACHE_FORMAT"]
 
 CACHE_FORMAT = "geoalign-gep-cache/1"
 PROGRESS = "progress.json"  # in the partial directory: frames done and what they were computed from
 
 log = get_logger(__name__)
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """SHA-256 of a file (identifies the checkpoint a cache was computed with)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 class _StackedViews:

@@ -37,12 +37,13 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from geoalign_rl.atomic import atomic_dir
 
 __all__ = ["FORMAT", "RGBDWriter", "RGBDDataset", "split_episodes", "import_rgbd_folder", "read_image", "read_depth"]
 
@@ -106,10 +107,6 @@ class RGBDWriter:
             raise ValueError(f"no frames were added to {str(self.path)!r}")
         episodes = sorted(set(self._ep))
         remap = {e: i for i, e in enumerate(episodes)}
-        tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
         arrays = {
             "rgb": np.stack(self._rgb),
             "depth": np.stack(self._depth),
@@ -119,8 +116,6 @@ class RGBDWriter:
         }
         if self._raw:
             arrays["raw_depth"] = np.stack(self._raw)
-        for name, arr in arrays.items():
-            np.save(tmp / f"{name}.npy", arr)
         H, W = arrays["rgb"].shape[1:3]
         meta = {
             "format": FORMAT,
@@ -136,8 +131,10 @@ class RGBDWriter:
             "splits": split_episodes(len(episodes), seed),
             **self.extra_meta,
         }
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
-        os.replace(tmp, self.path)
+        with atomic_dir(self.path) as tmp:
+            for name, arr in arrays.items():
+                np.save(tmp / f"{name}.npy", arr)
+            (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         return RGBDDataset(self.path)
 
 

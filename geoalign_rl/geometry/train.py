@@ -38,6 +38,7 @@ from typing import ClassVar
 import numpy as np
 import torch
 
+from geoalign_rl.atomic import atomic_torch_save, atomic_write_text
 from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.geometry.dataset import RGBDDataset
 from geoalign_rl.geometry.losses import silog_loss, valid_mask
@@ -130,12 +131,6 @@ def _cosine(total_steps: int):
     return lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step, total_steps) / total_steps))
 
 
-def _save_atomic(obj: dict, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def default_device() -> torch.device:
     """CUDA when torch sees a GPU, else the CPU."""
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -218,11 +213,11 @@ def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.
     else:
         save_state_dict(model, run / "before.pth")
         model.to(device)
-        (run / "config.json").write_text(json.dumps({**cfg.to_dict(), "data": str(data), "init": None if init is None else str(init)}, indent=1))
+        atomic_write_text(run / "config.json", json.dumps({**cfg.to_dict(), "data": str(data), "init": None if init is None else str(init)}, indent=1))
 
     def checkpoint() -> None:
-        _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                      "step": step, "config": cfg.to_dict()}, state_path)  # fmt: skip
+        atomic_torch_save(state_path, {"model": model.state_dict(), "optimizer": opt.state_dict(),
+                                       "scheduler": sched.state_dict(), "step": step, "config": cfg.to_dict()})
         save_state_dict(model, run / "post_trained.pth")
 
     logf = open(run / "log.jsonl", "a")

@@ -29,6 +29,8 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
+from geoalign_rl.atomic import atomic_torch_save, atomic_write
+from geoalign_rl.config import CheckpointMismatchError
 from geoalign_rl.models.dinov2 import DINOv2
 from geoalign_rl.models.dpt_head import DPTHead
 
@@ -49,10 +51,6 @@ TAPS = (2, 5, 8, 11)  # blocks whose (final-normed) tokens feed the DPT head (of
 GEP_STAGE = 1  # the paper's geometry_feature_stage: reassembly stage 1 (tap after block 5, 2x upsampling)
 GEP_CHANNELS = 96  # out_channels[1]
 NUM_PARAMETERS = 24_785_089  # official depth_anything_v2_vits.pth
-
-
-class CheckpointMismatchError(ValueError):
-    """A state dict does not have the official Depth Anything V2-Small layout."""
 
 
 class DepthAnythingV2(nn.Module):
@@ -142,14 +140,12 @@ def save_state_dict(model: DepthAnythingV2, path: str | os.PathLike) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     sd = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     if path.suffix == ".safetensors":
         from safetensors.torch import save_file
 
-        save_file(sd, str(tmp))
+        atomic_write(path, lambda tmp: save_file(sd, tmp))
     else:
-        torch.save(sd, tmp)
-    os.replace(tmp, path)
+        atomic_torch_save(path, sd)
     return path
 
 

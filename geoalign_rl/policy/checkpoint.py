@@ -27,7 +27,6 @@ Example:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -36,10 +35,11 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from geoalign_rl.atomic import atomic_write
-from geoalign_rl.config import ConfigError
+from geoalign_rl.atomic import atomic_write, atomic_write_text
+from geoalign_rl.config import CheckpointMismatchError, ConfigError
 from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
+from geoalign_rl.run_dir import file_sha256
 
 __all__ = ["save_policy", "load_policy", "load_weights", "read_config", "weights_digest", "checkpoint_dir",
            "CheckpointMismatchError", "FORMAT"]
@@ -49,10 +49,6 @@ WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
 
 
-class CheckpointMismatchError(ConfigError):
-    """The weights in a checkpoint do not match the policy they are loaded into."""
-
-
 def save_policy(actor: GeoAlignActor, directory: str | os.PathLike) -> Path:
     """Writes ``model.safetensors`` and ``config.json`` of ``actor`` into ``directory``; returns it."""
     directory = Path(directory)
@@ -60,7 +56,7 @@ def save_policy(actor: GeoAlignActor, directory: str | os.PathLike) -> Path:
     state = {k: v.detach().cpu().contiguous() for k, v in actor.state_dict().items()}
     atomic_write(directory / WEIGHTS, lambda p: save_file(state, p, metadata={"format": FORMAT}))
     meta = {"format": FORMAT, "config": actor.config.to_dict()}
-    atomic_write(directory / CONFIG, lambda p: Path(p).write_text(json.dumps(meta, indent=2) + "\n"))
+    atomic_write_text(directory / CONFIG, json.dumps(meta, indent=2) + "\n")
     return directory
 
 
@@ -167,8 +163,4 @@ def weights_digest(directory: str | os.PathLike) -> str:
     path = checkpoint_dir(directory) / WEIGHTS
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: expected the weights written by save_policy")
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    return file_sha256(path)

@@ -20,7 +20,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -29,9 +28,9 @@ import torch
 from tensordict import TensorDictBase
 
 from geoalign_rl import keys
-from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.config import ConfigError
 from geoalign_rl.progress import get_logger
+from geoalign_rl.run_dir import pin_settings
 from geoalign_rl.training.augment import ColorJitter
 from geoalign_rl.training.config import TrainConfig
 from geoalign_rl.training.distributed import DistributedContext, policy_activation_bytes
@@ -259,13 +258,6 @@ def _pin_run_config(run_dir: Path, run: dict[str, Any], write: bool = True) -> N
     """Refuses a resume of ``run_dir`` with other settings than its ``run.json``; writes ``run.json``
     (atomically) when there is none and ``write`` (once the run starts: a run that fails to start
     leaves its directory free for the corrected settings)."""
-    path = run_dir / "run.json"
-    if path.exists():
-        saved = json.loads(path.read_text())
-        if saved != json.loads(json.dumps(run)):
-            changed = sorted(k for k in run if saved.get(k) != json.loads(json.dumps(run))[k])
-            raise ConfigError(f"{run_dir} holds a run with other settings ({changed} differ): "
-                              "use a new run directory, or the same settings to resume")
-        return
-    if write:
-        atomic_write_text(path, json.dumps(run, indent=2))
+    pin_settings(run_dir / "run.json", run, indent=2, write=write,
+                 refusal="{dir} holds a run with other settings ({changed} differ): "
+                         "use a new run directory, or the same settings to resume")

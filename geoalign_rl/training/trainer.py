@@ -10,7 +10,7 @@ A run lives in one directory::
 Resuming is exact: the checkpoint holds the global torch RNG (flow noise, flow time, dropout,
 augmentation) and the data generator, so an interrupted run that resumes from ``last.pt`` reaches
 the same weights as an uninterrupted one with the same seed. Checkpoints are written atomically
-(:func:`~geoalign_rl.atomic.atomic_write_stream`: on a full disk, one ``OSError`` naming the file,
+(:func:`~geoalign_rl.atomic.atomic_torch_save`: on a full disk, one ``OSError`` naming the file,
 the previous ``last.pt`` kept and no temporary file left), at every ``ckpt_every`` steps, at the
 end, and when the run is interrupted with Ctrl-C or SIGTERM (``kill``, ``timeout``, a scheduler's
 preemption, ``docker stop``), which then raises ``KeyboardInterrupt`` so the process exits non-zero.
@@ -64,7 +64,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
-from geoalign_rl.atomic import atomic_write, atomic_write_stream, atomic_write_text
+from geoalign_rl.atomic import atomic_torch_save, atomic_write, atomic_write_text
 from geoalign_rl.models.precision import cpu_has_amx
 from geoalign_rl.progress import get_logger, progress
 from geoalign_rl.run_lock import run_lock
@@ -95,12 +95,6 @@ def cosine_with_warmup(step: int, total: int, warmup: int) -> float:
         return (step + 1) / warmup
     progress_ = (step - warmup) / max(1, total - warmup)
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress_)))
-
-
-def _atomic_save(obj: Any, path: Path) -> None:
-    """``torch.save`` through :func:`~geoalign_rl.atomic.atomic_write_stream`: a full disk raises
-    ``OSError`` "cannot write PATH: no space left on device", the previous file kept, no temporary left."""
-    atomic_write_stream(path, lambda f: torch.save(obj, f))
 
 
 def _scalar_row_step(line: str) -> int | None:
@@ -321,7 +315,7 @@ class Trainer:
         """Writes ``last.pt`` (rank 0; every rank must call it under FSDP2) and waits for it."""
         state = self.state_dict()
         if self.dist.is_main:
-            _atomic_save(state, self.checkpoint_path)
+            atomic_torch_save(self.checkpoint_path, state)
         self.dist.barrier()
         return self.checkpoint_path
 
@@ -448,7 +442,7 @@ class Trainer:
                             self.step, self.checkpoint_path)
                 raise
             if ctx.is_main:
-                _atomic_save(self.state_dict(), self.checkpoint_path)
+                atomic_torch_save(self.checkpoint_path, self.state_dict())
             log.warning("interrupted: saved step %d to %s; rerun the same command to resume",
                         self.step, self.checkpoint_path)
             raise

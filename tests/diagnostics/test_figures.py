@@ -40,7 +40,7 @@ def assert_nontrivial_png(path: Path, min_size=(300, 200)) -> np.ndarray:
     img = matplotlib.image.imread(path)
     assert img.shape[1] >= min_size[0] and img.shape[0] >= min_size[1]
     assert img[..., :3].std() > 0.05  # not a blank canvas
-    assert not list(path.parent.glob(f".{path.stem}.tmp*"))
+    assert not list(path.parent.glob(".*tmp*"))  # the temporary file was moved into place
     return img
 
 
