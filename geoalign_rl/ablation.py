@@ -40,13 +40,14 @@ import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from geoalign_rl import keys
-from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.progress import get_logger
-from geoalign_rl.run_dir import pin_settings
+
+if TYPE_CHECKING:
+    from geoalign_rl.evaluation_job import EvaluationJob
 
 __all__ = ["AblationConfig", "run_ablation", "PAPER_ORDER", "RUN_ORDER", "LABELS"]
 
@@ -148,7 +149,9 @@ class _Timings:
 
     def add(self, stage: str, seconds: float) -> None:
         self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
-        atomic_write_text(self.path, json.dumps(self.seconds, indent=1))
+        tmp = self.path.with_name(".timings.json.tmp")
+        tmp.write_text(json.dumps(self.seconds, indent=1))
+        os.replace(tmp, self.path)
 
     @contextlib.contextmanager
     def stage(self, stage: str):
@@ -168,9 +171,7 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    pin_settings(out / "ablation.json", config.to_dict(),
-                 refusal="{dir} holds an ablation with other settings ({changed} differ): "
-                         "use a new --out, or the same settings to resume")
+    _pin(out / "ablation.json", config.to_dict())
     timings = _Timings(out / "timings.json")
     tasks = config.task_ids()
 
@@ -185,12 +186,9 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
         gep = _post_train_gep(config, out)
     weights = {"post_trained": str(gep / "post_trained.pth"), "base": str(gep / "before.pth")}
 
-    pin_settings(out / "fingerprints.json", {
+    _pin_fingerprints(out / "fingerprints.json", {
         "demos": _store_digest(store), "gep post_trained": _weights_digest(weights["post_trained"]),
-        "gep base": _weights_digest(weights["base"])},
-        refusal="{dir}: the rebuilt {changed} differ from the ones this ablation's finished variants were trained "
-                "on ({path}): only the variant may differ, so finish this run where those files are, or start the "
-                "whole ablation again in a new --out")
+        "gep base": _weights_digest(weights["base"])})
 
     records_dir = out / "eval"
     for variant in config.variants:
@@ -251,8 +249,25 @@ def _weights_digest(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
+def _pin_fingerprints(path: Path, values: dict[str, str]) -> None:
+    """Writes the fingerprints on the first run; refuses a rerun whose demonstrations or GEP weights differ."""
+    if path.exists():
+        saved = json.loads(path.read_text())
+        changed = sorted(k for k in values if saved.get(k) != values[k])
+        if changed:
+            raise ValueError(
+                f"{path.parent}: the rebuilt {changed} differ from the ones this ablation's finished variants "
+                f"were trained on ({path}): only the variant may differ, so finish this run where those files "
+                "are, or start the whole ablation again in a new --out")
+        return
+    _write_json(path, values)
+
+
 def _write_json(path: Path, value: Any) -> None:
-    atomic_write_text(path, json.dumps(value, indent=1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(value, indent=1))
+    os.replace(tmp, path)
 
 
 def _policy_preset(config: AblationConfig) -> str:
@@ -283,7 +298,9 @@ def _post_train_gep(config: AblationConfig, out: Path) -> Path:
             "post-trained": evaluate(load_depth_anything_v2(run / "post_trained.pth").to(default_device()), ds, "test", size),
             "constant (train median)": constant_baseline(ds, "test", size),
         }
-        _write_json(metrics, rows)
+        tmp = metrics.with_name(".depth_metrics.json.tmp")
+        tmp.write_text(json.dumps(rows, indent=1))
+        os.replace(tmp, metrics)
     return run
 
 
@@ -298,38 +315,45 @@ def _feature_cache(store, policy_cfg, path: Path) -> Path:
     return path
 
 
+def _evaluation_job(config: AblationConfig, policy_dir: Path, tasks: list[str], log_path: Path) -> EvaluationJob:
+    """The evaluation of one variant's checkpoint: every task on the shared seeds, into ``log_path``."""
+    from geoalign_rl.evaluation_job import EvaluationJob
+
+    return EvaluationJob(out=log_path.parent, log_name=log_path.stem, tasks=tuple(tasks), checkpoint=policy_dir,
+                         episodes=config.episodes, seed=config.eval_seed, max_steps=config.max_steps)
+
+
 def _evaluate_variant(config: AblationConfig, policy_dir: Path, tasks: list[str], log_path: Path) -> list[float]:
     """Evaluates one checkpoint on every task (resumable); returns its chunk latencies in ms."""
+    from geoalign_rl.evaluation_job import run_evaluation
+
+    run_evaluation(_evaluation_job(config, policy_dir, tasks, log_path), report=False)
+    return _chunk_latencies(config, policy_dir, tasks[0])
+
+
+def _chunk_latencies(config: AblationConfig, policy_dir: Path, task: str) -> list[float]:
+    """The runtime table's samples (ms): one observation of ``task`` -> one chunk, batch 1, after a warm-up."""
     import torch
     from tensordict import TensorDict
 
-    from geoalign_rl.envs import make_env
-    from geoalign_rl.evaluation import evaluate_to_log
+    from geoalign_rl.evaluation_job import policy_env_options
+    from geoalign_rl.tasks import make_env
     from geoalign_rl.policy.checkpoint import load_policy
-    from geoalign_rl.policy.replanning import ReplanningPolicy
 
     actor = load_policy(policy_dir)
     actor.eval()
-    overrides: dict[str, Any] = {"cameras": actor.config.camera_names, "image_size": actor.config.image_size}
-    if config.max_steps:
-        overrides["max_episode_steps"] = config.max_steps
+    env = make_env(task, **policy_env_options(actor.config))
     latencies: list[float] = []
-    for task in tasks:
-        env = make_env(task, **overrides)
-        try:
-            actor.config.check_env(env)
-            with torch.inference_mode():
-                evaluate_to_log(env, ReplanningPolicy(actor), log_path, task=task, num_episodes=config.episodes,
-                                seed=config.eval_seed, extra={"variant": actor.config.variant})
-                if task == tasks[0]:  # runtime table: one observation -> one chunk, batch 1
-                    obs = env.reset(TensorDict({keys.SEED: torch.tensor([config.eval_seed])}, []))
-                    actor(obs.clone())  # warm-up
-                    for _ in range(config.latency_calls):
-                        t = time.perf_counter()
-                        actor(obs.clone())
-                        latencies.append(1000 * (time.perf_counter() - t))
-        finally:
-            env.close()
+    try:
+        with torch.inference_mode():
+            obs = env.reset(TensorDict({keys.SEED: torch.tensor([config.eval_seed])}, []))
+            actor(obs.clone())  # warm-up
+            for _ in range(config.latency_calls):
+                t = time.perf_counter()
+                actor(obs.clone())
+                latencies.append(1000 * (time.perf_counter() - t))
+    finally:
+        env.close()
     return latencies
 
 
@@ -397,5 +421,20 @@ Mean over the same episodes, normal-approximation 95% interval.
 {wall}
 """
     path = out / "RESULTS.md"
-    atomic_write_text(path, text)
+    tmp = path.with_name(".RESULTS.md.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
     return path
+
+
+def _pin(path: Path, values: dict[str, Any]) -> None:
+    """Writes the settings on the first run; a rerun with other settings is refused."""
+    values = json.loads(json.dumps(values))
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved != values:
+            changed = sorted(k for k in set(saved) | set(values) if saved.get(k) != values.get(k))
+            raise ValueError(f"{path.parent} holds an ablation with other settings ({changed} differ): "
+                             "use a new --out, or the same settings to resume")
+        return
+    _write_json(path, values)

@@ -12,8 +12,9 @@ fails or is preempted is simply run again: it resumes its log. :func:`run_shards
   logs under ``OUT/slurm/``. ``slurm_cluster="local"`` runs the same array as local processes
   (submitit's ``LocalExecutor``: a test of the route without Slurm).
 
-``geoalign eval --workers N --engine ray|slurm`` calls :func:`evaluate_sharded`, which runs the
-single-worker ``geoalign eval`` path in every shard and writes the merged report once.
+``geoalign eval --workers N --engine ray|slurm`` calls :func:`evaluate_sharded`: every worker receives
+the :class:`~geoalign_rl.evaluation_job.EvaluationJob` with its shard and runs it
+(:func:`~geoalign_rl.evaluation_job.run_evaluation`), and the merged report is written once.
 
 Example:
     >>> run_shards(divmod, 2, engine="inline")  # fn(i, n) per shard, here in this process
@@ -22,16 +23,18 @@ Example:
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import functools
 import importlib.util
 import os
 import shutil
 from collections.abc import Callable
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from geoalign_rl.progress import get_logger
+
+if TYPE_CHECKING:
+    from geoalign_rl.evaluation_job import EvaluationJob
 
 __all__ = ["ENGINES", "run_shards", "evaluate_sharded", "evaluate_shard"]
 
@@ -131,32 +134,34 @@ def _run_submitit(fn, num_shards, folder, cluster, cpus, gpus, parameters) -> li
 
 
 # -- geoalign eval --workers N ----------------------------------------------------------------
-def evaluate_shard(values: dict[str, Any], shard: int, num_shards: int) -> int:
-    """One shard of a ``geoalign eval`` run (``values``: its parsed flags); returns its exit code."""
-    from geoalign_rl.cli.eval import run
+def evaluate_shard(job: EvaluationJob, shard: int, num_shards: int) -> int:
+    """Runs shard ``shard`` of ``num_shards`` of ``job`` into its own log (no report); returns 0 when done."""
+    from geoalign_rl.evaluation_job import run_evaluation
 
-    args = argparse.Namespace(**{**values, "shard": f"{shard}/{num_shards}", "workers": 1, "shard_worker": True})
-    return run(args)
+    run_evaluation(dataclasses.replace(job, shard=(shard, num_shards)), report=False)
+    return 0
 
 
-def evaluate_sharded(args: argparse.Namespace) -> str:
-    """Runs a parsed ``geoalign eval`` over ``args.workers`` shards on ``args.engine``; returns the report.
+def evaluate_sharded(
+    job: EvaluationJob,
+    workers: int,
+    *,
+    engine: str = "ray",
+    address: str | None = None,
+    slurm_parameters: dict[str, Any] | None = None,
+) -> str:
+    """Runs ``job`` over ``workers`` shards on ``engine`` (see :func:`run_shards`); returns the report.
 
-    Every shard runs the single-worker path with ``--shard i/n`` into its own log; the report is
-    written once, from the merged logs, after all shards are done.
+    Every shard runs the job with its shard ``(i, workers)`` into its own log; the report is written
+    once, from the merged logs, after all shards are done. This process holds the lock of ``job.out``
+    meanwhile, and each shard the lock of its own log.
     """
-    from geoalign_rl.cli.eval import report
+    from geoalign_rl.evaluation_job import evaluation_lock, write_report
 
-    if args.shard != "0/1":
-        raise SystemExit(f"geoalign eval: --workers {args.workers} shards the run itself: drop --shard {args.shard}")
-    values = {k: v for k, v in vars(args).items() if k not in ("func", "_parser")}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    codes = run_shards(
-        functools.partial(evaluate_shard, values), args.workers, engine=args.engine, address=args.ray_address,
-        folder=out / "slurm", slurm_parameters={k: v for k, v in (("slurm_partition", args.slurm_partition),
-                                                                   ("timeout_min", args.slurm_timeout_min)) if v},
-    )
-    if any(codes):
-        raise SystemExit(f"geoalign eval: shards exited with codes {codes}")
-    return report(out)
+    if job.shard != (0, 1):
+        raise ValueError(f"job.shard={job.shard} is invalid: expected (0, 1), a whole job to shard over "
+                         f"{workers} workers")
+    with evaluation_lock(job):
+        run_shards(functools.partial(evaluate_shard, job), workers, engine=engine, address=address,
+                   folder=job.out / "slurm", slurm_parameters=slurm_parameters)
+        return write_report(job.out)

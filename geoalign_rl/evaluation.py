@@ -15,7 +15,7 @@ wall clock. So:
   any number of sub-envs.
 
 Example:
-    >>> from geoalign_rl.envs import make_env
+    >>> from geoalign_rl.tasks import make_env
     >>> env = make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), max_episode_steps=3)
     >>> records = evaluate(env, None, num_episodes=2, seed=7, task="aloha/transfer_cube")
     >>> [(r.seed, r.steps, r.success) for r in records]
@@ -283,9 +283,9 @@ def evaluate_to_log(
     With ``shard=(i, n)`` only the seeds whose index is ``i`` modulo ``n`` run (their logs merge with
     :func:`~geoalign_rl.reporting.episode_log.merge_logs`).
 
-    One process must write ``log_path`` at a time (``geoalign eval`` holds a
-    :func:`~geoalign_rl.run_lock.run_lock` for it): the duplicate check and the append of each record
-    are then one step.
+    One process must write ``log_path`` at a time (:func:`~geoalign_rl.evaluation_job.run_evaluation`
+    holds a :func:`~geoalign_rl.run_lock.run_lock` for it): the duplicate check and the append of each
+    record are then one step.
 
     Args:
         extra: fields added to every record (e.g. ``variant``, ``checkpoint``).

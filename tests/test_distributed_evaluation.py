@@ -7,8 +7,9 @@ import functools
 
 import pytest
 
-from geoalign_rl.cli import build_parser, main
+from geoalign_rl.cli import main
 from geoalign_rl.distributed_evaluation import evaluate_shard, run_shards
+from geoalign_rl.evaluation_job import EvaluationJob
 from geoalign_rl.policy.actor import TINY_COMPONENTS
 from geoalign_rl.reporting.episode_log import merge_logs
 from geoalign_rl.training.behavior_cloning import train_policy
@@ -62,8 +63,8 @@ def test_ray_two_workers_match_one_worker(policy_dir, one_worker, tmp_path):
 def test_submitit_array_matches_one_worker(policy_dir, one_worker, tmp_path):
     """The Slurm route's job array, run by submitit's LocalExecutor (no Slurm here)."""
     out = tmp_path / "submitit"
-    values = {k: v for k, v in vars(build_parser().parse_args(argv(policy_dir, out))).items() if k != "func"}
-    codes = run_shards(functools.partial(evaluate_shard, values), 2, engine="slurm", folder=out / "slurm",
+    job = EvaluationJob(out=out, tasks=(TASK,), checkpoint=policy_dir, episodes=4, max_steps=3)  # as argv's flags
+    codes = run_shards(functools.partial(evaluate_shard, job), 2, engine="slurm", folder=out / "slurm",
                        slurm_cluster="local")
     assert codes == [0, 0]
     assert per_seed(out) == one_worker

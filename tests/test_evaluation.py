@@ -12,7 +12,7 @@ from torchrl.envs import EnvBase, SerialEnv
 from torchrl.envs.utils import check_env_specs
 
 from geoalign_rl import keys
-from geoalign_rl.envs import make_batched_env, make_env
+from geoalign_rl.tasks import make_batched_env, make_env
 from geoalign_rl.evaluation import EvaluationConfig, evaluate, summarize
 
 

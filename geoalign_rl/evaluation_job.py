@@ -1,0 +1,256 @@
+"""One evaluation job: a policy, on tasks and seeds, executed one way, into a resumable episode log.
+
+:class:`EvaluationJob` says what is evaluated and how; :func:`run_evaluation` runs it and
+:func:`write_report` writes the report of an evaluation directory. ``geoalign eval`` builds a job from
+its flags, every worker of ``geoalign eval --workers N`` receives the job with its shard
+(:mod:`geoalign_rl.distributed_evaluation`), and the ablation runs one job per variant.
+
+A job appends one record per episode to ``OUT/<log_name>.jsonl`` (shard ``i`` of ``n``:
+``OUT/<log_name>.shard-i-of-n.jsonl``) through :func:`~geoalign_rl.evaluation.evaluate_to_log`, so:
+
+* a rerun of the same job resumes its log, and nothing is counted twice;
+* every record carries its provenance (checkpoint digest, ``replan_every``, ``max_steps``, variant,
+  first seed, and for a checkpoint its initial noise and ensemble decay); a job whose provenance
+  differs from the records already in its log or its siblings' (``OUT/<log_name>*.jsonl``) is
+  refused before anything runs;
+* one process writes a log at a time: the job holds a :func:`~geoalign_rl.run_lock.run_lock` on
+  ``OUT`` (a shard: on ``OUT/.shard-i-of-n``) while it runs.
+
+Example:
+    >>> job = EvaluationJob(out="runs/eval", tasks=["aloha/plate_top"], episodes=2, shard=(1, 2))
+    >>> job.log_path.name
+    'episodes.shard-1-of-2.jsonl'
+    >>> EvaluationJob(out="runs/eval", tasks=["aloha/plate_top"], episodes=0)
+    Traceback (most recent call last):
+    ...
+    geoalign_rl.config.ConfigError: EvaluationJob.episodes=0 is invalid: expected a positive integer
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import numbers
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from geoalign_rl.config import check
+
+__all__ = ["EvaluationJob", "run_evaluation", "evaluation_lock", "write_report", "policy_env_options"]
+
+
+def _is_count(value: Any, low: int) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= low
+
+
+@dataclass
+class EvaluationJob:
+    """What one evaluation runs: which policy, on which tasks and seeds, executed how, logged where."""
+
+    # Where: the evaluation directory and its episode log's name (OUT/<log_name>.jsonl).
+    out: Path
+    tasks: tuple[str, ...]  # task ids, evaluated in this order
+    # What: a policy checkpoint, a `geoalign finetune` run, or neither (a uniformly random policy).
+    checkpoint: Path | None = None  # geoalign train's RUN/policy, or the model.safetensors inside it
+    finetuned: Path | None = None  # its base policy driven by the learned noise policy (deterministic mean)
+    label: str | None = None  # the policy's name in the tables (None: its variant, or "random")
+    # Which episodes: seeds seed .. seed + episodes - 1 of every task; of them, this shard's.
+    episodes: int = 20
+    seed: int = 0
+    shard: tuple[int, int] = (0, 1)  # (i, n): the seeds whose index is i modulo n
+    # How the policy is executed (None: the policy's own setting; ignored by a random policy).
+    replan_every: int | None = None  # actions executed per predicted chunk (finetuned: as in training)
+    max_steps: int | None = None  # cap on steps per episode (None: the task's budget)
+    ensemble_decay: float | None = None  # ACT temporal ensembling (checkpoint only)
+    initial_noise: str | None = None  # where the flow sampler starts: "gaussian" or "zeros" (checkpoint only)
+    # Extras.
+    record: int = 0  # rerun recordings of the first N seeds of each task (shard 0 writes them; needs checkpoint)
+    log_name: str = "episodes"
+
+    def __post_init__(self):
+        from geoalign_rl.policy.config import INITIAL_NOISE
+
+        self.out = Path(self.out)
+        self.tasks = (self.tasks,) if isinstance(self.tasks, str) else tuple(self.tasks)
+        self.checkpoint = None if self.checkpoint is None else Path(self.checkpoint)
+        self.finetuned = None if self.finetuned is None else Path(self.finetuned)
+        self.shard = tuple(self.shard) if isinstance(self.shard, (list, tuple)) else self.shard
+        check(bool(self.tasks) and all(isinstance(t, str) and t for t in self.tasks), "tasks", self.tasks,
+              "one or more task ids")
+        check(self.checkpoint is None or self.finetuned is None, "finetuned", self.finetuned,
+              f"None when checkpoint={str(self.checkpoint)!r} is given (one policy per job)")
+        check(self.label is None or isinstance(self.label, str), "label", self.label, "None or a name")
+        check(_is_count(self.episodes, 1), "episodes", self.episodes, "a positive integer")
+        check(_is_count(self.seed, 0), "seed", self.seed, "a non-negative integer")
+        pair = isinstance(self.shard, tuple) and len(self.shard) == 2 and all(_is_count(v, 0) for v in self.shard)
+        check(pair and self.shard[0] < self.shard[1], "shard", self.shard, "(i, n) with integers 0 <= i < n")
+        for name in ("replan_every", "max_steps"):
+            value = getattr(self, name)
+            check(value is None or _is_count(value, 1), name, value, "None or a positive integer")
+        check(self.ensemble_decay is None or (isinstance(self.ensemble_decay, numbers.Real)
+                                              and math.isfinite(self.ensemble_decay) and self.ensemble_decay >= 0),
+              "ensemble_decay", self.ensemble_decay, "None or a finite number >= 0")
+        check(self.initial_noise is None or self.initial_noise in INITIAL_NOISE, "initial_noise", self.initial_noise,
+              f"None or one of {INITIAL_NOISE}")
+        check(_is_count(self.record, 0), "record", self.record, "a non-negative integer")
+        check(self.record == 0 or self.checkpoint is not None, "record", self.record,
+              "0 without a checkpoint (a random or finetuned policy has no intermediates to record)")
+        check(isinstance(self.log_name, str) and bool(self.log_name) and "/" not in self.log_name, "log_name",
+              self.log_name, "a file name without .jsonl, e.g. 'episodes'")
+
+    @property
+    def log_path(self) -> Path:
+        """This job's episode log: ``OUT/<log_name>.jsonl``, or ``OUT/<log_name>.shard-i-of-n.jsonl``."""
+        i, n = self.shard
+        return self.out / (f"{self.log_name}.jsonl" if n == 1 else f"{self.log_name}.shard-{i}-of-{n}.jsonl")
+
+
+@contextlib.contextmanager
+def evaluation_lock(job: EvaluationJob) -> Iterator[None]:
+    """Holds the lock of ``job``'s log: ``OUT`` for the whole run, ``OUT/.shard-i-of-n`` for a shard.
+
+    A second evaluation writing the same log is refused (:class:`~geoalign_rl.run_lock.RunLockedError`)
+    while one runs.
+    """
+    from geoalign_rl.run_lock import RunLockedError, run_lock
+
+    i, n = job.shard
+    lock_dir = job.out if n == 1 else job.out / f".shard-{i}-of-{n}"
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(run_lock(lock_dir))
+        except RunLockedError:
+            holder = (lock_dir / ".lock").read_text().strip() or "unknown"
+            raise RunLockedError(f"{job.out} is being evaluated by another geoalign eval (pid {holder}): wait for it "
+                                 "to finish, or use another --out") from None
+        yield
+
+
+def run_evaluation(job: EvaluationJob, *, report: bool = True) -> str | None:
+    """Runs ``job`` (resuming its log) under :func:`evaluation_lock`; then, with ``report``, writes the
+    report of every log in ``job.out`` (:func:`write_report`) and returns it."""
+    with evaluation_lock(job):
+        _run(job)
+        return write_report(job.out) if report else None
+
+
+def policy_env_options(config: Any) -> dict[str, Any]:
+    """The :func:`~geoalign_rl.tasks.make_env` options that give a policy of ``config`` (a
+    ``GeoAlignConfig``) its observations: its cameras and image size, oracle state if it reads it."""
+    options: dict[str, Any] = {"cameras": tuple(config.camera_names), "image_size": tuple(config.image_size)}
+    if config.oracle_state:
+        options["oracle"] = True
+    return options
+
+
+def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """The job's policy: ``(policy, config, fields, provenance, env_options)``.
+
+    ``policy`` is what the collector runs (``None``: random actions) and ``config`` its ``GeoAlignConfig``
+    (checked against every env; ``None`` for a random policy); ``fields`` go into every record, and
+    ``provenance`` is what produced them: a log refuses to pool another checkpoint or settings with them.
+    """
+    from geoalign_rl.policy.checkpoint import weights_digest
+    from geoalign_rl.policy.replanning import ReplanningPolicy
+
+    policy, config, fields, options = None, None, {"variant": job.label or "random"}, {}
+    provenance: dict[str, Any] = {"checkpoint": "random", "replan_every": None, "max_steps": job.max_steps}
+    if job.checkpoint is not None:
+        from geoalign_rl.policy.checkpoint import load_policy
+
+        actor = load_policy(job.checkpoint)
+        actor.eval()
+        actor.set_inference(initial_noise=job.initial_noise, ensemble_decay=job.ensemble_decay)
+        policy = ReplanningPolicy(actor, job.replan_every)
+        config = actor.config
+        fields = {"variant": job.label or config.variant, "checkpoint": str(job.checkpoint.resolve()),
+                  "initial_noise": config.initial_noise, "ensemble_decay": config.ensemble_decay}
+        provenance.update(checkpoint=weights_digest(job.checkpoint), replan_every=policy.replan_every,
+                          initial_noise=config.initial_noise, ensemble_decay=config.ensemble_decay)
+        options = policy_env_options(config)
+    if job.finetuned is not None:
+        from geoalign_rl.finetune.dsrl import load_finetuned_policy
+
+        actor = load_finetuned_policy(job.finetuned)
+        policy = ReplanningPolicy(actor, job.replan_every or actor.execute_steps)
+        config = actor.config
+        fields = {"variant": job.label or f"{config.variant}+dsrl", "checkpoint": str(job.finetuned.resolve())}
+        digests = [weights_digest(job.finetuned / part) for part in ("base_policy", "latent_policy")]
+        provenance.update(checkpoint="+".join(digests), replan_every=policy.replan_every)
+        options = policy_env_options(config)
+    provenance["variant"] = fields["variant"]
+    if job.max_steps:
+        options["max_episode_steps"] = job.max_steps
+    return policy, config, fields, provenance, options
+
+
+def _run(job: EvaluationJob) -> None:
+    """Evaluates the job's share of every task's seeds into its log (only the episodes it lacks)."""
+    import torch
+
+    from geoalign_rl.tasks import make_env
+    from geoalign_rl.evaluation import evaluate_to_log
+
+    policy, config, fields, provenance, options = _load(job)
+    log_path = job.log_path
+    siblings = [p for p in sorted(job.out.glob(f"{job.log_name}*.jsonl")) if p != log_path]  # other shards' logs
+    for task in job.tasks:
+        env = make_env(task, **options)
+        try:
+            if config is not None:
+                config.check_env(env)
+            with torch.inference_mode():
+                evaluate_to_log(env, policy, log_path, task=task, num_episodes=job.episodes, seed=job.seed,
+                                shard=job.shard, extra=fields, provenance=provenance, sibling_logs=siblings)
+        finally:
+            env.close()
+        if job.record and job.shard[0] == 0:  # shard 0 records, so shards never write the same file
+            _record(job, task, options, job.out / "recordings")
+
+
+def _record(job: EvaluationJob, task: str, options: dict[str, Any], folder: Path) -> None:
+    """Re-runs the first ``job.record`` seeds of ``task`` with an intermediates-keeping actor, as recordings.
+
+    Separate rollouts (not the evaluated ones): the collector keeps only the chunk, not the attention,
+    and recording adds measured depth to the observation. The policy is deterministic, so with the same
+    seed they are the evaluated episodes, unless the env's own randomness depends on the extra depth render.
+    """
+    import torch
+
+    from geoalign_rl.diagnostics.recording import record_episode
+    from geoalign_rl.tasks import make_env
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    actor = load_policy(job.checkpoint, keep_intermediates=True)
+    actor.eval()
+    env = make_env(task, depth=True, **options)
+    try:
+        for seed in range(job.seed, job.seed + min(job.record, job.episodes)):
+            path = folder / f"{task.replace('/', '_')}_seed{seed}.rrd"
+            with torch.inference_mode():
+                rec = record_episode(env, actor, path, seed=seed, replan_every=job.replan_every)
+            print(f"recording: {rec.path} ({rec.steps} steps, success={rec.success})")
+    finally:
+        env.close()
+
+
+def write_report(out: str | os.PathLike, row_order: list[str] | None = None) -> str:
+    """Merges every episode log in ``out``, writes ``results.md`` and ``overview.png``, returns the table."""
+    from geoalign_rl.reporting.episode_log import merge_logs
+    from geoalign_rl.reporting.success_table import bar_chart, markdown_table, summarize
+    from geoalign_rl.tasks.libero import libero_table
+
+    records = merge_logs(sorted(Path(out).glob("episodes*.jsonl")))
+    summary = summarize(records)
+    table = markdown_table(summary, row_order=row_order)
+    text = f"# Evaluation\n\n{len(records)} episodes; success % [Wilson 95% interval].\n\n{table}\n"
+    by_suite = libero_table(records)  # the paper's LIBERO layout, when LIBERO tasks were evaluated
+    if by_suite:
+        text += f"\n## LIBERO by suite\n\n{by_suite}\n"
+        table += f"\n\nLIBERO by suite:\n{by_suite}"
+    (Path(out) / "results.md").write_text(text)
+    bar_chart(summary, Path(out) / "overview.png")
+    return table + f"\n\nlog: {Path(out)}/episodes*.jsonl  table: {Path(out)}/results.md  chart: {Path(out)}/overview.png"

@@ -1,0 +1,100 @@
+"""The evaluation job: bad values are one clear line, a job reaches the workers whole, and the CLI and
+the ablation, given the same job, write the same episode log."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import pickle
+
+import pytest
+import torch
+
+from geoalign_rl.config import ConfigError
+from geoalign_rl.distributed_evaluation import evaluate_shard
+from geoalign_rl.evaluation_job import EvaluationJob
+
+TASK = "aloha/plate_top"
+
+
+def _job(**changes) -> EvaluationJob:
+    return EvaluationJob(**{"out": "eval", "tasks": (TASK,), **changes})
+
+
+@pytest.mark.parametrize("changes, field, value", [
+    ({"tasks": ()}, "tasks", ()),
+    ({"episodes": 0}, "episodes", 0),
+    ({"episodes": True}, "episodes", True),
+    ({"seed": -1}, "seed", -1),
+    ({"shard": (2, 2)}, "shard", (2, 2)),
+    ({"replan_every": 0}, "replan_every", 0),
+    ({"max_steps": -3}, "max_steps", -3),
+    ({"ensemble_decay": -0.5}, "ensemble_decay", -0.5),
+    ({"initial_noise": "uniform"}, "initial_noise", "uniform"),
+    ({"record": 1}, "record", 1),  # without a checkpoint
+    ({"checkpoint": "a", "finetuned": "b"}, "finetuned", "b"),
+    ({"log_name": "a/b"}, "log_name", "a/b"),
+], ids=lambda v: v if isinstance(v, str) else None)
+def test_a_bad_value_is_one_line_naming_it(changes, field, value):
+    with pytest.raises(ConfigError) as info:
+        _job(**changes)
+    message = str(info.value)
+    assert len(message.splitlines()) == 1
+    shown = repr(value) if field != "finetuned" else "PosixPath('b')"
+    assert message.startswith(f"EvaluationJob.{field}={shown} is invalid: expected "), message
+
+
+def test_a_job_normalizes_its_values_and_names_its_log():
+    job = _job(tasks=[TASK], checkpoint="runs/policy", shard=[1, 2])
+    assert job.tasks == (TASK,) and job.shard == (1, 2) and str(job.checkpoint) == "runs/policy"
+    assert job.log_path.as_posix() == "eval/episodes.shard-1-of-2.jsonl"
+    assert _job(log_name="episodes.rgb_only").log_path.as_posix() == "eval/episodes.rgb_only.jsonl"
+
+
+@pytest.mark.parametrize("dumps, loads", [(pickle.dumps, pickle.loads), ("cloudpickle", "cloudpickle")],
+                         ids=["pickle", "cloudpickle"])
+def test_a_job_reaches_the_workers_whole(dumps, loads):
+    """What Ray and submitit ship to a worker: the partial of evaluate_shard with the job."""
+    if dumps == "cloudpickle":
+        cloudpickle = pytest.importorskip("cloudpickle")
+        dumps, loads = cloudpickle.dumps, cloudpickle.loads
+    job = _job(checkpoint="runs/policy", episodes=7, seed=3, replan_every=2, max_steps=9, ensemble_decay=0.01,
+               initial_noise="zeros", label="mine", record=1)
+    shipped = loads(dumps(functools.partial(evaluate_shard, job)))
+    assert shipped.args == (job,) and shipped.func is evaluate_shard
+    assert dataclasses.replace(shipped.args[0], shard=(1, 3)).log_path.name == "episodes.shard-1-of-3.jsonl"
+
+
+def _episodes(path):
+    """The records of a log, less what depends on the run (wall time)."""
+    return [{k: v for k, v in json.loads(line).items() if k != "wall_time"} for line in path.read_text().splitlines()]
+
+
+def test_the_cli_and_the_ablation_write_the_same_log_for_the_same_job(tmp_path):
+    from geoalign_rl.ablation import AblationConfig, _evaluate_variant, _evaluation_job
+    from geoalign_rl.cli import build_parser, main
+    from geoalign_rl.cli.eval import build_job
+    from geoalign_rl.policy.actor import make_policy, tiny_config
+    from geoalign_rl.policy.checkpoint import save_policy
+
+    torch.manual_seed(0)  # a tiny untrained rgb_only checkpoint speaking ALOHA's cam_high at 28x28
+    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, variant="rgb_only",
+                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
+    policy_dir = save_policy(make_policy(cfg), tmp_path / "policy")
+    config = AblationConfig.from_preset("cpu", tasks=(TASK,), episodes=2, eval_seed=1000, max_steps=3,
+                                        latency_calls=1)
+    log_path = tmp_path / "ablation" / "eval" / "episodes.rgb_only.jsonl"
+    argv = ["eval", "--ckpt", str(policy_dir), "--task", TASK, "--episodes", "2", "--seed", "1000",
+            "--max-steps", "3", "--out", str(tmp_path / "cli")]
+    ablation_job = _evaluation_job(config, policy_dir, [TASK], log_path)
+    assert build_job(build_parser().parse_args(argv)) == dataclasses.replace(
+        ablation_job, out=tmp_path / "cli", log_name="episodes")  # the same job but for where it is logged
+
+    assert main(argv) == 0
+    latencies = _evaluate_variant(config, policy_dir, [TASK], log_path)
+    assert len(latencies) == 1
+    cli = _episodes(tmp_path / "cli" / "episodes.jsonl")
+    assert [r["seed"] for r in cli] == [1000, 1001]
+    assert _episodes(log_path) == cli
+    assert cli[0]["provenance"]["max_steps"] == 3 and cli[0]["variant"] == "rgb_only"
