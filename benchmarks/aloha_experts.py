@@ -37,7 +37,7 @@ SUITE = tuple(BENCHMARK_SUITES["aloha_geometry"])  # the paper's eight tasks
 def run_task(task_id: str, seeds: range) -> dict:
     """Runs the expert of ``task_id`` on ``seeds``; returns per-seed records and the totals."""
     from geoalign_rl import keys
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
     from geoalign_rl.tasks.aloha.experts import get_expert
 
     expert = get_expert(task_id)

@@ -8,7 +8,7 @@ import statistics, torch
 torch.set_num_threads(1)
 from tensordict import TensorDict
 from geoalign_rl import keys
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 from geoalign_rl.tasks.registry import suite_tasks
 out = {}
 for task in suite_tasks("aloha_geometry"):

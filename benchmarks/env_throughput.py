@@ -31,7 +31,7 @@ import torch
 
 from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_write_text
-from geoalign_rl.envs import make_batched_env, make_env
+from geoalign_rl.tasks import make_batched_env, make_env
 
 
 

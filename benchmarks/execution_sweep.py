@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
     from geoalign_rl.evaluation import evaluate
     from geoalign_rl.policy.checkpoint import load_policy
     from geoalign_rl.policy.replanning import ReplanningPolicy

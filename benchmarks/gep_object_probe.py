@@ -38,7 +38,7 @@ from tensordict import TensorDict
 
 from geoalign_rl import keys
 from geoalign_rl.demos.store import DemoStore
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 
 #: the body whose distance to the nearest gripper the task's staged reward measures before the grasp
 TARGET_BODY = {

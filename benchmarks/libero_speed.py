@@ -35,7 +35,7 @@ class _Wrapper:
     def __init__(self, size: int):
         import torch
 
-        from geoalign_rl.envs import make_env
+        from geoalign_rl.tasks import make_env
 
         self.torch = torch
         self.env = make_env(TASK, image_size=size, max_episode_steps=10_000)
@@ -67,9 +67,9 @@ class _Raw:
     def __init__(self, size: int, cameras: bool = True, fast: bool = False, hard_reset: bool = False):
         import numpy as np
 
-        from geoalign_rl.envs.libero import _benchmark
+        from geoalign_rl.envs.libero import load_benchmark
 
-        libero_pkg, bench = _benchmark("libero_spatial")
+        libero_pkg, bench = load_benchmark("libero_spatial")
         from libero.libero.envs import OffScreenRenderEnv
 
         task = bench.get_task(0)

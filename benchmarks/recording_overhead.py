@@ -16,7 +16,7 @@ import geoalign_rl  # noqa: F401  (render settings first)
 import torch
 
 from geoalign_rl.diagnostics.recording import record_episode
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 from geoalign_rl.evaluation import evaluate
 from geoalign_rl.policy.actor import make_policy, tiny_config
 from geoalign_rl.policy.replanning import ReplanningPolicy

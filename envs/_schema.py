@@ -1,8 +1,10 @@
-"""The one observation schema every simulator adapter serves, as explicit TorchRL specs.
+"""The one observation schema every simulator adapter serves: its TorchRL specs and its TensorDicts.
 
-Both :class:`~geoalign_rl.envs.maniskill.ManiSkillWrapper` and
-:class:`~geoalign_rl.envs.mujoco.MujocoEnv` build their specs here, so a policy sees the same keys
-(from :mod:`geoalign_rl.keys`) whatever the simulator::
+:class:`~geoalign_rl.envs.maniskill.ManiSkillWrapper`, :class:`~geoalign_rl.envs.mujoco.MujocoEnv`
+and :class:`~geoalign_rl.envs.libero.LiberoEnv` declare their specs with :func:`observation_spec`,
+:func:`done_spec` and :func:`reward_spec`, and build what ``_reset`` / ``_step`` return with
+:func:`observation_tensordict` then :func:`reset_output` / :func:`step_output`, so a policy sees
+the same keys (from :mod:`geoalign_rl.keys`, never retyped) whatever the simulator::
 
     observation/image/<cam>            uint8   [3, H, W]
     observation/depth/<cam>            float32 [H, W] metres          (depth=True)
@@ -21,21 +23,39 @@ Example:
     (torch.Size([3, 8, 8]), torch.uint8)
     >>> sorted(done_spec().keys())
     ['done', 'terminated', 'truncated']
+    >>> obs = observation_tensordict({"cam": torch.zeros(3, 8, 8, dtype=torch.uint8)}, np.zeros(3), success=False,
+    ...                              seed=7, instruction="x", depths={"cam": torch.zeros(8, 8)})
+    >>> td = step_output(obs, reward=0.5, terminated=False, truncated=True)
+    >>> spec.is_in(td.select(*spec.keys(True, True))), bool(td[keys.DONE]), td[keys.SEED].tolist()
+    (True, True, [7])
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
 
-__all__ = ["observation_spec", "done_spec", "reward_spec", "check_env_compatible", "as_image_size", "hwc_to_chw", "reset_seed", "action_spec"]
+__all__ = [
+    "observation_spec",
+    "done_spec",
+    "reward_spec",
+    "action_spec",
+    "observation_tensordict",
+    "reset_output",
+    "step_output",
+    "action_array",
+    "check_env_compatible",
+    "as_image_size",
+    "hwc_to_chw",
+    "reset_seed",
+]
 
 
 def as_image_size(size: int | Sequence[int]) -> tuple[int, int]:
@@ -76,27 +96,16 @@ def observation_spec(
 ) -> Composite:
     """The observation spec: images (+ depth, + calibration), state, instruction, success, seed."""
     h, w = image_size
-    obs = Composite(
-        image=Composite(
-            {cam: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for cam in cameras}
-        ),
-        state=Unbounded(shape=(state_dim,), dtype=torch.float32),
-    )
+    spec = Composite()
+    spec[keys.IMAGE] = Composite({cam: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for cam in cameras})
+    spec[keys.STATE] = Unbounded(shape=(state_dim,), dtype=torch.float32)
     if depth:
-        obs["depth"] = Composite(
-            {cam: Unbounded(shape=(h, w), dtype=torch.float32) for cam in cameras}
-        )
+        spec[keys.DEPTH] = Composite({cam: Unbounded(shape=(h, w), dtype=torch.float32) for cam in cameras})
     if camera_params:
-        obs["camera"] = Composite(
-            {
-                cam: Composite(
-                    intrinsic=Unbounded(shape=(3, 3), dtype=torch.float32),
-                    extrinsic=Unbounded(shape=(4, 4), dtype=torch.float32),
-                )
-                for cam in cameras
-            }
-        )
-    spec = Composite({keys.OBSERVATION: obs})
+        spec[keys.CAMERA] = Composite()
+        for cam in cameras:
+            spec[keys.intrinsic_key(cam)] = Unbounded(shape=(3, 3), dtype=torch.float32)
+            spec[keys.extrinsic_key(cam)] = Unbounded(shape=(4, 4), dtype=torch.float32)
     spec[keys.INSTRUCTION] = NonTensor(shape=(), example_data=instruction)
     spec[keys.SUCCESS] = Categorical(2, shape=(1,), dtype=torch.bool)
     spec[keys.SEED] = Unbounded(shape=(1,), dtype=torch.int64)
@@ -176,3 +185,76 @@ def action_spec(low, high) -> Bounded:
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
     return Bounded(low=low, high=high, shape=(low.shape[0],), dtype=torch.float32)
+
+
+def observation_tensordict(
+    images: Mapping[str, torch.Tensor],
+    state,
+    *,
+    success,
+    seed: int,
+    instruction: str,
+    depths: Mapping[str, torch.Tensor] | None = None,
+    calibration: Mapping[str, tuple[torch.Tensor, torch.Tensor]] | None = None,
+    device=None,
+) -> TensorDict:
+    """One observation of the schema, every entry at its key from :mod:`geoalign_rl.keys`.
+
+    Args:
+        images: ``{camera: uint8 [3, H, W]}`` in serving order (``{}`` serves an empty image entry).
+        state: the proprioceptive state (array or tensor), served as float32 ``[state_dim]``.
+        success: the task's success now (bool, or a one-element tensor).
+        seed: the episode's seed (``-1`` when it was reset without one).
+        instruction: the language instruction (a ``NonTensorData`` entry).
+        depths: ``{camera: float32 [H, W] metres}``; ``None`` serves no depth entry.
+        calibration: ``{camera: (intrinsic [3, 3], extrinsic [4, 4])}``; ``None`` serves none.
+        device: moves the tensors there (before the instruction is set) unless it is already theirs.
+    """
+    td = TensorDict(batch_size=())
+    td[keys.IMAGE] = TensorDict(batch_size=())
+    for cam, image in images.items():
+        td[keys.image_key(cam)] = image
+    td[keys.STATE] = torch.as_tensor(state, dtype=torch.float32)
+    if depths is not None:
+        td[keys.DEPTH] = TensorDict(batch_size=())
+        for cam, depth in depths.items():
+            td[keys.depth_key(cam)] = depth
+    if calibration is not None:
+        td[keys.CAMERA] = TensorDict(batch_size=())
+        for cam, (intrinsic, extrinsic) in calibration.items():
+            td[keys.intrinsic_key(cam)] = intrinsic
+            td[keys.extrinsic_key(cam)] = extrinsic
+    td[keys.SUCCESS] = torch.as_tensor(success, dtype=torch.bool).reshape(1).cpu()
+    td[keys.SEED] = torch.tensor([seed], dtype=torch.int64)
+    if device is not None and td.device != device:
+        td = td.to(device)
+    td.set_non_tensor(keys.INSTRUCTION, instruction)
+    return td
+
+
+def step_output(observation: TensorDictBase, *, reward, terminated: bool, truncated: bool) -> TensorDictBase:
+    """``observation`` (in place) with the step's ``reward`` (float32 ``[1]``) and done flags (bool ``[1]``).
+
+    ``reward=None`` adds no reward entry (a reset); ``done`` is ``terminated or truncated``.
+    """
+    terminated, truncated = bool(terminated), bool(truncated)
+    entries = {} if reward is None else {keys.REWARD: torch.as_tensor(reward, dtype=torch.float32).reshape(1).cpu()}
+    entries.update(
+        {
+            keys.DONE: torch.tensor([terminated or truncated]),
+            keys.TERMINATED: torch.tensor([terminated]),
+            keys.TRUNCATED: torch.tensor([truncated]),
+        }
+    )
+    observation.update(entries)
+    return observation
+
+
+def reset_output(observation: TensorDictBase) -> TensorDictBase:
+    """``observation`` (in place) with ``done``, ``terminated`` and ``truncated`` all False: a reset's output."""
+    return step_output(observation, reward=None, terminated=False, truncated=False)
+
+
+def action_array(tensordict: TensorDictBase) -> np.ndarray:
+    """The step's ``action`` as a flat float64 numpy array (what MuJoCo and robosuite take)."""
+    return tensordict.get(keys.ACTION).detach().cpu().to(torch.float64).numpy().reshape(-1)

@@ -57,7 +57,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from geoalign_rl.config import check
-from geoalign_rl.envs.mujoco import MujocoConfig, MujocoEnv, _mujoco
+from geoalign_rl.envs.mujoco import MujocoConfig, MujocoEnv, import_mujoco
 
 __all__ = ["AlohaConfig", "AlohaEnv", "ALOHA_CAMERAS", "ALOHA_STATE_LAYOUT", "CONTROL_MODES", "ORACLE_COORDINATES",
            "aloha_assets_dir"]
@@ -92,7 +92,7 @@ def aloha_assets_dir() -> Path:
 
 def aloha_base_spec(control_mode: str):
     """An ``MjSpec`` of the two arms, table, lights and cameras, without task objects."""
-    mujoco = _mujoco()
+    mujoco = import_mujoco()
     assets = aloha_assets_dir()
     name = "bimanual_viperx_end_effector_transfer_cube.xml" if control_mode == "ee_mocap" else "bimanual_viperx_transfer_cube.xml"
     xml = (assets / name).read_text()
@@ -162,7 +162,7 @@ class AlohaEnv(MujocoEnv):
 
     # -- model --------------------------------------------------------------------------------
     def _build_model(self):
-        mujoco = _mujoco()
+        mujoco = import_mujoco()
         spec = aloha_base_spec(self.control_mode)
         self.task.build_scene(spec)
         model = spec.compile()
@@ -279,7 +279,7 @@ class AlohaEnv(MujocoEnv):
         """
         if self.control_mode != "ee_mocap":
             raise ValueError(f"tcp_pose needs control_mode='ee_mocap', not {self.control_mode!r}")
-        mujoco = self.physics._mujoco
+        mujoco = self.physics.mujoco
         pos, quat = self.gripper_pose(side)
         relpos, relquat = self._weld_rel[side]
         conj, mocap_quat, offset = np.zeros(4), np.zeros(4), np.zeros(3)

@@ -13,9 +13,9 @@ LIBERO papers copy). Episode ``seed`` starts from the suite's fixed initial stat
 ``get_task_init_states(task)[seed % 50]`` (``env.reset()`` then ``env.set_init_state``), then
 ``settle_steps = 10`` no-op steps (zero motion, gripper open) let the objects drop before the
 policy acts; they are not counted in the budget. Per-suite budgets of policy steps
-(:data:`SUITE_MAX_STEPS`): spatial 220, object 280, goal 300, libero_10 520, libero_90 400
-(OpenVLA sets each just above the suite's longest training demonstration: 193, 254, 270, 505,
-373 steps). Success is LIBERO's ``_check_success`` (the task's BDDL goal); the episode terminates
+(:data:`SUITE_MAX_STEPS`, read by :meth:`LiberoConfig.episode_steps` and by the task registry):
+spatial 220, object 280, goal 300, libero_10 520, libero_90 400 (OpenVLA sets each just above the
+suite's longest training demonstration: 193, 254, 270, 505, 373 steps). Success is LIBERO's ``_check_success`` (the task's BDDL goal); the episode terminates
 on it. The init states hold every joint (robot and movable objects) but not the fixtures
 (cabinets, stoves, racks), which LIBERO re-places at every reset from numpy's global RNG, by up to
 about a centimetre here: a seeded reset draws them from the seed (and leaves the global RNG as
@@ -73,11 +73,11 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
-from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
-from geoalign_rl.tasks.libero import SUITE_MAX_STEPS  # policy steps per episode, after the settle steps
+from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs._schema import action_array, hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
+from geoalign_rl.envs.mujoco import camera_calibration, fast_render_settings
 
 __all__ = [
     "LiberoConfig",
@@ -92,9 +92,13 @@ __all__ = [
     "quat_to_axis_angle",
     "libero_state",
     "require_libero",
+    "load_benchmark",
     "write_libero_config",
 ]
 
+# Policy steps per episode after the settle steps (OpenVLA's run_libero_eval.py: the suite's longest
+# training demonstration, 193 / 254 / 270 / 505 / 373 steps, plus a margin).
+SUITE_MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520, "libero_90": 400}
 SETTLE_STEPS = 10  # OpenVLA's num_steps_wait: no-op steps while the objects drop
 SETTLE_ACTION = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0)  # no motion, gripper open (-1 opens in robosuite)
 CAMERAS = ("agentview", "robot0_eye_in_hand")  # LIBERO's two cameras (datasets: agentview_rgb, eye_in_hand_rgb)
@@ -204,7 +208,8 @@ def require_libero():
     return libero_pkg
 
 
-def _benchmark(suite: str):
+def load_benchmark(suite: str):
+    """``(libero.libero, the suite's benchmark object)``; a ConfigError naming the suites otherwise."""
     libero_pkg = require_libero()
     from libero.libero import benchmark
 
@@ -227,7 +232,7 @@ class LiberoConfig(PresetConfig):
     camera_params: bool = True  # also serve intrinsics / extrinsics per camera
     # The protocol.
     settle_steps: int = SETTLE_STEPS  # no-op steps after the initial state, before the policy acts
-    max_episode_steps: int | None = None  # policy steps per episode; None: SUITE_MAX_STEPS[suite]
+    max_episode_steps: int | None = None  # policy steps per episode; None: the suite's (SUITE_MAX_STEPS)
     terminate_on_success: bool = True  # terminated=True once LIBERO's success holds (as OpenVLA stops)
     # Simulation and rendering.
     hard_reset: bool = False  # rebuild the MuJoCo model at every reset (LIBERO's default, ~8x slower)
@@ -253,6 +258,18 @@ class LiberoConfig(PresetConfig):
             self.max_episode_steps,
             "None or a positive integer",
         )
+
+    def episode_steps(self, suite: str) -> int:
+        """The policy-step budget of an episode of ``suite``: ``max_episode_steps``, else the suite's.
+
+        >>> LiberoConfig().episode_steps("libero_10"), LiberoConfig(max_episode_steps=3).episode_steps("libero_10")
+        (520, 3)
+        """
+        if self.max_episode_steps is not None:
+            return self.max_episode_steps
+        if suite not in SUITE_MAX_STEPS:
+            raise ConfigError(f"suite={suite!r} has no standard budget: give max_episode_steps (standard: {SUITE_MAX_STEPS})")
+        return SUITE_MAX_STEPS[suite]
 
 
 class LiberoEnv(EnvBase):
@@ -287,7 +304,7 @@ class LiberoEnv(EnvBase):
         elif config_fields:
             config = config.replace(**config_fields)
         self.config = config
-        libero_pkg, bench = _benchmark(suite)
+        libero_pkg, bench = load_benchmark(suite)
         names = bench.get_task_names()
         if isinstance(task, str):
             if task not in names:
@@ -304,9 +321,7 @@ class LiberoEnv(EnvBase):
         self.suite, self.task_name = suite, libero_task.name
         self._init_states = np.asarray(bench.get_task_init_states(index))
         self.num_init_states = int(self._init_states.shape[0])
-        if config.max_episode_steps is None and suite not in SUITE_MAX_STEPS:
-            raise ConfigError(f"suite={suite!r} has no standard budget: give max_episode_steps (standard: {SUITE_MAX_STEPS})")
-        self.max_episode_steps = config.max_episode_steps or SUITE_MAX_STEPS[suite]
+        self.max_episode_steps = config.episode_steps(suite)
         self.camera_names = config.cameras
         self.image_size = config.image_size
         h, w = self.image_size
@@ -381,13 +396,10 @@ class LiberoEnv(EnvBase):
             obs, _, _, _ = self._env.step(np.asarray(SETTLE_ACTION))
         self._elapsed = 0
         self._last_info = {"success": bool(self._env.check_success()), "init_state": index}
-        out = self._observation(obs)
-        false = torch.zeros(1, dtype=torch.bool)
-        out.update({keys.DONE: false, keys.TERMINATED: false.clone(), keys.TRUNCATED: false.clone()})
-        return out
+        return reset_output(self._observation(obs))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION).detach().cpu().to(torch.float64).numpy().reshape(-1)
+        action = action_array(tensordict)
         self._make_current()
         obs, reward, _, _ = self._env.step(action)
         self._elapsed += 1
@@ -395,43 +407,29 @@ class LiberoEnv(EnvBase):
         self._last_info = {"success": success, "init_state": self._last_info.get("init_state")}
         terminated = success and self.config.terminate_on_success
         truncated = self._elapsed >= self.max_episode_steps and not terminated
-        out = self._observation(obs)
-        out.update(
-            {
-                keys.REWARD: torch.tensor([float(reward)], dtype=torch.float32),
-                keys.DONE: torch.tensor([terminated or truncated]),
-                keys.TERMINATED: torch.tensor([terminated]),
-                keys.TRUNCATED: torch.tensor([truncated]),
-            }
-        )
-        return out
+        return step_output(self._observation(obs), reward=float(reward), terminated=terminated, truncated=truncated)
 
     # -- observation ---------------------------------------------------------------------------
     def _observation(self, obs: dict) -> TensorDict:
         flip = self.config.image_flip
+        model, data = self._env.sim.model._model, self._env.sim.data._data
         images, depths, calib = {}, {}, {}
         for cam in self.camera_names:
             images[cam] = hwc_to_chw(flip_image(obs[f"{cam}_image"], flip))  # [3, H, W] uint8
             if self.config.depth:
                 depths[cam] = torch.from_numpy(np.ascontiguousarray(flip_image(self._metric_depth(obs[f"{cam}_depth"]), flip)))
-            if self.config.camera_params:
-                calib[cam] = self._camera_params(cam)
+            if self.config.camera_params:  # of the served image: rotate180 turns the camera frame too
+                calib[cam] = camera_calibration(model, data, model.camera(cam).id, self.image_size, rotate180=flip == "rotate180")
         state = libero_state(obs["robot0_eef_pos"], quat_to_axis_angle(obs["robot0_eef_quat"]), obs["robot0_gripper_qpos"])
-        observation = {"image": images, "state": torch.from_numpy(state)}
-        if self.config.depth:
-            observation["depth"] = depths
-        if self.config.camera_params:
-            observation["camera"] = calib
-        td = TensorDict(
-            {
-                keys.OBSERVATION: observation,
-                keys.SUCCESS: torch.tensor([bool(self._last_info.get("success", False))]),
-                keys.SEED: torch.tensor([self._episode_seed], dtype=torch.int64),
-            },
-            batch_size=(),
+        return observation_tensordict(
+            images,
+            state,
+            success=bool(self._last_info.get("success", False)),
+            seed=self._episode_seed,
+            instruction=self.instruction,
+            depths=depths if self.config.depth else None,
+            calibration=calib if self.config.camera_params else None,
         )
-        td.set_non_tensor(keys.INSTRUCTION, self.instruction)
-        return td
 
     def _metric_depth(self, depth: np.ndarray) -> np.ndarray:
         """robosuite's normalized z-buffer ``[H, W, 1]`` -> metres ``[H, W]`` float32."""
@@ -440,22 +438,6 @@ class LiberoEnv(EnvBase):
         near, far = model.vis.map.znear * extent, model.vis.map.zfar * extent
         depth = np.asarray(depth, dtype=np.float64)[..., 0]
         return (near / (1.0 - depth * (1.0 - near / far))).astype(np.float32)
-
-    def _camera_params(self, cam: str) -> dict[str, torch.Tensor]:
-        """OpenCV intrinsic ``[3, 3]`` and world -> camera extrinsic ``[4, 4]`` of the served image."""
-        sim = self._env.sim
-        model, data = sim.model._model, sim.data._data
-        cam_id = model.camera(cam).id
-        h, w = self.image_size
-        f = 0.5 * h / math.tan(math.radians(model.cam_fovy[cam_id]) / 2)
-        intrinsic = torch.tensor([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]], dtype=torch.float32)
-        rot_cv = data.cam_xmat[cam_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])  # camera -> world, OpenCV axes
-        if self.config.image_flip == "rotate180":  # the image turned 180 degrees about the optical axis
-            rot_cv = rot_cv @ np.diag([-1.0, -1.0, 1.0])
-        extrinsic = np.eye(4)
-        extrinsic[:3, :3] = rot_cv.T
-        extrinsic[:3, 3] = -rot_cv.T @ data.cam_xpos[cam_id]
-        return {"intrinsic": intrinsic, "extrinsic": torch.as_tensor(extrinsic, dtype=torch.float32)}
 
     def _make_current(self) -> None:
         """Makes this env's GL context current: robosuite renders into whichever context is current,
@@ -470,8 +452,6 @@ class LiberoEnv(EnvBase):
         model = sim.model._model
         if not self.config.fast_render or model is self._render_model:
             return
-        from geoalign_rl.envs.mujoco import fast_render_settings
-
         fast_render_settings(model)
         context = sim._render_context_offscreen
         if context is not None and context.con.offSamples != model.vis.quality.offsamples:

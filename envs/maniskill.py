@@ -8,7 +8,7 @@ metres, reads ``success`` from ``info``, and declares the schema of :mod:`geoali
 
 **Backends.** ``backend="auto"`` picks ``physx_cuda``/``sapien_cuda`` when CUDA and an NVIDIA Vulkan
 driver are present and ``cpu``/``sapien_cpu`` (lavapipe) otherwise. The CPU sim holds one env per
-process: batch several with :func:`geoalign_rl.envs.make_batched_env` (``ParallelEnv``).
+process: batch several with :func:`geoalign_rl.tasks.make_batched_env` (``ParallelEnv``).
 
 **Cameras.** The task's ``base_camera``; ``hand_camera`` on the wrist comes with the
 ``panda_wristcam`` robot, which is picked automatically when ``hand_camera`` is requested; any other
@@ -47,7 +47,8 @@ from torchrl.envs.common import _EnvWrapper
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
+from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs._schema import hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
 
 __all__ = ["ManiSkillWrapper", "ManiSkillEnv", "ManiSkillConfig", "CameraPose", "CONTROL_MODES"]
 
@@ -224,15 +225,7 @@ class ManiSkillWrapper(_EnvWrapper):
         obs, info = self._env.reset(seed=seed)
         self._elapsed = 0
         self._episode_seed = -1 if seed is None else seed
-        out = self._observation(obs, info)
-        out.update(
-            {
-                keys.DONE: torch.zeros(1, dtype=torch.bool),
-                keys.TERMINATED: torch.zeros(1, dtype=torch.bool),
-                keys.TRUNCATED: torch.zeros(1, dtype=torch.bool),
-            }
-        )
-        return out
+        return reset_output(self._observation(obs, info))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(keys.ACTION).to(torch.float32).reshape(1, -1)
@@ -242,16 +235,7 @@ class ManiSkillWrapper(_EnvWrapper):
         truncated = bool(torch.as_tensor(truncated).reshape(-1)[0])
         if self.max_episode_steps is not None and self._elapsed >= self.max_episode_steps:
             truncated = True
-        out = self._observation(obs, info)
-        out.update(
-            {
-                keys.REWARD: torch.as_tensor(reward, dtype=torch.float32).reshape(1).cpu(),
-                keys.DONE: torch.tensor([terminated or truncated]),
-                keys.TERMINATED: torch.tensor([terminated]),
-                keys.TRUNCATED: torch.tensor([truncated]),
-            }
-        )
-        return out
+        return step_output(self._observation(obs, info), reward=reward, terminated=terminated, truncated=truncated)
 
     def _observation(self, obs: Mapping, info: Mapping) -> TensorDict:
         """Squeezes ManiSkill's leading dim of 1 into this project's schema."""
@@ -266,27 +250,20 @@ class ManiSkillWrapper(_EnvWrapper):
                 param = obs["sensor_param"][cam]
                 extrinsic = torch.eye(4)
                 extrinsic[:3] = param["extrinsic_cv"][0].cpu()
-                calib[cam] = {"intrinsic": param["intrinsic_cv"][0].float().cpu(), "extrinsic": extrinsic}
+                calib[cam] = (param["intrinsic_cv"][0].float().cpu(), extrinsic)
         state = [obs["agent"]["qpos"][0]]
         if self._has_tcp:
             state.append(self._env.unwrapped.agent.tcp.pose.raw_pose[0])
-        observation = {"image": images, "state": torch.cat(state).to(torch.float32)}
-        if self.depth:
-            observation["depth"] = depths
-        if self.camera_params:
-            observation["camera"] = calib
-        success = info.get("success", False)
-        td = TensorDict(
-            {
-                keys.OBSERVATION: observation,
-                keys.SUCCESS: torch.as_tensor(success, dtype=torch.bool).reshape(1).cpu(),
-                keys.SEED: torch.tensor([self._episode_seed], dtype=torch.int64),
-            },
-            batch_size=(),
+        return observation_tensordict(
+            images,
+            torch.cat(state),
+            success=info.get("success", False),
+            seed=self._episode_seed,
+            instruction=self.instruction,
+            depths=depths if self.depth else None,
+            calibration=calib if self.camera_params else None,
+            device=self.device,
         )
-        td = td.to(self.device) if td.device != self.device else td
-        td.set_non_tensor(keys.INSTRUCTION, self.instruction)
-        return td
 
     # -- simulator state (demo replay) -------------------------------------------------------
     def get_sim_state(self) -> dict:

@@ -22,7 +22,11 @@ warnings go to this module's logger (unless the user installed a handler), not t
 
 **Cameras.** Intrinsics follow from the camera's ``fovy`` (square pixels, principal point at the
 image centre); the extrinsic is world -> OpenCV camera (x right, y down, z forward), derived from
-MuJoCo's camera frame (looking down -z, y up). Depth is MuJoCo's linearized z-depth in metres.
+MuJoCo's camera frame (looking down -z, y up): :func:`camera_calibration`, which LIBERO's env uses
+too. Depth is MuJoCo's linearized z-depth in metres.
+
+**Shared with subclasses and other MuJoCo envs.** :func:`import_mujoco` imports MuJoCo with this
+project's render backend and warning handler; ``physics.mujoco`` is that module.
 
 Example:
     >>> import mujoco
@@ -55,17 +59,18 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
-from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, hwc_to_chw, observation_spec, reset_seed, reward_spec
+from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs._schema import action_array, hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
 from geoalign_rl.progress import get_logger
 
-__all__ = ["MujocoConfig", "MujocoEnv", "MujocoPhysics", "fast_render_settings"]
+__all__ = ["MujocoConfig", "MujocoEnv", "MujocoPhysics", "fast_render_settings", "import_mujoco", "camera_calibration"]
 
 log = get_logger(__name__)
 
 
-def _mujoco():
+def import_mujoco():
+    """The ``mujoco`` module, imported after the render backend is set; its warnings go to this logger."""
     from geoalign_rl.rendering import configure_rendering
 
     configure_rendering()  # MUJOCO_GL for whoever imports mujoco next; the renderers choose their own context
@@ -83,26 +88,51 @@ def fast_render_settings(model) -> None:
     model.light_castshadow[:] = 0
 
 
+def camera_calibration(model, data, cam_id: int, image_size: tuple[int, int], *, rotate180: bool = False):
+    """OpenCV intrinsic ``[3, 3]`` and world -> camera extrinsic ``[4, 4]`` (float32) of camera ``cam_id``.
+
+    ``model`` / ``data`` are the raw ``MjModel`` / ``MjData``; ``image_size`` is the served
+    ``(H, W)``; ``rotate180`` gives the calibration of the image turned 180 degrees about the
+    optical axis (LIBERO's ``image_flip="rotate180"``).
+    """
+    h, w = image_size
+    f = 0.5 * h / math.tan(math.radians(model.cam_fovy[cam_id]) / 2)
+    intrinsic = torch.tensor([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]], dtype=torch.float32)
+    rot_gl = data.cam_xmat[cam_id].reshape(3, 3)  # camera -> world, OpenGL axes
+    rot_cv = rot_gl @ np.diag([1.0, -1.0, -1.0])  # camera -> world, OpenCV axes
+    if rotate180:
+        rot_cv = rot_cv @ np.diag([-1.0, -1.0, 1.0])
+    extrinsic = np.eye(4)
+    extrinsic[:3, :3] = rot_cv.T
+    extrinsic[:3, 3] = -rot_cv.T @ data.cam_xpos[cam_id]
+    return intrinsic, torch.as_tensor(extrinsic, dtype=torch.float32)
+
+
 class MujocoPhysics:
     """An ``MjModel`` and its ``MjData`` with the look-ups tasks need (named bodies, contacts, poses).
 
     ``physics.model`` and ``physics.data`` are the raw MuJoCo objects; named access works as in
-    MuJoCo's bindings (``physics.data.body("box").xpos``).
+    MuJoCo's bindings (``physics.data.body("box").xpos``); ``physics.mujoco`` is the ``mujoco``
+    module (from :func:`import_mujoco`) for the functions these methods do not cover.
     """
 
     def __init__(self, model, data=None):
-        mujoco = _mujoco()
+        mujoco = import_mujoco()
         self.model = model
         self.data = data if data is not None else mujoco.MjData(model)
-        self._mujoco = mujoco
+        self.mujoco = mujoco
 
     def forward(self) -> None:
         """Recomputes positions and contacts after qpos/mocap were written (``mj_forward``)."""
-        self._mujoco.mj_forward(self.model, self.data)
+        self.mujoco.mj_forward(self.model, self.data)
 
     def step(self, n: int = 1) -> None:
         """Advances the physics ``n`` timesteps."""
-        self._mujoco.mj_step(self.model, self.data, nstep=n)
+        self.mujoco.mj_step(self.model, self.data, nstep=n)
+
+    def reset(self) -> None:
+        """Resets the state to the model's defaults (``mj_resetData``)."""
+        self.mujoco.mj_resetData(self.model, self.data)
 
     def body_pos(self, name: str) -> np.ndarray:
         """World position of body ``name`` (a copy)."""
@@ -189,7 +219,7 @@ class MujocoEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.config = config if config is not None else MujocoConfig()
         self.instruction = instruction
-        mujoco = _mujoco()
+        import_mujoco()  # the render backend and MuJoCo's warning handler, before the model is built
         model = self._build_model()
         if self.config.fast_render:
             fast_render_settings(model)
@@ -286,19 +316,15 @@ class MujocoEnv(EnvBase):
         seed, self._next_seed = reset_seed(tensordict, self._next_seed)
         self._episode_seed = -1 if seed is None else seed
         physics = self.physics
-        physics._mujoco.mj_resetData(physics.model, physics.data)
+        physics.reset()
         self._initialize_episode(np.random.default_rng(seed))
         physics.forward()
         self._elapsed = 0
         self._last_info = self._evaluate()
-        out = self._observation(self._last_info)
-        false = torch.zeros(1, dtype=torch.bool)
-        out.update({keys.DONE: false, keys.TERMINATED: false.clone(), keys.TRUNCATED: false.clone()})
-        return out
+        return reset_output(self._observation(self._last_info))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION).detach().cpu().to(torch.float64).numpy().reshape(-1)
-        self._apply_action(action)
+        self._apply_action(action_array(tensordict))
         data = self.physics.data
         count, expected_time = self._divergence_count(), data.time + self.n_substeps * self.physics.model.opt.timestep
         self.physics.step(self.n_substeps)
@@ -311,25 +337,16 @@ class MujocoEnv(EnvBase):
         reward = float(self._reward(info))
         terminated = bool(info.get("success", False)) and self.config.terminate_on_success and not diverged
         truncated = diverged or (self.max_episode_steps is not None and self._elapsed >= self.max_episode_steps)
-        out = self._observation(info)
-        out.update(
-            {
-                keys.REWARD: torch.tensor([reward], dtype=torch.float32),
-                keys.DONE: torch.tensor([terminated or truncated]),
-                keys.TERMINATED: torch.tensor([terminated]),
-                keys.TRUNCATED: torch.tensor([truncated]),
-            }
-        )
-        return out
+        return step_output(self._observation(info), reward=reward, terminated=terminated, truncated=truncated)
 
     def _divergence_count(self) -> int:
         """MuJoCo's bad qpos/qvel/qacc warning counters (its auto-reset zeroes them, then counts 1)."""
-        w, warning = self.physics._mujoco.mjtWarning, self.physics.data.warning
+        w, warning = self.physics.mujoco.mjtWarning, self.physics.data.warning
         return sum(int(warning[k].number) for k in (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC))
 
     def _observation(self, info: dict[str, Any]) -> TensorDict:
         images, depths, calib = {}, {}, {}
-        data = self.physics.data
+        model, data = self.physics.model, self.physics.data
         for cam, cam_id in zip(self.camera_names, self._camera_ids):
             self._renderer.update_scene(data, camera=cam_id)
             images[cam] = hwc_to_chw(self._renderer.render())  # [3, H, W] uint8
@@ -337,35 +354,16 @@ class MujocoEnv(EnvBase):
                 self._depth_renderer.update_scene(data, camera=cam_id)
                 depths[cam] = torch.from_numpy(self._depth_renderer.render().astype(np.float32))  # [H, W] m
             if self.config.camera_params:
-                calib[cam] = self._camera_params(cam_id)
-        observation = {"image": images, "state": torch.as_tensor(self._state(), dtype=torch.float32)}
-        if self._depth_renderer is not None:
-            observation["depth"] = depths
-        if self.config.camera_params:
-            observation["camera"] = calib
-        td = TensorDict(
-            {
-                keys.OBSERVATION: observation,
-                keys.SUCCESS: torch.tensor([bool(info.get("success", False))]),
-                keys.SEED: torch.tensor([self._episode_seed], dtype=torch.int64),
-            },
-            batch_size=(),
+                calib[cam] = camera_calibration(model, data, cam_id, self.image_size)
+        return observation_tensordict(
+            images,
+            self._state(),
+            success=bool(info.get("success", False)),
+            seed=self._episode_seed,
+            instruction=self.instruction,
+            depths=depths if self._depth_renderer is not None else None,
+            calibration=calib if self.config.camera_params else None,
         )
-        td.set_non_tensor(keys.INSTRUCTION, self.instruction)
-        return td
-
-    def _camera_params(self, cam_id: int) -> dict[str, torch.Tensor]:
-        """OpenCV intrinsic ``[3, 3]`` and world -> camera extrinsic ``[4, 4]`` of camera ``cam_id``."""
-        model, data = self.physics.model, self.physics.data
-        h, w = self.image_size
-        f = 0.5 * h / math.tan(math.radians(model.cam_fovy[cam_id]) / 2)
-        intrinsic = torch.tensor([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]], dtype=torch.float32)
-        rot_gl = data.cam_xmat[cam_id].reshape(3, 3)  # camera -> world, OpenGL axes
-        rot_cv = rot_gl @ np.diag([1.0, -1.0, -1.0])  # camera -> world, OpenCV axes
-        extrinsic = np.eye(4)
-        extrinsic[:3, :3] = rot_cv.T
-        extrinsic[:3, 3] = -rot_cv.T @ data.cam_xpos[cam_id]
-        return {"intrinsic": intrinsic, "extrinsic": torch.as_tensor(extrinsic, dtype=torch.float32)}
 
     @property
     def elapsed_steps(self) -> int:

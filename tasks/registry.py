@@ -1,4 +1,4 @@
-"""The task registry: one :class:`TaskSpec` per task id, read by :func:`geoalign_rl.envs.make_env`.
+"""The task registry: one :class:`TaskSpec` per task id, read by :func:`geoalign_rl.tasks.make_env`.
 
 Task ids are ``<suite>/<name>``: ``maniskill/<EnvId>`` (``tasks/maniskill/``), ``aloha/<name>``
 (``tasks/aloha/``) and ``libero_spatial/<name>``, ``libero_object/...``, ... (``tasks/libero/``).
@@ -40,7 +40,7 @@ class TaskSpec:
     """What a task is: its id, instruction, cameras, budget, control mode, and how to build it.
 
     ``factory(spec, **overrides)`` returns the TorchRL env; ``overrides`` are the keyword arguments
-    given to :func:`~geoalign_rl.envs.make_env` (``cameras``, ``image_size``, ``control_mode``,
+    given to :func:`~geoalign_rl.tasks.make_env` (``cameras``, ``image_size``, ``control_mode``,
     ``max_episode_steps``, ``depth``, ...). It must be a module-level function so that
     ``functools.partial(make_env, task_id)`` pickles for ``ParallelEnv``.
     """

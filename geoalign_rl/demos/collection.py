@@ -10,7 +10,7 @@ Experts by task:
 * ``maniskill/<EnvId>`` with a ManiSkill motion planner
   (:data:`geoalign_rl.tasks.maniskill.experts.PLANNER_TASKS`): plan a round of seeds in a numpy-1
   subprocess, convert the successful plans to the policy's control mode, replay them in
-  :func:`geoalign_rl.envs.make_env` with every camera and depth (:func:`import_maniskill`).
+  :func:`geoalign_rl.tasks.make_env` with every camera and depth (:func:`import_maniskill`).
 * ``aloha/<name>`` with a scripted end-effector expert (:mod:`geoalign_rl.tasks.aloha.experts`):
   its joint-space action sequence for each seed is replayed in ``make_env(task)`` and kept if the
   task is solved there.
@@ -245,7 +245,7 @@ def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], 
     """Scripted experts that plan a whole action sequence per seed (``expert.joint_trajectory``),
     e.g. the ALOHA end-effector experts, replayed in the task's env (where its success decides)."""
     from geoalign_rl.demos.recording import record_episode
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
 
     env = make_env(config.task, **config.env_overrides())
     added = 0
@@ -274,7 +274,7 @@ def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], 
 
 def _collect_with_policy(config: CollectConfig, seeds: list[int], out: Path) -> int:
     from geoalign_rl.demos.recording import record_episode
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
 
     env = make_env(config.task, **config.env_overrides())
     added = 0

@@ -2,7 +2,7 @@
 
 ManiSkill's trajectory files (from its motion planners, teleoperation or RL) hold actions and
 simulator states but usually no images. :func:`import_maniskill` replays each episode in this
-project's env (:func:`geoalign_rl.envs.make_env`, with every camera of the task, depth and
+project's env (:func:`geoalign_rl.tasks.make_env`, with every camera of the task, depth and
 calibration): reset with the episode's seed, check that the objects start where the file says,
 step the actions open loop, and commit the episode if the task is solved at the end (or always,
 with ``keep_failed``). Actions recorded in another control mode are first converted with
@@ -137,7 +137,7 @@ def import_maniskill(
         keep_failed: also commit episodes that do not end in success (``success=False``).
         env: an env to replay in (default: ``make_env(task_id, depth=True, ...)``, closed afterwards).
         source: recorded in each episode's ``extra`` (e.g. ``"motionplanning"``).
-        **env_overrides: passed to :func:`geoalign_rl.envs.make_env` (``cameras``, ``image_size``, ...).
+        **env_overrides: passed to :func:`geoalign_rl.tasks.make_env` (``cameras``, ``image_size``, ...).
     """
     import h5py
 
@@ -175,7 +175,7 @@ def import_maniskill(
             longest = max((int(e["elapsed_steps"]) for e in converted.values()), default=1)
             own_env = env is None
             if own_env:
-                from geoalign_rl.envs import make_env
+                from geoalign_rl.tasks import make_env
 
                 budget = max(spec.max_episode_steps, longest + 1)
                 env_overrides = {"depth": True, "max_episode_steps": budget, **env_overrides}

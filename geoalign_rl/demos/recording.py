@@ -47,7 +47,7 @@ def record_episode(
     """Runs one episode and returns ``(frames [T], success at the last step)``.
 
     Args:
-        env: an unbatched TorchRL env of this project (``geoalign_rl.envs.make_env``).
+        env: an unbatched TorchRL env of this project (``geoalign_rl.tasks.make_env``).
         seed: reset seed.
         actions: ``[T, action_dim]`` actions to replay open loop (exclusive with ``policy``).
         policy: ``td -> action`` called on each observation tensordict.

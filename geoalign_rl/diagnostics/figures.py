@@ -228,7 +228,7 @@ def rollout_inputs(actor, task: str, *, seed: int = 0, steps: int = 0) -> dict[s
     from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
     from geoalign_rl import keys
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
 
     cfg = actor.config
     if "gep" not in actor.module:

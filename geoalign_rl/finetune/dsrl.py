@@ -127,7 +127,7 @@ class DSRLTrainer:
         run_dir: the run directory (created; an existing run resumes).
         config: the run's :class:`FinetuneConfig` (default: ``cpu`` preset). A rerun must pass the
             same config as the run was started with.
-        task: the task id to build envs with :func:`~geoalign_rl.envs.make_env` (at the base policy's
+        task: the task id to build envs with :func:`~geoalign_rl.tasks.make_env` (at the base policy's
             cameras and image size).
         env_factory: instead of ``task``: ``() -> EnvBase`` for the training and evaluation envs.
         env_overrides: extra ``make_env`` settings (e.g. ``max_episode_steps``).
@@ -175,7 +175,7 @@ class DSRLTrainer:
         if env_factory is None:
             from functools import partial
 
-            from geoalign_rl.envs import make_env
+            from geoalign_rl.tasks import make_env
 
             env_factory = partial(make_env, task, **overrides)
         self.env_factory = env_factory

@@ -22,7 +22,7 @@ next step, so the encoders run once per chunk.
 Example:
     >>> import torch
     >>> from geoalign_rl import keys
-    >>> from geoalign_rl.envs import make_env
+    >>> from geoalign_rl.tasks import make_env
     >>> from geoalign_rl.policy.actor import make_policy, tiny_config
     >>> from geoalign_rl.finetune.latent_policy import FrozenBase
     >>> env = make_env("aloha/transfer_cube", image_size=28, cameras=("cam_high",), max_episode_steps=5)

@@ -16,7 +16,7 @@ Write the docstring with **Task Description / Randomizations / Success Condition
 The env is :class:`geoalign_rl.envs.aloha.AlohaEnv`; ``physics`` is a
 :class:`geoalign_rl.envs.mujoco.MujocoPhysics` (``physics.model``, ``physics.data``, ``contacts()``,
 ``set_free_pose()``, ...). The end-effector (mocap) variant of every task is one override away:
-``make_env("aloha/<name>", control_mode="ee_mocap")``, for scripted experts.
+``make_env("aloha/<name>", control_mode="ee_mocap")`` (:func:`geoalign_rl.tasks.make_env`), for scripted experts.
 
 Example:
     >>> from geoalign_rl.tasks.registry import get_task
@@ -31,6 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from geoalign_rl.envs.aloha import AlohaConfig, AlohaEnv
 from geoalign_rl.tasks.registry import TaskSpec, register_task
 
 __all__ = ["AlohaTask", "register_aloha_task", "make_aloha_task", "TABLE_GEOM", "GRIPPER_FINGER_GEOMS"]
@@ -83,8 +84,6 @@ def make_aloha_task(spec: TaskSpec, **overrides: Any):
     ``overrides`` are :class:`~geoalign_rl.envs.aloha.AlohaConfig` fields plus ``preset``
     (``cpu``, ``paper`` or ``gym_aloha``) and ``device``.
     """
-    from geoalign_rl.envs.aloha import AlohaConfig, AlohaEnv
-
     preset = overrides.pop("preset", "cpu")
     device = overrides.pop("device", None)
     fields = {

@@ -1,7 +1,7 @@
 """Clear tape: take the thin, clear tape roll out of the box partly covered by a plate and hold it.
 
 Example:
-    >>> from geoalign_rl.envs import make_env
+    >>> from geoalign_rl.tasks import make_env
     >>> env = make_env("aloha/clear_tape", image_size=16, cameras=("cam_high",))
     >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["lifted"]

@@ -182,7 +182,7 @@ class EndEffectorSim:
     def __init__(self, task_id: str):
         import mujoco
 
-        from geoalign_rl.envs import make_env
+        from geoalign_rl.tasks import make_env
 
         self.env = make_env(task_id, control_mode="ee_mocap", cameras=("cam_high",), image_size=8, camera_params=False)
         model = self.env.physics.model

@@ -9,7 +9,7 @@ Relations are read in the frame of a person facing the robots from the open side
 (+y), **left** is -x and **right** is +x.
 
 Example:
-    >>> from geoalign_rl.envs import make_env
+    >>> from geoalign_rl.tasks import make_env
     >>> env = make_env("aloha/plate_top", image_size=16, cameras=("cam_high",))
     >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["in_region"]

@@ -1,7 +1,7 @@
 """Tape-roll insertion: place the small tape roll inside the inner opening of the big tape roll.
 
 Example:
-    >>> from geoalign_rl.envs import make_env
+    >>> from geoalign_rl.tasks import make_env
     >>> env = make_env("aloha/tape_roll_insertion", image_size=16, cameras=("cam_high",))
     >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["inside_opening"]

@@ -1,7 +1,7 @@
 """Transfer cube: gym-aloha's (and ACT's) bimanual transfer-cube task on :class:`AlohaTask`.
 
 Example:
-    >>> from geoalign_rl.envs import make_env
+    >>> from geoalign_rl.tasks import make_env
     >>> env = make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",))
     >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["stage"]

@@ -1,7 +1,7 @@
 """Transparent bottle: put the ice cube into the glass bottle through its mouth.
 
 Example:
-    >>> from geoalign_rl.envs import make_env
+    >>> from geoalign_rl.tasks import make_env
     >>> env = make_env("aloha/transparent_bottle", image_size=16, cameras=("cam_high",))
     >>> _ = env.set_seed(0); td = env.reset()
     >>> env.last_info["success"], env.last_info["cube_inside"]

@@ -9,8 +9,9 @@ Benchmark suites (``geoalign eval --suite NAME``, tasks in LIBERO's order): ``li
 ``libero_object``, ``libero_goal``, ``libero_10`` (10 tasks each) and ``libero_all``, the 40 tasks
 of the paper's LIBERO protocol (200 rollouts per task, 8,000 in all). Each task serves
 ``agentview`` and ``robot0_eye_in_hand``, the 8-D state and 7-D delta end-effector action of
-:mod:`geoalign_rl.envs.libero`, and the suite's policy-step budget (:data:`SUITE_MAX_STEPS`:
-220 / 280 / 300 / 520 / 400) after 10 settle steps.
+:mod:`geoalign_rl.envs.libero`, and the suite's policy-step budget after 10 settle steps
+(:data:`~geoalign_rl.envs.libero.SUITE_MAX_STEPS`, owned by the env's config: 220 / 280 / 300 /
+520 / 400).
 
 Example:
     >>> from geoalign_rl.tasks.registry import get_task, suite_tasks
@@ -25,15 +26,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from geoalign_rl.config import ConfigError
+from geoalign_rl.envs.libero import SUITE_MAX_STEPS, LiberoConfig, LiberoEnv
 from geoalign_rl.tasks.libero.task_names import LIBERO_TASK_NAMES
 from geoalign_rl.tasks.registry import BENCHMARK_SUITES, TaskSpec, register_task
 
 __all__ = ["LIBERO_TASK_NAMES", "LIBERO_SUITES", "SUITE_MAX_STEPS", "CONTROL_MODE", "instruction_of", "make_libero_task",
            "libero_table"]
 
-# Policy steps per episode after the settle steps (OpenVLA's run_libero_eval.py: the suite's longest
-# training demonstration, 193 / 254 / 270 / 505 / 373 steps, plus a margin).
-SUITE_MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520, "libero_90": 400}
 LIBERO_SUITES = tuple(SUITE_MAX_STEPS)
 CONTROL_MODE = "osc_pose"  # robosuite OSC_POSE: delta eef position + axis-angle, gripper (-1 open, +1 close)
 _CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -92,9 +92,6 @@ def make_libero_task(spec: TaskSpec, **overrides: Any):
     ``overrides`` are :class:`~geoalign_rl.envs.libero.LiberoConfig` fields plus ``preset``
     (``"cpu"`` or ``"paper"``), ``instruction``, ``device`` and ``control_mode`` (only ``osc_pose``).
     """
-    from geoalign_rl.config import ConfigError
-    from geoalign_rl.envs.libero import LiberoConfig, LiberoEnv
-
     preset = overrides.pop("preset", "cpu")
     control_mode = overrides.pop("control_mode", CONTROL_MODE)
     if control_mode != CONTROL_MODE:

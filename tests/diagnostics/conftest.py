@@ -38,7 +38,7 @@ def aloha_actor(_actor_cache):
 @pytest.fixture
 def aloha_env():
     """``aloha_env(**overrides)``: tiny ALOHA envs with measured depth, closed after the test."""
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
 
     made = []
 

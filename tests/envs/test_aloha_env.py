@@ -9,7 +9,7 @@ from torchrl.envs.utils import check_env_specs
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 from geoalign_rl.envs.aloha import ALOHA_STATE_LAYOUT, START_ARM_POSE, normalize_gripper
 
 pytest.importorskip("gym_aloha")

@@ -12,7 +12,7 @@ from torchrl.envs.utils import check_env_specs
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 from geoalign_rl.envs.maniskill import CameraPose, ManiSkillConfig
 
 pytest.importorskip("mani_skill")

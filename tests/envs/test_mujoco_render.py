@@ -14,7 +14,7 @@ pytest.importorskip("gym_aloha")
 SCRIPT = """
 import sys, numpy as np
 from geoalign_rl import keys
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 env = make_env("aloha/transfer_cube", image_size=32)
 env.set_seed(0)
 td = env.reset()

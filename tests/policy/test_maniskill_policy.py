@@ -35,7 +35,7 @@ def config_for(env, **overrides):
 @pytest.fixture(scope="module")
 def episode():
     """One evaluated episode of a tiny geoalign policy, with what its GEP stage saw and the actions it sent."""
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
 
     env = make_env(TASK, cameras=("base_camera",), image_size=IMAGE_SIZE)  # sapien_cpu; PushCube's panda has no wrist camera
     try:

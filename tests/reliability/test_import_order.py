@@ -15,7 +15,7 @@ _SCRIPT = textwrap.dedent(
     """
     {first}
     import geoalign_rl
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
     from geoalign_rl.rendering import mujoco_gl_backend
 
     env = make_env("aloha/plate_top", cameras=("cam_high",), image_size=32)

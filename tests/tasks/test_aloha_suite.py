@@ -9,7 +9,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from geoalign_rl import keys
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 from geoalign_rl.tasks.registry import BENCHMARK_SUITES, get_task
 
 SUITE = tuple(BENCHMARK_SUITES["aloha_geometry"])  # the paper's eight tasks

@@ -48,7 +48,7 @@ def test_listing_tasks_does_not_import_libero():
 def test_missing_libero_names_the_extra(monkeypatch):
     import importlib.util
 
-    from geoalign_rl.envs import make_env
+    from geoalign_rl.tasks import make_env
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name.startswith("libero") else real(name, *a))
@@ -58,9 +58,9 @@ def test_missing_libero_names_the_extra(monkeypatch):
 
 def test_names_and_instructions_match_installed_libero():
     pytest.importorskip("libero.libero")
-    from geoalign_rl.envs.libero import _benchmark
+    from geoalign_rl.envs.libero import load_benchmark
 
     for suite, names in LIBERO_TASK_NAMES.items():
-        _, bench = _benchmark(suite)
+        _, bench = load_benchmark(suite)
         assert tuple(bench.get_task_names()) == names, suite
         assert [instruction_of(t.name) for t in bench.tasks] == [t.language for t in bench.tasks], suite

@@ -60,3 +60,26 @@ def test_cli_tasks_list_prints_every_task(capsys):
     assert main(["tasks", "list"]) == 0
     out = capsys.readouterr().out
     assert "maniskill/PlugCharger-v1  budget=400" in out and "cameras=base_camera,hand_camera" in out
+
+
+def test_make_env_lives_above_the_envs_and_the_old_import_names_the_new_one():
+    import geoalign_rl
+    import geoalign_rl.tasks
+    from geoalign_rl.tasks.make import make_batched_env, make_env
+
+    assert geoalign_rl.tasks.make_env is make_env and geoalign_rl.make_env is make_env
+    assert geoalign_rl.tasks.make_batched_env is make_batched_env and geoalign_rl.make_batched_env is make_batched_env
+    with pytest.raises(ImportError, match="from geoalign_rl.tasks import make_env"):
+        from geoalign_rl.envs import make_env as _  # noqa: F401
+
+
+def test_libero_budgets_are_owned_by_the_env_config():
+    from geoalign_rl.config import ConfigError
+    from geoalign_rl.envs.libero import SUITE_MAX_STEPS, LiberoConfig
+    from geoalign_rl.tasks import libero
+
+    assert libero.SUITE_MAX_STEPS is SUITE_MAX_STEPS
+    assert {s: LiberoConfig().episode_steps(s) for s in SUITE_MAX_STEPS} == SUITE_MAX_STEPS
+    assert LiberoConfig(max_episode_steps=7).episode_steps("libero_custom") == 7
+    with pytest.raises(ConfigError, match="libero_custom.*no standard budget"):
+        LiberoConfig().episode_steps("libero_custom")

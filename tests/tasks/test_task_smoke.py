@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from geoalign_rl import keys
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 from geoalign_rl.tasks.registry import list_tasks
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from geoalign_rl.envs import make_env
+from geoalign_rl.tasks import make_env
 
 pytest.importorskip("gym_aloha")
 
