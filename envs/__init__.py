@@ -47,7 +47,10 @@ __all__ = [
 ]
 
 # The attributes every env of this package exposes (batched envs copy them from a sub-env).
-ENV_ATTRIBUTES = ("camera_names", "image_size", "state_layout", "action_dim", "instruction", "max_episode_steps")
+# action_layout: one name per action dim; a dim that is an absolute target of a state entry carries that entry's
+# name (ALOHA's joint targets, ManiSkill's pd_joint_pos arm), so a policy can predict it relative to the state.
+ENV_ATTRIBUTES = ("camera_names", "image_size", "state_layout", "action_dim", "action_layout", "instruction",
+                  "max_episode_steps")
 
 _LAZY = {
     "ManiSkillWrapper": "geoalign_rl.envs.maniskill",

@@ -55,6 +55,7 @@ __all__ = [
     "as_image_size",
     "hwc_to_chw",
     "reset_seed",
+    "unnamed_action_layout",
 ]
 
 
@@ -156,6 +157,16 @@ def check_env_compatible(
         problems.append(f"action_dim {action_dim} but the env serves {env.action_dim}")
     if problems:
         raise ConfigError(f"{who} expects " + "; ".join(problems))
+
+
+def unnamed_action_layout(action_dim: int) -> tuple[str, ...]:
+    """``env.action_layout`` of an env that names no action dim: ``action/<i>``, none named like a state entry
+    (an action dim that is an absolute target of a state entry carries that entry's name).
+
+    >>> unnamed_action_layout(2)
+    ('action/0', 'action/1')
+    """
+    return tuple(f"action/{i}" for i in range(action_dim))
 
 
 def reset_seed(tensordict: TensorDictBase | None, next_seed: int | None) -> tuple[int | None, int | None]:

@@ -198,6 +198,15 @@ class AlohaEnv(MujocoEnv):
             self._ctrl_arm[side] = np.array([actuator_of_joint.get(j.id, -1) for j in arm])
             self._ctrl_finger[side] = np.array([actuator_of_joint[j.id] for j in fingers])
 
+    @property
+    def action_layout(self) -> tuple[str, ...]:
+        """``joint_pos``: the 14 joint names of the state (absolute targets); ``ee_mocap``: per arm
+        ``<side>_mocap/<x, y, z, qw, qx, qy, qz>`` then ``<side>_gripper``."""
+        if self.control_mode == "ee_mocap":
+            return tuple(name for side in ("left", "right")
+                         for name in (*(f"{side}_mocap/{c}" for c in ORACLE_QPOS), f"{side}_gripper"))
+        return ALOHA_STATE_LAYOUT
+
     # -- hooks --------------------------------------------------------------------------------
     def _action_bounds(self):
         if self.control_mode == "ee_mocap":

@@ -75,7 +75,7 @@ from torchrl.envs import EnvBase
 
 from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec, unnamed_action_layout
 from geoalign_rl.envs._schema import action_array, hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
 from geoalign_rl.envs.mujoco import camera_calibration, fast_render_settings
 
@@ -282,7 +282,7 @@ class LiberoEnv(EnvBase):
         config: a :class:`LiberoConfig`; or its fields as keyword arguments.
 
     Attributes:
-        camera_names, image_size, state_layout, action_dim, instruction, max_episode_steps,
+        camera_names, image_size, state_layout, action_dim, action_layout, instruction, max_episode_steps,
         suite, task_name, num_init_states, last_info.
     """
 
@@ -352,6 +352,7 @@ class LiberoEnv(EnvBase):
         self._last_info: dict[str, Any] = {}
         low, high = self._env.env.action_spec
         self.action_dim = int(np.asarray(low).shape[0])
+        self.action_layout = unnamed_action_layout(self.action_dim)  # delta end-effector actions: no state target
         self.action_spec = action_spec(low, high)
         self.observation_spec = observation_spec(
             self.camera_names,

@@ -23,7 +23,9 @@ serves its joint positions only. ``env.state_layout`` names every entry.
 **Control modes.** ``pd_ee_delta_pose`` (default, 7-D: xyz delta, axis-angle delta, gripper),
 ``pd_ee_delta_pos`` (4-D), ``pd_joint_delta_pos`` (8-D), and ``pd_joint_pos`` (8-D, what ManiSkill's
 motion-planning experts record; ``mani_skill.trajectory.replay_trajectory -c MODE`` converts
-recorded demos to the others). The simulator state is read and written with
+recorded demos to the others). ``env.action_layout`` names each action dim: ``pd_joint_pos``'s arm
+dims after their joints (absolute targets, as in ``state_layout``), every other ``<controller>/<i>``.
+The simulator state is read and written with
 :meth:`ManiSkillWrapper.get_sim_state` / :meth:`ManiSkillWrapper.set_sim_state` for demo replay.
 
 Example (needs SAPIEN rendering; ``gym.make`` takes 5-15 s on CPU, so not run as a doctest)::
@@ -112,6 +114,23 @@ def _require_maniskill() -> None:
         raise ImportError("ManiSkill is not installed: pip install mani-skill==3.0.1 (see pyproject.toml)")
 
 
+def _action_layout(controller) -> tuple[str, ...]:
+    """One name per action dim of a ManiSkill agent's controller: an absolute joint-position target
+    (a ``PDJointPosController`` without delta or normalization, e.g. ``pd_joint_pos``'s arm) is named
+    after its joint, as in ``state_layout``; every other dim ``<controller>/<i>`` (``arm/0``, ``gripper/0``)."""
+    from mani_skill.agents.controllers import PDJointPosController
+
+    names: list[str] = []
+    for uid, part in getattr(controller, "controllers", {"action": controller}).items():
+        n = int(np.prod(part.single_action_space.shape))
+        cfg = part.config
+        if type(part) is PDJointPosController and not cfg.use_delta and not cfg.normalize_action:
+            names += [joint.name for joint in part.joints]
+        else:
+            names += [f"{uid}/{i}" for i in range(n)]
+    return tuple(names)
+
+
 class ManiSkillWrapper(_EnvWrapper):
     """Wraps a built ManiSkill3 env (``num_envs=1``, an ``rgb`` obs mode) as a TorchRL env.
 
@@ -124,7 +143,7 @@ class ManiSkillWrapper(_EnvWrapper):
         camera_params: serve intrinsics and extrinsics.
 
     Attributes:
-        camera_names, image_size, state_layout, action_dim, instruction, max_episode_steps.
+        camera_names, image_size, state_layout, action_dim, action_layout, instruction, max_episode_steps.
     """
 
     git_url = "https://github.com/haosulab/ManiSkill"
@@ -200,6 +219,7 @@ class ManiSkillWrapper(_EnvWrapper):
         self.state_layout = joints + (_TCP_LAYOUT if self._has_tcp else ())
         space = base.single_action_space
         self.action_dim = int(np.prod(space.shape))
+        self.action_layout = _action_layout(base.agent.controller)
         self.action_spec = action_spec(space.low, space.high)
         self.observation_spec = observation_spec(
             self.camera_names,

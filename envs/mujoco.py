@@ -60,7 +60,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec, unnamed_action_layout
 from geoalign_rl.envs._schema import action_array, hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
 from geoalign_rl.progress import get_logger
 
@@ -286,6 +286,11 @@ class MujocoEnv(EnvBase):
     def _state(self) -> np.ndarray:
         """The proprioceptive state, one value per ``state_layout`` entry."""
         raise NotImplementedError
+
+    @property
+    def action_layout(self) -> tuple[str, ...]:
+        """One name per action dim (see ``geoalign_rl.envs.ENV_ATTRIBUTES``); the default names none."""
+        return unnamed_action_layout(self.action_dim)
 
     def _action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """``(low, high)`` of the action; the default is the actuators' control ranges."""

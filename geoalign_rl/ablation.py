@@ -88,7 +88,8 @@ class AblationConfig(PresetConfig):
     gep_epochs: int = 6
     gep_image_size: int = 112
     gep_init: str | None = None
-    # Policy training (the TrainConfig preset; steps overrides its step count).
+    # Policy training: the preset of the policy (GeoAlignConfig), its training (TrainConfig; steps overrides
+    # its step count) and the GEP post-training (PostTrainConfig), which all have paper, cpu and tiny.
     train_preset: str = "cpu"
     steps: int | None = None
     use_feature_cache: bool = True
@@ -204,15 +205,15 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
         with timings.stage(f"train {variant}"):
             overrides = dict(config.policy_overrides, gep_checkpoint=weights["post_trained"],
                              gep_base_checkpoint=weights["base"])
+            policy_cfg = policy_config_for_store(store, config.train_preset, variant, **overrides)
             cache = None
             if config.use_feature_cache and variant not in ("rgb_only", "unfrozen_encoder"):
-                policy_cfg = policy_config_for_store(store, _policy_preset(config), variant, **dict(overrides))
                 cache = _feature_cache(store, policy_cfg,
                                        out / "cache" / ("base" if variant == "no_post_training" else "post_trained"))
             steps = {"steps": config.steps} if config.steps else {}
-            policy_dir = train_policy(out / "demos", out / "runs" / variant, preset=config.train_preset,
-                                      variant=variant, train_config=TrainConfig.from_preset(config.train_preset, **steps),
-                                      feature_cache=cache, show_progress=show_progress, **overrides)
+            policy_dir = train_policy(out / "demos", out / "runs" / variant, policy_config=policy_cfg,
+                                      train_config=TrainConfig.from_preset(config.train_preset, **steps),
+                                      feature_cache=cache, show_progress=show_progress)
         with timings.stage(f"eval {variant}"):
             latencies = _evaluate_variant(config, policy_dir, tasks, log_path)
             _write_json(latency_path, latencies)
@@ -270,10 +271,6 @@ def _write_json(path: Path, value: Any) -> None:
     os.replace(tmp, path)
 
 
-def _policy_preset(config: AblationConfig) -> str:
-    return "paper" if config.train_preset == "paper" else "cpu"
-
-
 def _post_train_gep(config: AblationConfig, out: Path) -> Path:
     from geoalign_rl.geometry.render import RenderConfig, render_dataset
     from geoalign_rl.geometry.train import PostTrainConfig, post_train
@@ -283,8 +280,7 @@ def _post_train_gep(config: AblationConfig, out: Path) -> Path:
         render_dataset(RenderConfig.from_preset("cpu", source="mujoco", episodes=config.gep_render_episodes,
                                                 frames_per_episode=config.gep_frames_per_episode,
                                                 width=max(config.gep_image_size, 112), height=max(config.gep_image_size, 112)), rgbd)
-    preset = "paper" if config.train_preset == "paper" else "cpu"
-    post_train(PostTrainConfig.from_preset(preset, epochs=config.gep_epochs, image_size=config.gep_image_size),
+    post_train(PostTrainConfig.from_preset(config.train_preset, epochs=config.gep_epochs, image_size=config.gep_image_size),
                rgbd, run, init=config.gep_init)
     metrics = run / "depth_metrics.json"
     if not metrics.exists():

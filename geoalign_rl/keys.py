@@ -21,13 +21,16 @@ replay buffers and losses read this project's data without renaming::
     )
 
 Keys are plain strings or tuples (TensorDict nested keys). Never retype them as literals elsewhere:
-import them from here.
+import them from here. The names of the actor's stages (its ``TensorDictSequential`` children, the
+prefixes of its state dict) and of its optimizer parameter groups are defined here too.
 
 Example:
     >>> image_key("base_camera")
     ('observation', 'image', 'base_camera')
     >>> ACTION_CHUNK
     ('vla_action', 'chunk')
+    >>> STAGES
+    ('preprocess', 'gep', 'aligner', 'semantic', 'head', 'postprocess')
 """
 
 from __future__ import annotations
@@ -80,6 +83,15 @@ __all__ = [
     "LOSS_TIME",
     "LOSS_STATE_KEEP",
     "LOSS_MASK_MEAN",
+    "PREPROCESS_STAGE",
+    "GEP_STAGE",
+    "ALIGNER_STAGE",
+    "SEMANTIC_STAGE",
+    "HEAD_STAGE",
+    "POSTPROCESS_STAGE",
+    "STAGES",
+    "POLICY_PARAMS",
+    "GEP_BACKBONE_PARAMS",
     "image_key",
     "depth_key",
     "intrinsic_key",
@@ -134,6 +146,19 @@ LOSS_NOISE = (POLICY, "loss_noise")  # [H, action_dim] eps of x_tau = (1 - tau) 
 LOSS_TIME = (POLICY, "loss_time")  # [] flow time tau
 LOSS_STATE_KEEP = (POLICY, "loss_state_keep")  # [] bool, False where state dropout zeroes the head's state token
 LOSS_MASK_MEAN = (POLICY, "loss_mask_mean")  # [] unpadded loss entries per sample, averaged over the global batch
+
+# -- Actor stages (geoalign_rl.policy.actor.make_policy), in the order they run ------------------
+PREPROCESS_STAGE = "preprocess"  # StateNormalizer: STATE -> STATE_NORMALIZED
+GEP_STAGE = "gep"  # GEPEncoder: camera images (or cached GEP_FEATURES) -> GEP_FEATURES, GEO_GRID; not in rgb_only
+ALIGNER_STAGE = "aligner"  # StateQueryAligner: GEO_GRID, STATE_NORMALIZED -> GEO_TOKENS, GEO_ATTENTION; not in rgb_only
+SEMANTIC_STAGE = "semantic"  # SemanticEncoder: INSTRUCTION, camera images -> VLM_TOKENS, VLM_MASK
+HEAD_STAGE = "head"  # FlowMatchingHead: -> ACTION_CHUNK_NORMALIZED
+POSTPROCESS_STAGE = "postprocess"  # ActionCodec: ACTION_CHUNK_NORMALIZED, STATE -> ACTION_CHUNK
+STAGES = (PREPROCESS_STAGE, GEP_STAGE, ALIGNER_STAGE, SEMANTIC_STAGE, HEAD_STAGE, POSTPROCESS_STAGE)
+
+# -- Optimizer parameter groups (GeoAlignActor.parameter_groups; rates from TrainConfig) ---------
+POLICY_PARAMS = "policy"  # every trainable parameter but the GEP backbone's: at TrainConfig.lr
+GEP_BACKBONE_PARAMS = "gep_backbone"  # the unfrozen GEP backbone (unfrozen_encoder): at lr * encoder_lr_scale
 
 
 def image_key(camera: str) -> tuple[str, ...]:

@@ -64,7 +64,8 @@ _COMMON = {
     "task": dict(type=str, help="task id, e.g. maniskill/PickCube-v1 or aloha/transparent_bottle"),
     "num": dict(type=positive_int, help="number of items (demonstrations, frames) to produce"),
     "out": dict(type=Path, help="output directory"),
-    "preset": dict(type=str, default="cpu", help="config preset: cpu or paper (default: cpu)"),
+    "preset": dict(type=str, default="cpu", help="config preset: cpu or paper, tiny where the config has one "
+                   "(default: cpu)"),
     "variant": dict(type=str, default="geoalign", help="policy variant (default: geoalign)"),
     "episodes": dict(type=positive_int, help="evaluation episodes per task"),
     "seed": dict(type=seed_arg, default=0, help="random seed (default: 0)"),

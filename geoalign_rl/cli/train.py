@@ -25,6 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--demos", type=Path, required=True, help="demonstration store (geoalign demos collect)")
     add_common(p, "out", "preset", "variant", "seed", out={"required": True, "help": "run directory"},
+               preset={"help": "the GeoAlignConfig and TrainConfig preset: paper, cpu, or tiny (smoke runs; the tiny "
+                       "policy) (default: cpu)"},
                seed={"default": None, "help": "training seed (default: the preset's, 42)"})
     p.add_argument("--steps", type=positive_int, help="optimizer steps (default: the preset's)")
     p.add_argument("--batch-size", type=positive_int, help="batch size (default: the preset's)")
@@ -61,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geoalign_rl.training.behavior_cloning import train_policy
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store, train_policy
     from geoalign_rl.training.config import TrainConfig
     from geoalign_rl.training.distributed import destroy_distributed, init_distributed, launched_by_torchrun
 
@@ -77,11 +79,12 @@ def run(args: argparse.Namespace) -> int:
                                           ("initial_noise", args.initial_noise)) if v is not None}
     if args.absolute_actions:
         policy_overrides["processor"] = {"relative_action_dims": ()}
+    # --preset names a preset of both configs (GeoAlignConfig and TrainConfig have the same preset names).
+    policy_config = policy_config_for_store(args.demos, args.preset, args.variant, **policy_overrides)
     ctx = init_distributed(args.device) if launched_by_torchrun() or args.device != "auto" else None
     try:
-        policy_dir = train_policy(args.demos, args.out, preset=args.preset, variant=args.variant,
-                                  train_config=train_config, feature_cache=args.feature_cache, distributed=ctx,
-                                  **policy_overrides)
+        policy_dir = train_policy(args.demos, args.out, policy_config=policy_config, train_config=train_config,
+                                  feature_cache=args.feature_cache, distributed=ctx)
     finally:
         destroy_distributed()
     if ctx is None or ctx.is_main:

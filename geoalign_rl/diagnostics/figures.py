@@ -231,7 +231,7 @@ def rollout_inputs(actor, task: str, *, seed: int = 0, steps: int = 0) -> dict[s
     from geoalign_rl.tasks import make_env
 
     cfg = actor.config
-    if "gep" not in actor.module:
+    if keys.GEP_STAGE not in actor.module:
         raise ValueError(f"variant {cfg.variant!r} has no GEP branch: no depth or attention figures")
     env = make_env(task, cameras=tuple(cfg.camera_names), image_size=tuple(cfg.image_size), depth=True)
     try:
@@ -257,7 +257,7 @@ def rollout_inputs(actor, task: str, *, seed: int = 0, steps: int = 0) -> dict[s
         "measured": None if any(d is None for d in depths) else torch.stack(depths).float(),
         "predicted": predicted_depth(actor, rgb),
         "attention": out.get(keys.GEO_ATTENTION),
-        "size": actor.stage("gep").encoder.config.image_size,
-        "max_depth": actor.stage("gep").encoder.config.max_depth,
+        "size": actor.stage(keys.GEP_STAGE).encoder.config.image_size,
+        "max_depth": actor.stage(keys.GEP_STAGE).encoder.config.max_depth,
         "camera_names": cams,
     }

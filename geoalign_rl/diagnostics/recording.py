@@ -87,9 +87,9 @@ def predicted_depth(actor: GeoAlignActor, images: torch.Tensor) -> torch.Tensor:
     Raises:
         ValueError: the actor has no GEP branch (``rgb_only``).
     """
-    if "gep" not in actor.module:
+    if keys.GEP_STAGE not in actor.module:
         raise ValueError(f"variant {actor.config.variant!r} has no GEP branch: no predicted depth to show")
-    encoder = actor.stage("gep").encoder
+    encoder = actor.stage(keys.GEP_STAGE).encoder
     device = next(encoder.backbone.parameters()).device
     x = preprocess_images(images.to(device), encoder.config.image_size)  # [V, 3, S, S]
     return encoder.backbone(x).float().cpu()  # [V, S, S]
@@ -148,8 +148,8 @@ def record_episode(
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps={max_steps} is invalid: expected None or >= 1")
     cams = list(cfg.camera_names)
-    has_gep = "gep" in actor.module
-    gep_size = actor.stage("gep").encoder.config.image_size if has_gep else None
+    has_gep = keys.GEP_STAGE in actor.module
+    gep_size = actor.stage(keys.GEP_STAGE).encoder.config.image_size if has_gep else None
 
     path = Path(path)
     with atomic_file(path) as tmp:  # no half-written recording is left behind

@@ -107,8 +107,8 @@ class FrozenBase(nn.Module):
         noise = latent_action.reshape(*latent_action.shape[:-1], self.horizon, self.action_dim)  # [*B, H, A]
         sub = td.select(*self.feature_keys, keys.STATE)
         sub.set(keys.FLOW_NOISE, noise)
-        self.actor.module["head"](sub)
-        self.actor.module["postprocess"](sub)
+        self.actor.module[keys.HEAD_STAGE](sub)
+        self.actor.module[keys.POSTPROCESS_STAGE](sub)
         return sub.get(keys.ACTION_CHUNK)
 
 

@@ -90,6 +90,9 @@ class PostTrainConfig(PresetConfig):
         # (no official weights here) and the run is ~1000x shorter.
         "cpu": {"image_size": 112, "epochs": 6, "batch_size": 8, "lr_encoder": 1e-4, "lr_depth": 1e-3,
                 "precision": "auto", "log_interval": 5, "val_interval": 50, "ckpt_interval": 25},
+        # Tests and smoke runs (the ablation's tiny preset): the cpu settings for one epoch of 28x28 crops.
+        "tiny": {"image_size": 28, "epochs": 1, "batch_size": 8, "lr_encoder": 1e-4, "lr_depth": 1e-3,
+                 "precision": "auto", "log_interval": 5, "val_interval": 50, "ckpt_interval": 25},
     }  # fmt: skip
 
     def __post_init__(self):

@@ -64,7 +64,7 @@ from geoalign_rl.models.gep_encoder import GEPEncoder
 from geoalign_rl.models.instruction_encoder import InstructionEncoder
 from geoalign_rl.models.semantic_encoder import SemanticEncoder, build_semantic_encoder
 from geoalign_rl.models.state_query_aligner import StateQueryAligner
-from geoalign_rl.policy.config import VARIANTS, GeoAlignConfig
+from geoalign_rl.policy.config import TINY_COMPONENTS, VARIANTS, GeoAlignConfig
 from geoalign_rl.policy.input_check import check_observation
 from geoalign_rl.policy.processor import PolicyProcessor
 
@@ -73,36 +73,11 @@ __all__ = ["make_policy", "GeoAlignActor", "tiny_config", "TINY_COMPONENTS", "GE
 _DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN, ExplorationType.MEDIAN)
 
 
-# Component sizes of the tiny test policy (28x28 GEP and 32x32 semantic input, widths of 16): overrides of the
-# cpu preset that keep every stage but make it cheap. tiny_config() adds a toy interface to them.
-TINY_COMPONENTS: dict[str, Any] = dict(
-    d_v=16,
-    gep={"image_size": 28, "d_g": 16, "precision": "float32"},
-    aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
-    semantic={"image_size": 32, "patch_size": 16, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
-              "instruction_backend": "hashing", "instruction_dim": 32},
-    head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
-)
-
-
 def tiny_config(**overrides: Any) -> GeoAlignConfig:
-    """A very small ``cpu``-preset config for tests and examples (2 views at 28x28, 3-D actions, H=4)."""
-    values: dict[str, Any] = dict(
-        camera_names=("cam_a", "cam_b"),
-        image_size=(28, 28),
-        state_dim=5,
-        action_dim=3,
-        horizon=4,
-        replan_every=2,
-        **{k: dict(v) if isinstance(v, dict) else v for k, v in TINY_COMPONENTS.items()},
-        processor={"relative_action_dims": (0, 1)},
-    )
-    for name, value in overrides.items():
-        if isinstance(value, dict) and isinstance(values.get(name), dict):
-            values[name] = {**values[name], **value}
-        else:
-            values[name] = value
-    return GeoAlignConfig.from_preset("cpu", **values)
+    """``GeoAlignConfig.from_preset("tiny", **overrides)``: the tiny test policy (2 views at 28x28, 3-D
+    actions, H=4); a component dict is merged into the tiny component. ``TINY_COMPONENTS`` (its
+    component sizes) is re-exported here for the callers that import it from this module."""
+    return GeoAlignConfig.from_preset("tiny", **overrides)
 
 
 def _flatten_batch(x: torch.Tensor, event_dims: int) -> tuple[torch.Tensor, torch.Size]:
@@ -275,7 +250,7 @@ class GeoAlignActor(TensorDictSequential):
     @property
     def processor(self) -> PolicyProcessor:
         """The state/action processor of this actor (a view onto its preprocess/postprocess stages)."""
-        return PolicyProcessor(state=self.stage("preprocess"), action=self.stage("postprocess"))
+        return PolicyProcessor(state=self.stage(keys.PREPROCESS_STAGE), action=self.stage(keys.POSTPROCESS_STAGE))
 
     def set_inference(self, *, initial_noise: str | None = None, ensemble_decay: float | None = None,
                       replan_every: int | None = None) -> "GeoAlignActor":
@@ -286,16 +261,16 @@ class GeoAlignActor(TensorDictSequential):
                                      ("replan_every", replan_every)) if v is not None}
         if changes:
             self.config = self.config.replace(**changes)  # checks the values
-            self.stage("head").noise_mode = self.config.initial_noise
+            self.stage(keys.HEAD_STAGE).noise_mode = self.config.initial_noise
         return self
 
     def stage(self, name: str) -> nn.Module:
-        """The plain ``nn.Module`` of stage ``name`` (``gep``, ``aligner``, ``semantic``, ``head``, ...)."""
+        """The plain ``nn.Module`` of stage ``name`` (one of :data:`geoalign_rl.keys.STAGES`)."""
         return self.module[name].module
 
     def conditioning_stages(self) -> list[TensorDictModule]:
         """The stages that run before the head (what the training loss runs before ``head.velocity``)."""
-        return [m for name, m in self.module.items() if name not in ("head", "postprocess")]
+        return [m for name, m in self.module.items() if name not in (keys.HEAD_STAGE, keys.POSTPROCESS_STAGE)]
 
     def parameter_counts(self) -> dict[str, int]:
         """Parameters per stage, plus ``total`` and ``trainable`` (works on the meta device)."""
@@ -304,20 +279,20 @@ class GeoAlignActor(TensorDictSequential):
         counts["trainable"] = sum(p.numel() for g in self.parameter_groups() for p in g["params"])
         return counts
 
-    def parameter_groups(self, lr: float | None = None) -> list[dict[str, Any]]:
-        """AdamW parameter groups: everything trainable at ``lr`` (default ``config.lr``); the unfrozen
-        GEP backbone at ``lr * config.gep_lr / config.lr``. Frozen parameters are left out."""
-        cfg = self.config
-        lr = cfg.lr if lr is None else lr
+    def parameter_groups(self) -> list[dict[str, Any]]:
+        """The trainable parameters as named optimizer groups, without rates: ``keys.POLICY_PARAMS``
+        (everything but the GEP backbone) and, in ``unfrozen_encoder``, ``keys.GEP_BACKBONE_PARAMS``.
+        Frozen parameters are left out. :meth:`TrainConfig.optimizer_groups
+        <geoalign_rl.training.config.TrainConfig.optimizer_groups>` gives them their learning rates
+        and weight decay."""
         backbone: list[nn.Parameter] = []
-        if "gep" in self.module:
-            backbone = self.stage("gep").encoder.parameter_groups()["backbone"]
+        if keys.GEP_STAGE in self.module:
+            backbone = self.stage(keys.GEP_STAGE).encoder.parameter_groups()["backbone"]
         ids = {id(p) for p in backbone}
         rest = [p for p in self.parameters() if p.requires_grad and id(p) not in ids]
-        groups = [{"name": "policy", "params": rest, "lr": lr, "weight_decay": cfg.weight_decay}]
+        groups = [{"name": keys.POLICY_PARAMS, "params": rest}]
         if backbone:
-            groups.append({"name": "gep_backbone", "params": backbone, "lr": lr * cfg.gep_lr / cfg.lr,
-                           "weight_decay": cfg.weight_decay})
+            groups.append({"name": keys.GEP_BACKBONE_PARAMS, "params": backbone})
         return groups
 
 
@@ -331,7 +306,7 @@ def make_policy(
     """Builds the GeoAlign actor of ``variant`` (default: ``config.variant``).
 
     Args:
-        config: a :class:`GeoAlignConfig` or a preset name (``"cpu"``, ``"paper"``).
+        config: a :class:`GeoAlignConfig` or a preset name (``"paper"``, ``"cpu"``, ``"tiny"``).
         variant: one of ``geoalign``, ``no_state_queries``, ``no_spatial_query``, ``rgb_only``,
             ``no_post_training``, ``unfrozen_encoder``.
         use_cached_features: the ``gep`` stage reads ``GEP_FEATURES`` instead of running the frozen
@@ -356,15 +331,15 @@ def make_policy(
     image_keys = [keys.image_key(cam) for cam in config.camera_names]
     stages: OrderedDict[str, TensorDictModule] = OrderedDict()
     processor = PolicyProcessor(config.processor, config.state_dim, config.action_dim)
-    stages["preprocess"] = TensorDictModule(processor.state, in_keys=[keys.STATE], out_keys=[keys.STATE_NORMALIZED])
+    stages[keys.PREPROCESS_STAGE] = TensorDictModule(processor.state, in_keys=[keys.STATE], out_keys=[keys.STATE_NORMALIZED])
     head_in = [keys.STATE_NORMALIZED, keys.VLM_TOKENS, keys.VLM_MASK]
     if config.uses_geometry():
         encoder = GEPEncoder(config.resolved_gep())
         gep = GEPStage(encoder, use_cached_features)
         if use_cached_features:
-            stages["gep"] = TensorDictModule(gep, in_keys=[keys.GEP_FEATURES], out_keys=[keys.GEO_GRID])
+            stages[keys.GEP_STAGE] = TensorDictModule(gep, in_keys=[keys.GEP_FEATURES], out_keys=[keys.GEO_GRID])
         else:
-            stages["gep"] = TensorDictModule(gep, in_keys=image_keys, out_keys=[keys.GEP_FEATURES, keys.GEO_GRID])
+            stages[keys.GEP_STAGE] = TensorDictModule(gep, in_keys=image_keys, out_keys=[keys.GEP_FEATURES, keys.GEO_GRID])
         aligner = StateQueryAligner(
             config.aligner,
             state_dim=config.state_dim,
@@ -374,21 +349,21 @@ def make_policy(
             grid_size=encoder.grid_size,
             query_source=config.query_source(),
         )
-        stages["aligner"] = TensorDictModule(
+        stages[keys.ALIGNER_STAGE] = TensorDictModule(
             AlignerStage(aligner), in_keys=[keys.GEO_GRID, keys.STATE_NORMALIZED], out_keys=[keys.GEO_TOKENS, keys.GEO_ATTENTION]
         )
         head_in.append(keys.GEO_TOKENS)
     semantic = build_semantic_encoder(config.semantic, len(config.camera_names), config.d_v)
-    stages["semantic"] = TensorDictModule(
+    stages[keys.SEMANTIC_STAGE] = TensorDictModule(
         SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *(image_keys or [keys.STATE])],
         out_keys=[keys.VLM_TOKENS, keys.VLM_MASK],
     )
     head_in += [keys.FLOW_NOISE, keys.STATE, keys.SEED]
     head = FlowMatchingHead(config.head, config.state_dim, config.action_dim, config.horizon, config.d_v)
     # strict=False: FLOW_NOISE and SEED are optional (None when absent); HeadStage checks the required inputs.
-    stages["head"] = TensorDictModule(HeadStage(head, config.uses_geometry(), config.initial_noise), in_keys=head_in,
+    stages[keys.HEAD_STAGE] = TensorDictModule(HeadStage(head, config.uses_geometry(), config.initial_noise), in_keys=head_in,
                                       out_keys=[keys.ACTION_CHUNK_NORMALIZED], strict=False)
-    stages["postprocess"] = TensorDictModule(
+    stages[keys.POSTPROCESS_STAGE] = TensorDictModule(
         processor.action, in_keys=[keys.ACTION_CHUNK_NORMALIZED, keys.STATE], out_keys=[keys.ACTION_CHUNK]
     )
     selected: Sequence | None = None if keep_intermediates else [keys.ACTION_CHUNK]

@@ -1,15 +1,25 @@
 """``GeoAlignConfig``: the whole policy in one config, composing the component configs.
 
 ``GeoAlignConfig.from_preset(name)`` builds every component from its own preset of the same name
-(``GEPConfig``, ``AlignerConfig``, ``SemanticConfig``, ``FlowHeadConfig``, ``ProcessorConfig``), then
-applies the policy-level preset and the overrides. A component override can be a config instance
-or a dict of field overrides merged into that component's preset.
+(``GEPConfig``, ``AlignerConfig``, ``SemanticConfig``, ``FlowHeadConfig``, ``ProcessorConfig``; the
+``tiny`` policy shrinks the ``cpu`` components), then applies the policy-level preset and the
+overrides. A component override can be a config instance or a dict of field overrides merged into
+that component's preset.
+
+``GeoAlignConfig.for_env(env, preset, variant, **overrides)`` is the same with the observation and
+action interface read from an environment: cameras, image size, state layout, action dim, GEP
+views, and which action dims are predicted relative to the state (from ``env.action_layout``).
+
+The optimizer settings (learning rate, weight decay, the GEP backbone's rate in
+``unfrozen_encoder``) are not the policy's: :class:`~geoalign_rl.training.config.TrainConfig` owns
+them. Configs saved before that still hold ``lr``, ``weight_decay`` and ``gep_lr``; loading drops them
+(:attr:`GeoAlignConfig.RETIRED_FIELDS`).
 
 The ``variant`` field selects one of the paper's controlled variants (Section "Experiments" and
 Appendix "Baselines"): ``geoalign`` (full model), ``no_state_queries`` (learned query slots),
 ``no_spatial_query`` (global average pooling into static tokens), ``rgb_only`` (no geometry
 branch), ``no_post_training`` (GEP weights as loaded before post-training: ``gep_base_checkpoint``)
-and ``unfrozen_encoder`` (the GEP backbone trains, at ``gep_lr``).
+and ``unfrozen_encoder`` (the GEP backbone trains, at ``TrainConfig.encoder_lr_scale`` times the lr).
 
 Example:
     >>> cfg = GeoAlignConfig.from_preset("cpu")
@@ -19,6 +29,9 @@ Example:
     True
     >>> GeoAlignConfig.from_preset("paper").head.depth
     32
+    >>> tiny = GeoAlignConfig.from_preset("tiny", head={"depth": 1})  # merged into the tiny head
+    >>> tiny.camera_names, tiny.action_dim, tiny.horizon, tiny.head.depth, tiny.head.width
+    (('cam_a', 'cam_b'), 3, 4, 1, 16)
     >>> # state only (no camera): the rgb_only network on the state and the instruction
     >>> GeoAlignConfig.from_preset("cpu", variant="rgb_only", camera_names=(), oracle_state=True).camera_names
     ()
@@ -31,6 +44,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -39,9 +53,9 @@ from geoalign_rl.models.flow_matching_head import FlowHeadConfig
 from geoalign_rl.models.gep_encoder import GEPConfig
 from geoalign_rl.models.semantic_encoder import SemanticConfig
 from geoalign_rl.models.state_query_aligner import AlignerConfig
-from geoalign_rl.policy.processor import ProcessorConfig
+from geoalign_rl.policy.processor import ProcessorConfig, relative_dims_for_layouts
 
-__all__ = ["GeoAlignConfig", "VARIANTS"]
+__all__ = ["GeoAlignConfig", "VARIANTS", "TINY_COMPONENTS"]
 
 INITIAL_NOISE = ("gaussian", "zeros")
 VARIANTS = ("geoalign", "no_state_queries", "no_spatial_query", "rgb_only", "no_post_training", "unfrozen_encoder")
@@ -62,6 +76,20 @@ _COMPONENTS = {
     "head": FlowHeadConfig,
     "processor": ProcessorConfig,
 }
+
+# The attributes GeoAlignConfig.for_env and check_env read from an environment (``action_layout`` is optional).
+ENV_INTERFACE = ("camera_names", "image_size", "state_layout", "action_dim")
+
+# Component sizes of the tiny policy (28x28 GEP and 32x32 semantic input, widths of 16): overrides of the
+# cpu components that keep every stage but make it cheap. The "tiny" preset puts a toy interface around them.
+TINY_COMPONENTS: dict[str, Any] = dict(
+    d_v=16,
+    gep={"image_size": 28, "d_g": 16, "precision": "float32"},
+    aligner={"num_queries": 4, "num_heads": 2, "state_hidden": 16},
+    semantic={"image_size": 32, "patch_size": 16, "width_layers": 1, "num_heads": 2, "num_instruction_tokens": 2,
+              "instruction_backend": "hashing", "instruction_dim": 32},
+    head={"width": 16, "depth": 2, "num_heads": 2, "output_dim": 16, "num_future_tokens": 2},
+)
 
 
 @dataclass
@@ -94,11 +122,7 @@ class GeoAlignConfig(PresetConfig):
     # None = random initialization (tests and smoke runs).
     gep_checkpoint: str | None = None
     gep_base_checkpoint: str | None = None
-    # Optimization defaults of actor.parameter_groups(); `geoalign train` takes lr, weight decay and
-    # the encoder's lr ratio from its TrainConfig instead.
-    lr: float = 1e-4
-    weight_decay: float = 1e-5
-    gep_lr: float = 5e-6  # GEP backbone learning rate in unfrozen_encoder (paper post-training encoder LR)
+    # (No optimizer settings: TrainConfig owns the learning rates and the weight decay.)
     # Components.
     gep: GEPConfig = field(default_factory=lambda: GEPConfig.from_preset("cpu"))
     aligner: AlignerConfig = field(default_factory=lambda: AlignerConfig.from_preset("cpu"))
@@ -118,6 +142,20 @@ class GeoAlignConfig(PresetConfig):
         },
         # CPU: 2 views at 112x112 (GEP grid 16x16 per view), small widths, 4 DiT blocks.
         "cpu": {"camera_names": ("cam_high", "cam_right_wrist"), "image_size": (112, 112), "d_v": 64},
+        # Tests, examples and smoke runs: the cpu components shrunk (TINY_COMPONENTS) behind a toy interface
+        # (2 views at 28x28, 5-D state, 3-D actions of which 0 and 1 relative, H = 4).
+        "tiny": {"camera_names": ("cam_a", "cam_b"), "image_size": (28, 28), "state_dim": 5, "action_dim": 3,
+                 "horizon": 4, "replan_every": 2, **TINY_COMPONENTS, "processor": {"relative_action_dims": (0, 1)}},
+    }
+    # The component presets each policy preset starts from (the components have no tiny preset).
+    COMPONENT_PRESETS: ClassVar[dict[str, str]] = {"paper": "paper", "cpu": "cpu", "tiny": "cpu"}
+    # Fields that older configs held, with where their value lives now: from_dict drops them. They were
+    # optimizer defaults that `geoalign train` never used (it set every parameter group from its
+    # TrainConfig), so a saved policy's weights and behaviour do not depend on them.
+    RETIRED_FIELDS: ClassVar[dict[str, str]] = {
+        "lr": "TrainConfig.lr",
+        "weight_decay": "TrainConfig.weight_decay",
+        "gep_lr": "TrainConfig.lr * TrainConfig.encoder_lr_scale",
     }
 
     @classmethod
@@ -130,9 +168,83 @@ class GeoAlignConfig(PresetConfig):
             if isinstance(given, ctype):
                 values[fname] = given
             else:
-                values[fname] = ctype.from_preset(name, **values.pop(fname, {}), **(given or {}))
+                values[fname] = ctype.from_preset(cls.COMPONENT_PRESETS[name], **{**values.pop(fname, {}), **(given or {})})
         values.update(overrides)
         return cls.from_dict(values)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "GeoAlignConfig":
+        """:meth:`PresetConfig.from_dict`, dropping the :attr:`RETIRED_FIELDS` of configs saved before."""
+        return super().from_dict(cls.without_retired(values))
+
+    @classmethod
+    def without_retired(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """``values`` (a :meth:`to_dict`, possibly of an older version) without the :attr:`RETIRED_FIELDS`.
+
+        Example:
+            >>> GeoAlignConfig.without_retired({"horizon": 16, "lr": 1e-4, "gep_lr": 5e-6})
+            {'horizon': 16}
+        """
+        return {k: v for k, v in values.items() if k not in cls.RETIRED_FIELDS}
+
+    @classmethod
+    def for_env(cls, env: Any, preset: str = "cpu", variant: str = "geoalign", **overrides: Any) -> "GeoAlignConfig":
+        """The ``preset``'s config of ``variant`` fitted to ``env``'s observations and actions.
+
+        From ``env`` come the cameras (all of them; ``camera_names=`` picks a subset, ``()`` for a
+        state-only policy), the image size, the state layout and its dim, the action dim, one GEP view
+        per camera, ``oracle_state`` (``env.config.oracle``, ALOHA's privileged state) and the action
+        representation: action dims named like a state entry in ``env.action_layout`` (absolute joint
+        targets: ALOHA's arms, ManiSkill's ``pd_joint_pos`` arm) are predicted relative to it, grippers
+        and delta actions as they are (:func:`~geoalign_rl.policy.processor.relative_dims_for_layouts`;
+        an env without ``action_layout``: every dim as it is). ``overrides`` win over all of it; a
+        component dict is merged. A ManiSkill policy is one line too (``gym.make`` takes seconds, so it
+        is not run here): ``GeoAlignConfig.for_env(ManiSkillEnv("PushCube-v1", cameras=("base_camera",),
+        control_mode="pd_joint_pos"))`` predicts the 7 arm joints relative to the state and the gripper
+        as it is; with ``pd_ee_delta_pose`` every dim as it is.
+
+        Example:
+            >>> from geoalign_rl.envs.aloha import AlohaConfig, AlohaEnv
+            >>> from geoalign_rl.tasks.aloha.transfer_cube import TransferCube
+            >>> env = AlohaEnv(TransferCube(), AlohaConfig(cameras=(), max_episode_steps=2))  # state only
+            >>> cfg = GeoAlignConfig.for_env(env, "tiny", variant="rgb_only")
+            >>> cfg.camera_names, cfg.state_dim, cfg.action_dim, cfg.processor.relative_action_dims
+            ((), 14, 14, (0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12))
+            >>> cfg.check_env(env)  # a policy built from it runs on env
+            >>> env.close()
+        """
+        missing = [attr for attr in ENV_INTERFACE if not hasattr(env, attr)]
+        if missing:
+            raise ConfigError(f"environment {type(env).__name__} has no attribute(s) {missing}: expected "
+                              f"{ENV_INTERFACE} (and optionally action_layout)")
+        cameras = tuple(overrides.pop("camera_names", env.camera_names))
+        unknown = [c for c in cameras if c not in tuple(env.camera_names)]
+        if unknown:
+            raise ConfigError(f"camera_names={cameras!r} is invalid: cameras {unknown} are not served by "
+                              f"{type(env).__name__}, which has {tuple(env.camera_names)}")
+        layout = tuple(env.state_layout)
+        action_layout = getattr(env, "action_layout", None)
+        relative = ({"relative_action_dims": ()} if action_layout is None
+                    else relative_dims_for_layouts(layout, tuple(action_layout)))
+        values: dict[str, Any] = dict(
+            camera_names=cameras,
+            image_size=tuple(env.image_size),
+            state_dim=len(layout),
+            state_layout=layout,
+            action_dim=int(env.action_dim),
+            oracle_state=bool(getattr(getattr(env, "config", None), "oracle", False)),
+            gep={"num_views": max(1, len(cameras))},  # unused without a camera
+            processor=relative,
+        )
+        given = overrides.get("processor")
+        if isinstance(given, Mapping) and "relative_action_dims" in given:
+            values["processor"] = {}  # the given action representation replaces the env's
+        for name, value in overrides.items():
+            if isinstance(value, Mapping) and isinstance(values.get(name), dict):
+                values[name] = {**values[name], **value}
+            else:
+                values[name] = value
+        return cls.from_preset(preset, variant=variant, **values)
 
     def __post_init__(self):
         self.camera_names = tuple(self.camera_names)
@@ -158,8 +270,6 @@ class GeoAlignConfig(PresetConfig):
         check(self.ensemble_decay is None or self.ensemble_decay >= 0, "ensemble_decay", self.ensemble_decay,
               "None (execute chunks) or a decay >= 0")
         check(self.d_v >= 1, "d_v", self.d_v, "a positive width")
-        check(self.lr > 0 and self.gep_lr > 0, "lr/gep_lr", (self.lr, self.gep_lr), "positive learning rates")
-        check(self.weight_decay >= 0, "weight_decay", self.weight_decay, ">= 0")
         check(not self.uses_geometry() or self.gep.num_views == len(self.camera_names), "gep.num_views", self.gep.num_views,
               f"the number of cameras, {len(self.camera_names)} ({self.camera_names})")
         check(self.gep.checkpoint is None, "gep.checkpoint", self.gep.checkpoint,
@@ -201,7 +311,7 @@ class GeoAlignConfig(PresetConfig):
         ``env`` exposes ``camera_names``, ``image_size`` ``(H, W)``, ``state_layout`` (one name per
         state dim) and ``action_dim``.
         """
-        for attr in ("camera_names", "image_size", "state_layout", "action_dim"):
+        for attr in ENV_INTERFACE:
             if not hasattr(env, attr):
                 raise ConfigError(f"environment {type(env).__name__} has no attribute {attr!r}: "
                                   "expected camera_names, image_size, state_layout and action_dim")

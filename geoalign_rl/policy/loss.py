@@ -109,7 +109,7 @@ class FlowMatchingLoss(LossModule):
         td = tensordict.copy()  # shallow: the stages' intermediates do not leak into the caller's batch
         for stage in actor.conditioning_stages():
             td = stage(td)
-        head_stage = actor.stage("head")
+        head_stage = actor.stage(keys.HEAD_STAGE)
         state_n = td.get(keys.STATE_NORMALIZED)
         actions = actor.processor.encode_actions(td.get(self.tensor_keys.action_chunk), td.get(self.tensor_keys.state))
         s = state_n.reshape(-1, state_n.shape[-1])  # [N, S]

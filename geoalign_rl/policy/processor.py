@@ -30,18 +30,42 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
 
 from geoalign_rl.config import PresetConfig, check
 
-__all__ = ["ProcessorConfig", "PolicyProcessor", "StateNormalizer", "ActionCodec", "ALOHA_RELATIVE_DIMS"]
+__all__ = ["ProcessorConfig", "PolicyProcessor", "StateNormalizer", "ActionCodec", "ALOHA_RELATIVE_DIMS",
+           "relative_dims_for_layouts"]
 
 # ALOHA 14-D layout: left arm 6, left gripper 1, right arm 6, right gripper 1.
 ALOHA_RELATIVE_DIMS = (0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12)
+
+
+def relative_dims_for_layouts(state_layout: Sequence[str], action_layout: Sequence[str]) -> dict[str, Any]:
+    """The paper's action representation for an env, as :class:`ProcessorConfig` fields.
+
+    An action dim named like a state entry (``env.action_layout`` names an absolute joint-position
+    target after its joint) is predicted relative to that entry, except a gripper's (a name holding
+    ``"gripper"``), which stays an absolute command. Delta actions (end-effector or joint deltas) are
+    named otherwise and stay as they are.
+
+    Example:
+        >>> relative_dims_for_layouts(("j1", "j2", "left_gripper", "tcp_x"), ("j1", "j2", "left_gripper"))
+        {'relative_action_dims': (0, 1), 'relative_state_index': None}
+        >>> relative_dims_for_layouts(("a", "b"), ("b",))  # action 0 is relative to state 1
+        {'relative_action_dims': (0,), 'relative_state_index': (1,)}
+        >>> relative_dims_for_layouts(("j1", "j2"), ("arm/0", "arm/1", "gripper/0"))  # deltas
+        {'relative_action_dims': (), 'relative_state_index': None}
+    """
+    position = {name: i for i, name in enumerate(state_layout)}
+    dims = tuple(i for i, name in enumerate(action_layout) if name in position and "gripper" not in name)
+    index = tuple(position[action_layout[i]] for i in dims)
+    return {"relative_action_dims": dims, "relative_state_index": None if index == dims else index}
 
 
 @dataclass

@@ -20,9 +20,10 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict import TensorDictBase
@@ -38,17 +39,26 @@ from geoalign_rl.training.trainer import Trainer, load_train_state
 
 __all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error"]
 
+if TYPE_CHECKING:
+    from geoalign_rl.policy.config import GeoAlignConfig
+
 log = get_logger(__name__)
 
 
 def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign", **overrides: Any):
     """The ``preset``'s :class:`~geoalign_rl.policy.config.GeoAlignConfig`, fitted to ``store``'s data.
 
-    Cameras, image size, state and action dimensions and the number of GEP views come from the store;
-    arm joints are predicted relative to the state only for ALOHA stores (absolute joint targets),
-    and absolute otherwise (ManiSkill's and LIBERO's delta actions). ``overrides`` win over both.
+    ``store`` is a :class:`~geoalign_rl.demos.DemoStore` or its directory. Cameras, image size, state
+    and action dimensions and the number of GEP views come from the store; arm joints are predicted
+    relative to the state only for ALOHA stores (absolute joint targets: ``ALOHA_RELATIVE_DIMS``), and
+    absolute otherwise (ManiSkill's and LIBERO's delta actions). ``overrides`` win over both.
     """
+    from geoalign_rl.demos import DemoStore
     from geoalign_rl.policy.config import GeoAlignConfig
+    from geoalign_rl.policy.processor import ALOHA_RELATIVE_DIMS
+
+    if not isinstance(store, DemoStore):
+        store = DemoStore(store)
 
     given = overrides.pop("camera_names", None)
     cameras = tuple(store.cameras if given is None else given)  # () : a state-only policy
@@ -64,11 +74,10 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     else:
         overrides["gep"] = gep
     processor = overrides.pop("processor", None)
-    if (processor is None or isinstance(processor, dict)) and not all(
-            e.task.startswith("aloha/") for e in store.episodes):
-        processor = {"relative_action_dims": (), **(processor or {})}
-    if processor is not None:
-        overrides["processor"] = processor
+    if processor is None or isinstance(processor, dict):
+        aloha = all(e.task.startswith("aloha/") for e in store.episodes)
+        processor = {"relative_action_dims": ALOHA_RELATIVE_DIMS if aloha else (), **(processor or {})}
+    overrides["processor"] = processor
     if cameras:
         image_shape = schema["/".join((*keys.IMAGE, cameras[0]))]["shape"]  # [3, H, W]
         overrides.setdefault("image_size", (int(image_shape[1]), int(image_shape[2])))
@@ -90,28 +99,32 @@ def train_policy(
     demos: str | os.PathLike,
     run_dir: str | os.PathLike,
     *,
-    preset: str = "cpu",
-    variant: str = "geoalign",
-    train_config: TrainConfig | None = None,
+    train_config: TrainConfig,
+    policy_config: GeoAlignConfig | None = None,
     feature_cache: str | os.PathLike | None = None,
     show_progress: bool = True,
     distributed: DistributedContext | None = None,
+    variant: str | None = None,
     **policy_overrides: Any,
 ) -> Path:
     """Trains (or resumes) a policy on the demonstrations in ``demos``; returns the policy directory.
 
+    Both configs come resolved (presets are resolved by the caller, e.g.
+    ``TrainConfig.from_preset(name)`` and ``policy_config_for_store(demos, name, variant)``).
+
     Args:
         demos: a demonstration store directory (``geoalign demos collect``).
         run_dir: the run directory (checkpoints, metrics, ``policy/``); rerunning resumes it.
-        preset: the policy and training preset (``cpu``, ``paper``; ``tiny`` for the training
-            config only, with the ``cpu`` policy).
-        variant: the policy variant.
-        train_config: overrides the preset's :class:`TrainConfig`.
+        train_config: the run's :class:`TrainConfig` (it owns the learning rates and weight decay).
+        policy_config: the policy's :class:`~geoalign_rl.policy.config.GeoAlignConfig`, fitted to the
+            store (:func:`policy_config_for_store`; checked against it). ``None``: the shorthand
+            ``policy_config_for_store(demos, variant=variant, **policy_overrides)`` (the cpu preset).
         feature_cache: a GEP feature cache of the same store, read instead of running the frozen
             encoder (refused for ``unfrozen_encoder``).
         distributed: this process's place in a ``torchrun`` run
             (:func:`~geoalign_rl.training.distributed.init_distributed`); ``None``: one process.
-        policy_overrides: :class:`GeoAlignConfig` field overrides (e.g. ``gep_checkpoint``).
+        variant, policy_overrides: the shorthand's variant (default ``geoalign``) and
+            :class:`GeoAlignConfig` field overrides; only without ``policy_config``.
     """
     from geoalign_rl.demos import ActionChunkSampler, DemoStore, DemoStoreError
     from geoalign_rl.demos.validate import check_frames
@@ -127,13 +140,19 @@ def train_policy(
         more = f"; {len(problems) - 1} more problem(s)" if len(problems) > 1 else ""
         raise DemoStoreError(f"{demos} cannot be trained on: {problems[0]}{more} "
                              f"(`geoalign demos validate {demos}` lists them)")
-    policy_preset = "cpu" if preset == "tiny" else preset
-    config = policy_config_for_store(store, policy_preset, variant, **policy_overrides)
-    train_config = train_config or TrainConfig.from_preset(preset)
+    if policy_config is None:
+        config = policy_config_for_store(store, variant=variant or "geoalign", **policy_overrides)
+    elif variant is not None or policy_overrides:
+        raise TypeError(f"train_policy got policy_config and also variant/overrides {sorted(policy_overrides)}: "
+                        "put them in the config (policy_config_for_store(demos, preset, variant, **overrides))")
+    else:
+        config = policy_config
+        _check_store(config, store)
     ctx = distributed or DistributedContext()
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
     if ctx.is_main:  # refuse a resume with other settings now; pin them once the run starts
+        _drop_retired_policy_fields(run_dir)
         _pin_run_config(run_dir, run_settings, write=False)
     ctx.barrier()
 
@@ -185,10 +204,7 @@ def train_policy(
         def validate(module) -> dict[str, float]:
             return {"val_action_error": open_loop_action_error(module.actor_network, val_batch)}
 
-    groups = actor.parameter_groups()
-    for group in groups:  # the training config owns the learning rates
-        group["lr"] = train_config.lr * (train_config.encoder_lr_scale if group.get("name") == "gep_backbone" else 1.0)
-        group["weight_decay"] = train_config.weight_decay
+    groups = train_config.optimizer_groups(actor.parameter_groups())  # the training config owns the rates
     trainer = Trainer(loss, sample, train_config, run_dir, param_groups=groups, transform=augment,
                       show_progress=show_progress, distributed=ctx,
                       activation_bytes_per_sample=policy_activation_bytes(config, train_config.precision),
@@ -210,9 +226,50 @@ def train_policy(
         save_policy(final.actor_network, policy_dir)
     ctx.barrier()
     if ctx.is_main:
-        log.info("trained %s (%s) for %d steps, final loss %.4f: %s", variant, preset, result["step"], result["loss"],
+        log.info("trained %s for %d steps, final loss %.4f: %s", config.variant, result["step"], result["loss"],
                  policy_dir)
     return policy_dir
+
+
+def _check_store(config, store) -> None:
+    """Raises :class:`ConfigError` naming both sides when a resolved policy config does not fit ``store``."""
+    schema = store.schema
+    problems = []
+    missing = [c for c in config.camera_names if c not in store.cameras]
+    if missing:
+        problems.append(f"cameras {missing} are not in the store, which has {store.cameras}")
+    elif config.camera_names:
+        shape = schema["/".join((*keys.IMAGE, config.camera_names[0]))]["shape"]  # [3, H, W]
+        if tuple(config.image_size) != (int(shape[1]), int(shape[2])):
+            problems.append(f"image size: store {(int(shape[1]), int(shape[2]))} vs config.image_size {config.image_size}")
+    state_dim, action_dim = int(schema["/".join(keys.STATE)]["shape"][-1]), int(schema[keys.ACTION]["shape"][-1])
+    if state_dim != config.state_dim:
+        problems.append(f"state dim: store {state_dim} vs config.state_dim {config.state_dim}")
+    if action_dim != config.action_dim:
+        problems.append(f"action dim: store {action_dim} vs config.action_dim {config.action_dim}")
+    if problems:
+        raise ConfigError(f"the policy config does not fit the demonstrations in {store.root}: " + "; ".join(problems)
+                          + " (policy_config_for_store fits one to them)")
+
+
+def _drop_retired_policy_fields(run_dir: Path) -> None:
+    """Rewrites a ``run.json`` started by older code without the policy fields that no longer exist
+    (``GeoAlignConfig.RETIRED_FIELDS``: optimizer settings the run never read), so the run resumes."""
+    from geoalign_rl.atomic import atomic_write_text
+    from geoalign_rl.policy.config import GeoAlignConfig
+
+    path = run_dir / "run.json"
+    try:
+        saved = json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return  # nothing to migrate (an unreadable file is refused by the pin)
+    policy = saved.get("policy") if isinstance(saved, dict) else None
+    if not isinstance(policy, dict) or not set(policy) & set(GeoAlignConfig.RETIRED_FIELDS):
+        return
+    saved["policy"] = GeoAlignConfig.without_retired(policy)
+    log.info("%s: dropping the policy's retired fields %s (TrainConfig owns them)", path,
+             sorted(set(policy) & set(GeoAlignConfig.RETIRED_FIELDS)))
+    atomic_write_text(path, json.dumps(saved, indent=2))
 
 
 def split_episodes(store, val_episodes: int) -> tuple[list[int], list[int]]:

@@ -1,10 +1,17 @@
-"""Training configuration for behaviour cloning with the flow-matching loss."""
+"""Training configuration for behaviour cloning with the flow-matching loss.
+
+:class:`TrainConfig` is the one owner of the optimizer settings: the learning rate, the weight decay
+and the GEP backbone's rate multiplier (``unfrozen_encoder``). The policy's config holds none of
+them; :meth:`TrainConfig.optimizer_groups` applies them to the actor's named parameter groups.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
+from geoalign_rl import keys
 from geoalign_rl.config import PresetConfig, check
 
 __all__ = ["TrainConfig"]
@@ -19,6 +26,10 @@ class TrainConfig(PresetConfig):
         640
         >>> TrainConfig.from_preset("cpu", steps=10).warmup_steps
         1
+        >>> groups = TrainConfig.from_preset("paper").optimizer_groups(
+        ...     [{"name": keys.POLICY_PARAMS, "params": []}, {"name": keys.GEP_BACKBONE_PARAMS, "params": []}])
+        >>> [(g["name"], g["lr"], g["weight_decay"]) for g in groups]
+        [('policy', 0.0001, 1e-05), ('gep_backbone', 5e-06, 1e-05)]
     """
 
     # Optimization (paper: training configuration table).
@@ -29,8 +40,9 @@ class TrainConfig(PresetConfig):
     betas: tuple[float, float] = (0.9, 0.999)
     warmup_ratio: float = 0.05  # linear warm-up over this fraction of steps, then cosine to 0
     grad_clip: float = 1.0  # max global grad norm (0 disables)
-    # unfrozen_encoder variant: GEP backbone lr = lr * this. 0.05 = the paper's post-training encoder
-    # lr (5e-6, Table "Geometry post-training configuration") over its policy lr (1e-4).
+    # Learning-rate multiplier of each named parameter group of the actor (keys.*_PARAMS), here the one
+    # group not at lr. unfrozen_encoder variant: GEP backbone lr = lr * this. 0.05 = the paper's
+    # post-training encoder lr (5e-6, Table "Geometry post-training configuration") over its policy lr (1e-4).
     encoder_lr_scale: float = 0.05
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
     # Exponential moving average of the weights, exported as the policy when > 0 (0: off; the paper
@@ -72,6 +84,8 @@ class TrainConfig(PresetConfig):
         check(self.steps > 0, "steps", self.steps, "a positive number of steps")
         check(self.batch_size > 0, "batch_size", self.batch_size, "a positive batch size")
         check(self.lr > 0, "lr", self.lr, "a positive learning rate")
+        check(self.weight_decay >= 0, "weight_decay", self.weight_decay, ">= 0")
+        check(self.encoder_lr_scale > 0, "encoder_lr_scale", self.encoder_lr_scale, "a positive multiplier of lr")
         check(0 <= self.warmup_ratio < 1, "warmup_ratio", self.warmup_ratio, "a fraction in [0, 1)")
         check(self.precision in ("float32", "bfloat16"), "precision", self.precision, "'float32' or 'bfloat16'")
         check(len(self.color_jitter) == 4 and all(v >= 0 for v in self.color_jitter), "color_jitter",
@@ -92,6 +106,16 @@ class TrainConfig(PresetConfig):
     def result_dict(self) -> dict:
         """``to_dict()`` without :attr:`EXECUTION_FIELDS`: what a checkpoint must match to be resumed."""
         return {k: v for k, v in self.to_dict().items() if k not in self.EXECUTION_FIELDS}
+
+    def lr_scale(self, group: str) -> float:
+        """The multiplier of :attr:`lr` for the actor's parameter group named ``group``."""
+        return self.encoder_lr_scale if group == keys.GEP_BACKBONE_PARAMS else 1.0
+
+    def optimizer_groups(self, groups: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+        """``groups`` (``GeoAlignActor.parameter_groups()``: named, without rates) with their learning
+        rate (``lr * lr_scale(name)``) and weight decay: what the optimizer is given."""
+        return [{**g, "lr": self.lr * self.lr_scale(g.get("name", keys.POLICY_PARAMS)),
+                 "weight_decay": self.weight_decay} for g in groups]
 
     @property
     def warmup_steps(self) -> int:

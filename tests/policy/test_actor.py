@@ -11,6 +11,7 @@ from geoalign_rl import keys, make_policy
 from geoalign_rl.policy.actor import tiny_config
 from geoalign_rl.policy.config import VARIANTS
 from geoalign_rl.policy.loss import FlowMatchingLoss
+from geoalign_rl.training.config import TrainConfig
 
 CFG = tiny_config()
 
@@ -119,7 +120,7 @@ def test_no_gradient_reaches_a_frozen_gep_backbone(tiny_policy):
     assert all(p.grad is None and not p.requires_grad for p in enc.backbone.parameters())
     assert enc.proj.weight.grad is not None and enc.proj.weight.grad.abs().sum() > 0
     assert actor.stage("aligner").aligner.query_proj.weight.grad.abs().sum() > 0
-    assert [g["name"] for g in actor.parameter_groups()] == ["policy"]
+    assert [g["name"] for g in actor.parameter_groups()] == [keys.POLICY_PARAMS]
 
 
 def test_unfrozen_encoder_trains_the_backbone_at_the_lower_lr(tiny_policy):
@@ -127,10 +128,13 @@ def test_unfrozen_encoder_trains_the_backbone_at_the_lower_lr(tiny_policy):
     FlowMatchingLoss(actor)(_batch())["loss_flow"].backward()
     enc = actor.stage("gep").encoder
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.backbone.parameters())
-    groups = {g["name"]: g for g in actor.parameter_groups()}
-    assert groups["gep_backbone"]["lr"] == CFG.gep_lr < groups["policy"]["lr"] == CFG.lr
+    assert all(set(g) == {"name", "params"} for g in actor.parameter_groups())  # the rates are TrainConfig's
+    train = TrainConfig.from_preset("paper")
+    groups = {g["name"]: g for g in train.optimizer_groups(actor.parameter_groups())}
+    assert groups[keys.GEP_BACKBONE_PARAMS]["lr"] == pytest.approx(5e-6) and groups[keys.POLICY_PARAMS]["lr"] == 1e-4
+    assert {g["weight_decay"] for g in groups.values()} == {train.weight_decay}
     ids = [id(p) for g in groups.values() for p in g["params"]]
     assert len(ids) == len(set(ids))
-    scaled = {g["name"]: g["lr"] for g in actor.parameter_groups(lr=1e-3)}
-    assert scaled == {"policy": 1e-3, "gep_backbone": pytest.approx(1e-3 * CFG.gep_lr / CFG.lr)}
+    scaled = {g["name"]: g["lr"] for g in train.replace(lr=1e-3).optimizer_groups(actor.parameter_groups())}
+    assert scaled == {keys.POLICY_PARAMS: 1e-3, keys.GEP_BACKBONE_PARAMS: pytest.approx(1e-3 * train.encoder_lr_scale)}
     torch.optim.AdamW(actor.parameter_groups())  # accepted as is

@@ -61,7 +61,7 @@ def test_overfitting_a_tiny_batch_drives_the_loss_down(tiny_policy):
     batch[keys.GEP_FEATURES] = actor.stage("gep").encoder.features(torch.stack(
         [batch[keys.image_key(c)] for c in CFG.camera_names], dim=1))
     loss_fn = FlowMatchingLoss(actor)
-    opt = torch.optim.AdamW(actor.parameter_groups(lr=3e-3))
+    opt = torch.optim.AdamW(actor.parameter_groups(), lr=3e-3, weight_decay=1e-5)
     losses = []
     for _ in range(40):
         loss_fn.generator = torch.Generator().manual_seed(0)  # the same noise and flow times every step

@@ -57,3 +57,60 @@ def test_check_env_names_both_sides():
         cfg.check_env(MultiCamToyEnv(action_dim=2))
     with pytest.raises(ConfigError, match="has no attribute 'camera_names'"):
         cfg.check_env(object())
+
+
+def test_tiny_is_a_preset_and_tiny_config_is_it():
+    from geoalign_rl.policy.config import TINY_COMPONENTS
+
+    tiny = GeoAlignConfig.from_preset("tiny")
+    assert tiny_config() == tiny
+    # what tiny_config built before the preset existed: the cpu preset with the tiny sizes and a toy interface
+    before = GeoAlignConfig.from_preset("cpu", camera_names=("cam_a", "cam_b"), image_size=(28, 28), state_dim=5,
+                                        action_dim=3, horizon=4, replan_every=2, **TINY_COMPONENTS,
+                                        processor={"relative_action_dims": (0, 1)})
+    assert tiny == before
+    merged = tiny_config(head={"state_dropout": 0.5}, processor={"normalization": "none"})
+    assert (merged.head.state_dropout, merged.head.width, merged.head.depth) == (0.5, 16, 2)  # merged into tiny's head
+    assert merged.processor.relative_action_dims == (0, 1) and merged.processor.normalization == "none"
+    assert GeoAlignConfig.from_preset("tiny", head={"width": 32}).head.width == 32  # a preset's field can be overridden
+
+
+def test_presets_are_named_alike_across_the_configs_a_run_resolves():
+    """`geoalign train --preset NAME` and the ablation resolve NAME in each config's own PRESETS."""
+    from geoalign_rl.geometry.train import PostTrainConfig
+    from geoalign_rl.training.config import TrainConfig
+
+    assert set(GeoAlignConfig.PRESETS) == set(TrainConfig.PRESETS) == set(PostTrainConfig.PRESETS) == {"paper", "cpu", "tiny"}
+    assert set(GeoAlignConfig.COMPONENT_PRESETS) == set(GeoAlignConfig.PRESETS)
+
+
+def test_the_policy_config_holds_no_optimizer_settings():
+    fields = set(GeoAlignConfig.from_preset("cpu").to_dict())
+    assert not fields & {"lr", "weight_decay", "gep_lr"}
+    with pytest.raises(TypeError):
+        GeoAlignConfig(lr=1e-4)
+
+
+def test_configs_saved_with_the_retired_optimizer_fields_load():
+    cfg = tiny_config(variant="unfrozen_encoder")
+    old = {**cfg.to_dict(), "lr": 1e-4, "weight_decay": 1e-5, "gep_lr": 5e-6}  # a config.json of the code before
+    assert GeoAlignConfig.from_dict(old) == cfg
+    assert set(GeoAlignConfig.RETIRED_FIELDS) == {"lr", "weight_decay", "gep_lr"}
+    with pytest.raises(ConfigError, match=r"unknown field\(s\) \['learning_rate'\]"):
+        GeoAlignConfig.from_dict({**cfg.to_dict(), "learning_rate": 1e-4})  # anything else is still refused
+
+
+def test_a_checkpoint_saved_with_the_retired_fields_loads(tmp_path):
+    import json
+
+    from geoalign_rl.policy.checkpoint import load_policy, load_weights, read_config, save_policy
+
+    actor = make_policy(tiny_config(), variant="rgb_only")
+    ckpt = save_policy(actor, tmp_path / "policy")
+    meta = json.loads((ckpt / "config.json").read_text())
+    meta["config"].update(lr=1e-4, weight_decay=1e-5, gep_lr=5e-6)  # as the code before wrote it
+    (ckpt / "config.json").write_text(json.dumps(meta))
+    assert read_config(ckpt) == actor.config
+    again = load_policy(ckpt)
+    assert all(torch.equal(v, again.state_dict()[k]) for k, v in actor.state_dict().items())
+    load_weights(make_policy(actor.config), ckpt)  # the configs compare equal

@@ -158,6 +158,7 @@ def test_train_ckpt_every_reaches_the_train_config(tmp_path, monkeypatch):
         return tmp_path / "policy"
 
     monkeypatch.setattr("geoalign_rl.training.behavior_cloning.train_policy", fake_train_policy)
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.policy_config_for_store", lambda *a, **k: None)
     argv = ["train", "--demos", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--preset", "tiny"]
     assert main([*argv, "--ckpt-every", "7"]) == 0
     assert seen["config"].ckpt_every == 7
