@@ -43,8 +43,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from geoalign_rl import keys
+from geoalign_rl.atomic import atomic_write_text
 from geoalign_rl.config import PresetConfig, check
 from geoalign_rl.progress import get_logger
+from geoalign_rl.run_dir import pin_settings
 
 if TYPE_CHECKING:
     from geoalign_rl.evaluation_job import EvaluationJob
@@ -150,9 +152,7 @@ class _Timings:
 
     def add(self, stage: str, seconds: float) -> None:
         self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
-        tmp = self.path.with_name(".timings.json.tmp")
-        tmp.write_text(json.dumps(self.seconds, indent=1))
-        os.replace(tmp, self.path)
+        atomic_write_text(self.path, json.dumps(self.seconds, indent=1))
 
     @contextlib.contextmanager
     def stage(self, stage: str):
@@ -172,7 +172,9 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _pin(out / "ablation.json", config.to_dict())
+    pin_settings(out / "ablation.json", config.to_dict(),
+                 refusal="{dir} holds an ablation with other settings ({changed} differ): "
+                         "use a new --out, or the same settings to resume")
     timings = _Timings(out / "timings.json")
     tasks = config.task_ids()
 
@@ -187,9 +189,12 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
         gep = _post_train_gep(config, out)
     weights = {"post_trained": str(gep / "post_trained.pth"), "base": str(gep / "before.pth")}
 
-    _pin_fingerprints(out / "fingerprints.json", {
+    pin_settings(out / "fingerprints.json", {
         "demos": _store_digest(store), "gep post_trained": _weights_digest(weights["post_trained"]),
-        "gep base": _weights_digest(weights["base"])})
+        "gep base": _weights_digest(weights["base"])},
+        refusal="{dir}: the rebuilt {changed} differ from the ones this ablation's finished variants were trained "
+                "on ({path}): only the variant may differ, so finish this run where those files are, or start the "
+                "whole ablation again in a new --out")
 
     records_dir = out / "eval"
     for variant in config.variants:
@@ -250,25 +255,8 @@ def _weights_digest(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
-def _pin_fingerprints(path: Path, values: dict[str, str]) -> None:
-    """Writes the fingerprints on the first run; refuses a rerun whose demonstrations or GEP weights differ."""
-    if path.exists():
-        saved = json.loads(path.read_text())
-        changed = sorted(k for k in values if saved.get(k) != values[k])
-        if changed:
-            raise ValueError(
-                f"{path.parent}: the rebuilt {changed} differ from the ones this ablation's finished variants "
-                f"were trained on ({path}): only the variant may differ, so finish this run where those files "
-                "are, or start the whole ablation again in a new --out")
-        return
-    _write_json(path, values)
-
-
 def _write_json(path: Path, value: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(value, indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(value, indent=1))
 
 
 def _post_train_gep(config: AblationConfig, out: Path) -> Path:
@@ -294,9 +282,7 @@ def _post_train_gep(config: AblationConfig, out: Path) -> Path:
             "post-trained": evaluate(load_depth_anything_v2(run / "post_trained.pth").to(default_device()), ds, "test", size),
             "constant (train median)": constant_baseline(ds, "test", size),
         }
-        tmp = metrics.with_name(".depth_metrics.json.tmp")
-        tmp.write_text(json.dumps(rows, indent=1))
-        os.replace(tmp, metrics)
+        _write_json(metrics, rows)
     return run
 
 
@@ -417,20 +403,5 @@ Mean over the same episodes, normal-approximation 95% interval.
 {wall}
 """
     path = out / "RESULTS.md"
-    tmp = path.with_name(".RESULTS.md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
     return path
-
-
-def _pin(path: Path, values: dict[str, Any]) -> None:
-    """Writes the settings on the first run; a rerun with other settings is refused."""
-    values = json.loads(json.dumps(values))
-    if path.exists():
-        saved = json.loads(path.read_text())
-        if saved != values:
-            changed = sorted(k for k in set(saved) | set(values) if saved.get(k) != values.get(k))
-            raise ValueError(f"{path.parent} holds an ablation with other settings ({changed} differ): "
-                             "use a new --out, or the same settings to resume")
-        return
-    _write_json(path, values)
