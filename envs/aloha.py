@@ -13,8 +13,9 @@ gym-aloha's ``top``, ``left_wrist`` and ``right_wrist``; the model's other camer
 left_wrist_angle, left_wrist_rotate`` (rad), ``left_gripper`` (normalized finger opening, 0 closed
 .. 1 open), then the same seven for the right arm. With ``oracle=True`` the state also holds the
 pose of every task object (each free joint's ``x, y, z, qw, qx, qy, qz`` and its yaw as
-``cos, sin`` of 1, 2 and 4 times it, named ``oracle/<joint>/<coordinate>``): privileged information for state-only policies, which tells the
-control problem apart from the perception problem.
+``cos, sin`` of 1, 2 and 4 times it, named ``oracle/<joint>/<coordinate>``; only ``x, y, z`` for
+the objects a task declares ``axisymmetric``, a plate or a ring, whose yaw says nothing): privileged
+information for state-only policies, which tells the control problem apart from the perception problem.
 
 **Control rate.** gym-aloha keeps MuJoCo's default 2 ms physics timestep and controls at 50 Hz
 (10 substeps, ``DT = 0.02``). This env controls at the paper's **20 Hz** by default (25 substeps of
@@ -181,8 +182,16 @@ class AlohaEnv(MujocoEnv):
             if not free:
                 raise ValueError(f"oracle=True: task {type(self.task).__name__} has no free object to observe")
             self._oracle_qpos = np.concatenate([int(model.jnt_qposadr[j]) + np.arange(7) for j in free])
+            # an axisymmetric object's orientation is no information, only a random number per episode
+            round_ = {f"{b}/joint" for b in getattr(self.task, "axisymmetric", ())}
+            unknown = round_ - {model.joint(j).name for j in free}
+            if unknown:
+                raise ValueError(f"{type(self.task).__name__}.axisymmetric names {sorted(unknown)}: expected "
+                                 f"bodies with a free joint ({[model.joint(j).name for j in free]})")
+            entries = [(model.joint(j).name, c) for j in free for c in ORACLE_COORDINATES]
+            self._oracle_keep = np.array([j not in round_ or c in ("x", "y", "z") for j, c in entries])
             self.state_layout = ALOHA_STATE_LAYOUT + tuple(
-                f"oracle/{model.joint(j).name}/{c}" for j in free for c in ORACLE_COORDINATES
+                f"oracle/{j}/{c}" for (j, c), keep in zip(entries, self._oracle_keep) if keep
             )
         return model
 
@@ -251,7 +260,7 @@ class AlohaEnv(MujocoEnv):
             k = np.asarray(ORACLE_YAW_HARMONICS, dtype=float)
             angles = yaw[:, None] * k  # [objects, harmonics]
             harmonics = np.stack([np.cos(angles), np.sin(angles)], axis=-1).reshape(len(poses), -1)
-            parts.append(np.concatenate([poses, harmonics], axis=1).reshape(-1))
+            parts.append(np.concatenate([poses, harmonics], axis=1).reshape(-1)[self._oracle_keep])
         return np.concatenate(parts)
 
     def _initialize_episode(self, rng: np.random.Generator) -> None:

@@ -51,6 +51,9 @@ class AlohaTask:
     instruction: ClassVar[str] = ""
     max_episode_steps: ClassVar[int] = 400
     max_dense_reward: ClassVar[float] = 1.0
+    # Bodies symmetric about their vertical axis (a plate, a ring, a bottle): the oracle observation
+    # gives their position only, as their yaw is no information (a random number per episode).
+    axisymmetric: ClassVar[tuple[str, ...]] = ()
 
     def build_scene(self, spec) -> None:
         """Adds the task's objects to the ALOHA ``mujoco.MjSpec``."""

@@ -49,6 +49,7 @@ class ClearTape(GeometryTask):
     """
 
     instruction = "take the clear tape out of the box and hold it"
+    axisymmetric = ("tape",)  # the oracle gives their position only
     max_episode_steps = 240  # the expert takes about 110 steps at 20 Hz
     max_dense_reward = 4.0
 

@@ -48,6 +48,7 @@ class TapeRollInsertion(GeometryTask):
     """
 
     instruction = "place the small tape roll inside the big tape roll"
+    axisymmetric = ("small_roll", "big_roll")  # the oracle gives their position only
     max_episode_steps = 300  # the expert takes about 150 steps at 20 Hz
     max_dense_reward = 4.0
 

@@ -184,7 +184,11 @@ def test_oracle_state_holds_each_objects_pose_and_yaw_harmonics():
         layout = env.state_layout
         state = td.get(keys.STATE).numpy()
         assert state.shape == (len(layout),) and layout[: len(ALOHA_STATE_LAYOUT)] == ALOHA_STATE_LAYOUT
-        for body in ("block", "plate"):
+        # the round plate (axisymmetric) has its position only: its yaw would be a random number per episode
+        assert [n for n in layout if n.startswith("oracle/plate/")] == [f"oracle/plate/joint/{c}" for c in "xyz"]
+        np.testing.assert_allclose(state[[layout.index(f"oracle/plate/joint/{c}") for c in "xyz"]],
+                                   env.physics.body_pos("plate"), atol=1e-5)
+        for body in ("block",):
             entry = {c: state[layout.index(f"oracle/{body}/joint/{c}")] for c in ORACLE_COORDINATES}
             np.testing.assert_allclose([entry[c] for c in "xyz"], env.physics.body_pos(body), atol=1e-5)
             yaw = quat_yaw([entry[c] for c in ("qw", "qx", "qy", "qz")])
