@@ -120,6 +120,11 @@ class SemanticEncoder(nn.Module):
 class CompactSemanticEncoder(SemanticEncoder):
     """Patch tokens of every view plus instruction tokens, mixed by a small transformer."""
 
+    # The tokenizer runs in channels_last (NHWC) memory: oneDNN's NHWC convolutions are faster on a CPU (the
+    # cpu preset's conv stem, forward and backward: 1.2x with its norms, the first 3-channel layer 4x) and ChannelLayerNorm's
+    # permutes become views instead of copies. The same math up to float round-off; False: NCHW.
+    channels_last: bool = True
+
     def __init__(self, config: SemanticConfig, num_views: int, d_v: int):
         super().__init__()
         if d_v % config.num_heads:
@@ -166,6 +171,8 @@ class CompactSemanticEncoder(SemanticEncoder):
         if x.shape[-2:] != (S, S):
             x = F.interpolate(x, size=(S, S), mode="bilinear", align_corners=False, antialias=True)  # [B*V, 3, S, S]
         x = (x - self.mean) / self.std  # [B*V, 3, S, S]
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)  # [B*V, 3, S, S] stored as [B*V, S, S, 3]
         x = self.patch_embed(x).flatten(2).transpose(1, 2)  # [B*V, n*n, d_v]
         x = x + self.pos_embed  # [B*V, n*n, d_v]
         x = x.view(B, V, -1, self.d_v) + self.view_embed[:, None]  # [B, V, n*n, d_v]
@@ -187,7 +194,7 @@ class CompactSemanticEncoder(SemanticEncoder):
 
 
 class ChannelLayerNorm(nn.LayerNorm):
-    """LayerNorm over the channels of ``[N, C, H, W]`` at every pixel."""
+    """LayerNorm over the channels of ``[N, C, H, W]`` at every pixel (no copy for a channels_last input)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return super().forward(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)  # [N, C, H, W]

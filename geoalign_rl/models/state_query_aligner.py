@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from geoalign_rl.config import PresetConfig, check
@@ -129,6 +130,35 @@ class StateQueryAligner(nn.Module):
         q = self.query_proj(h).view(B, *self.query_pos.shape)  # [B, K, d_g]
         return q + self.query_pos  # [B, K, d_g]
 
+    def cross_attention(self, q: torch.Tensor, kv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``self.attn(q, kv, kv)`` (``nn.MultiheadAttention``, its weights per head) with the key and value
+        projections moved onto the ``K`` queries: ``q_h . (W_k x + b_k) = (q_h W_k) . x + q_h . b_k`` and
+        ``sum_j a_j (W_v x_j + b_v) = W_v (sum_j a_j x_j) + b_v sum_j a_j``. Projecting the ``L`` grid tokens
+        costs ``2 L d_g^2`` multiply-adds per sample, this ``2 K d_g^2 + 2 H K L d_g``: 7x fewer at the cpu
+        preset (``K = 8``, ``H = 4``, ``L = 512``, ``d_g = 256``), 4x at the paper's. The same math up to
+        float round-off (``tests/models/test_state_query_aligner.py`` checks it against ``nn.MultiheadAttention``).
+
+        ``q [B, K, E]``, ``kv [B, L, E]`` -> output ``[B, K, E]``, attention ``[B, H, K, L]``.
+        """
+        mha = self.attn
+        B, K, E = q.shape
+        H = mha.num_heads
+        d = E // H
+        w_q, w_k, w_v = mha.in_proj_weight.chunk(3)  # [E, E] each
+        b_q, b_k, b_v = mha.in_proj_bias.chunk(3)  # [E] each
+        qh = F.linear(q, w_q, b_q).view(B, K, H, d).transpose(1, 2) * d**-0.5  # [B, H, K, d] scaled queries
+        q_k = torch.matmul(qh, w_k.view(H, d, E))  # [B, H, K, E] queries in the grid's space
+        logits = torch.matmul(q_k.reshape(B, H * K, E), kv.transpose(1, 2)).view(B, H, K, -1)  # [B, H, K, L]
+        logits = logits + torch.matmul(qh, b_k.view(H, d, 1))  # [B, H, K, L] + [B, H, K, 1] key bias
+        attn = torch.softmax(logits, dim=-1)  # [B, H, K, L]
+        if self.training and mha.dropout > 0:
+            attn = F.dropout(attn, p=mha.dropout)  # [B, H, K, L] as nn.MultiheadAttention
+        pooled = torch.matmul(attn.reshape(B, H * K, -1), kv).view(B, H, K, E)  # [B, H, K, E] sum_j a_j x_j
+        heads = torch.matmul(pooled, w_v.view(H, d, E).transpose(1, 2))  # [B, H, K, d]
+        heads = heads + b_v.view(H, 1, d) * attn.sum(-1, keepdim=True)  # [B, H, K, d] value bias
+        out = mha.out_proj(heads.transpose(1, 2).reshape(B, K, E))  # [B, K, E]
+        return out, attn
+
     def forward(self, phi: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         B, L, _ = phi.shape
         V, (h, w) = self.num_views, self.grid_size
@@ -141,7 +171,7 @@ class StateQueryAligner(nn.Module):
             g_bar = q + self.pool_proj(kv.mean(dim=1, keepdim=True))  # [B, K, d_g] static tokens
             attn = torch.full((B, H, K, L), 1.0 / L, device=phi.device, dtype=phi.dtype)  # [B, H, K, L]
         else:
-            a, attn = self.attn(self.norm_q(q), kv, kv, need_weights=True, average_attn_weights=False)  # [B, K, d_g], [B, H, K, L]
+            a, attn = self.cross_attention(self.norm_q(q), kv)  # [B, K, d_g], [B, H, K, L]
             g_bar = q + a  # [B, K, d_g]
         g = g_bar + self.ffn(self.norm_ffn(g_bar))  # [B, K, d_g]
         z = self.out_proj(self.norm_out(g))  # [B, K, d_v]

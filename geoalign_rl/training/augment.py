@@ -24,33 +24,37 @@ __all__ = ["ColorJitter", "rgb_to_hsv", "hsv_to_rgb"]
 
 def rgb_to_hsv(rgb: Tensor) -> Tensor:
     """RGB in [0, 1], shape ``[..., 3, H, W]`` -> HSV in [0, 1] (hue as a fraction of a turn)."""
-    r, g, b = rgb.unbind(-3)
-    maxc, _ = rgb.max(-3)
-    minc, _ = rgb.min(-3)
-    delta = maxc - minc
-    safe = torch.where(delta > 0, delta, torch.ones_like(delta))
-    s = torch.where(maxc > 0, delta / torch.where(maxc > 0, maxc, torch.ones_like(maxc)), torch.zeros_like(maxc))
-    rc, gc, bc = (maxc - r) / safe, (maxc - g) / safe, (maxc - b) / safe
-    h = torch.where(maxc == r, bc - gc, torch.where(maxc == g, 2.0 + rc - bc, 4.0 + gc - rc))
-    h = torch.where(delta > 0, (h / 6.0) % 1.0, torch.zeros_like(h))
-    return torch.stack((h, s, maxc), dim=-3)
+    return torch.stack(_hsv(rgb), dim=-3)
 
 
 def hsv_to_rgb(hsv: Tensor) -> Tensor:
     """Inverse of :func:`rgb_to_hsv`."""
-    h, s, v = hsv.unbind(-3)
+    return _rgb(*hsv.unbind(-3))
+
+
+def _hsv(rgb: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Hue, saturation and value ``[..., H, W]`` each of RGB ``[..., 3, H, W]``."""
+    r, g, b = rgb.unbind(-3)
+    maxc = torch.amax(rgb, -3)
+    minc = torch.amin(rgb, -3)
+    delta = maxc - minc
+    safe = torch.where(delta > 0, delta, 1.0)
+    s = torch.where(maxc > 0, delta / torch.where(maxc > 0, maxc, 1.0), 0.0)
+    rc, gc, bc = (maxc - r) / safe, (maxc - g) / safe, (maxc - b) / safe
+    h = torch.where(maxc == r, bc - gc, torch.where(maxc == g, 2.0 + rc - bc, 4.0 + gc - rc))
+    h = torch.where(delta > 0, (h / 6.0) % 1.0, 0.0)
+    return h, s, maxc
+
+
+def _rgb(h: Tensor, s: Tensor, v: Tensor) -> Tensor:
+    """RGB ``[..., 3, H, W]`` of hue, saturation and value ``[..., H, W]``."""
     i = torch.floor(h * 6.0)
     f = h * 6.0 - i
-    i = i.to(torch.int64) % 6
+    i = i.to(torch.int64) % 6  # the hue's sector
     p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
-    choices = [
-        torch.stack(c, dim=-3)
-        for c in ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))
-    ]
-    out = torch.zeros_like(hsv)
-    for k, c in enumerate(choices):
-        out = torch.where((i == k).unsqueeze(-3), c, out)
-    return out
+    # in sector k red is (v, q, p, p, t, v)[k], green the same at k + 4 and blue at k + 2 (mod 6): one gather
+    values = torch.stack((v, q, p, p, t, v), dim=-3)  # [..., 6, H, W]
+    return values.gather(-3, torch.stack((i, (i + 4) % 6, (i + 2) % 6), dim=-3))  # [..., 3, H, W]
 
 
 def _grayscale(x: Tensor) -> Tensor:
@@ -68,6 +72,10 @@ class ColorJitter:
         hue: maximum hue shift, as a fraction of a turn (at most 0.5).
     """
 
+    # Images per pass of _jitter: the float copies of 8 images at 112x112 (1.2 MB) stay in cache (a
+    # 32-image batch at once took 1.8x as long on the 2-core EPYC).
+    CHUNK = 8
+
     def __init__(self, brightness: float = 0.3, contrast: float = 0.4, saturation: float = 0.5, hue: float = 0.08):
         for name, value, top in (("brightness", brightness, None), ("contrast", contrast, None),
                                  ("saturation", saturation, None), ("hue", hue, 0.5)):
@@ -80,8 +88,8 @@ class ColorJitter:
         if images.dtype != torch.uint8 or images.shape[-3] != 3:
             raise ValueError(f"expected uint8 images [..., 3, H, W], got {images.dtype} {tuple(images.shape)}")
         lead = images.shape[:-3]
-        x = images.reshape(-1, *images.shape[-3:]).float() / 255.0  # [N, 3, H, W]
-        n = x.shape[0]
+        flat = images.reshape(-1, *images.shape[-3:])  # [N, 3, H, W]
+        n = flat.shape[0]
 
         def factor(amount: float) -> Tensor:
             u = torch.rand(n, 1, 1, 1, generator=generator)
@@ -90,17 +98,33 @@ class ColorJitter:
         order = torch.randperm(4, generator=generator).tolist()
         draws = {k: factor(a) for k, a in (("b", self.brightness), ("c", self.contrast), ("s", self.saturation))}
         hue_shift = (2 * torch.rand(n, 1, 1, generator=generator) - 1) * self.hue
-        for op in order:
-            if op == 0 and self.brightness > 0:
-                x = (x * draws["b"]).clamp(0, 1)
-            elif op == 1 and self.contrast > 0:
-                mean = _grayscale(x).mean(dim=(-3, -2, -1), keepdim=True)
-                x = ((x - mean) * draws["c"] + mean).clamp(0, 1)
-            elif op == 2 and self.saturation > 0:
-                gray = _grayscale(x)
-                x = ((x - gray) * draws["s"] + gray).clamp(0, 1)
-            elif op == 3 and self.hue > 0:
-                hsv = rgb_to_hsv(x)
-                h = (hsv[:, 0] + hue_shift) % 1.0
-                x = hsv_to_rgb(torch.stack((h, hsv[:, 1], hsv[:, 2]), dim=1)).clamp(0, 1)
-        return (x * 255.0).round().to(torch.uint8).reshape(*lead, *images.shape[-3:])
+        ops = [op for op in order if (self.brightness, self.contrast, self.saturation, self.hue)[op] > 0]
+        out = torch.empty_like(flat)
+        for i in range(0, n, self.CHUNK):
+            j = slice(i, i + self.CHUNK)
+            out[j] = self._jitter(flat[j], ops, draws["b"][j], draws["c"][j], draws["s"][j], hue_shift[j])
+        return out.reshape(*lead, *images.shape[-3:])
+
+    @staticmethod
+    def _jitter(images: Tensor, ops: list[int], b: Tensor, c: Tensor, s: Tensor, hue_shift: Tensor) -> Tensor:
+        """uint8 ``[n, 3, H, W]`` through the operations ``ops`` (0 brightness, 1 contrast, 2 saturation,
+        3 hue) with the per-image factors, to uint8 (every operation is per image)."""
+        x = images.float() / 255.0  # [n, 3, H, W]
+        for op in ops:
+            if op == 0:
+                x = x.mul_(b).clamp_(0, 1)
+            elif op == 1:
+                mean = _grayscale(x).mean(dim=(-3, -2, -1), keepdim=True)  # [n, 1, 1, 1]
+                x = x.sub_(mean).mul_(c).add_(mean).clamp_(0, 1)
+            elif op == 2:
+                gray = _grayscale(x)  # [n, 1, H, W]
+                x = x.sub_(gray).mul_(s).add_(gray).clamp_(0, 1)
+            else:
+                x = _shift_hue(x, hue_shift).clamp_(0, 1)
+        return x.mul_(255.0).round_().to(torch.uint8)
+
+
+def _shift_hue(rgb: Tensor, shift: Tensor) -> Tensor:
+    """RGB ``[n, 3, H, W]`` with ``shift [n, 1, 1]`` added to its hue (mod 1)."""
+    h, s, v = _hsv(rgb)
+    return _rgb((h + shift) % 1.0, s, v)  # [n, 3, H, W]

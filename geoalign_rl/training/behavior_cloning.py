@@ -208,7 +208,7 @@ def train_policy(
     trainer = Trainer(loss, sample, train_config, run_dir, param_groups=groups, transform=augment,
                       show_progress=show_progress, distributed=ctx,
                       activation_bytes_per_sample=policy_activation_bytes(config, train_config.precision),
-                      validate=validate)
+                      validate=validate, prefetch=_spare_core())
     if ctx.is_main:  # everything the run needs is built: a run that failed before here pinned nothing
         _pin_run_config(run_dir, run_settings)
     result = trainer.train()
@@ -270,6 +270,13 @@ def _drop_retired_policy_fields(run_dir: Path) -> None:
     log.info("%s: dropping the policy's retired fields %s (TrainConfig owns them)", path,
              sorted(set(policy) & set(GeoAlignConfig.RETIRED_FIELDS)))
     atomic_write_text(path, json.dumps(saved, indent=2))
+
+
+def _spare_core() -> bool:
+    """Whether a core is left beside torch's intra-op threads, for making the next batch meanwhile
+    (``sample`` and ``augment`` draw only from the data generator, as ``Trainer(prefetch=True)`` needs)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return torch.get_num_threads() < cores
 
 
 def split_episodes(store, val_episodes: int) -> tuple[list[int], list[int]]:

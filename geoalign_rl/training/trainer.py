@@ -48,6 +48,7 @@ Example:
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import csv
 import json
@@ -167,6 +168,40 @@ def _ema_avg_fn(max_decay: float):
     return avg
 
 
+class _BatchPrefetcher:
+    """Makes the training batches one step ahead, on a background thread (``Trainer(prefetch=True)``).
+
+    ``make(generator)`` runs on one worker thread, batch after batch, so the batches and their order
+    are the ones the loop would have made itself. :attr:`generator_state` is the data generator's
+    state after the last batch handed out: what a checkpoint holds (the generator itself may be
+    making the next batch already), and where :meth:`close` puts the generator back.
+    """
+
+    def __init__(self, make: Callable[[torch.Generator], TensorDictBase], generator: torch.Generator):
+        self.make, self.generator = make, generator
+        self.generator_state = generator.get_state()
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="train-batches")
+        self._next: concurrent.futures.Future | None = None
+
+    def _make(self) -> tuple[TensorDictBase, torch.Tensor]:
+        batch = self.make(self.generator)
+        return batch, self.generator.get_state()
+
+    def get(self, more: bool) -> TensorDictBase:
+        """The next batch; the one after it is started when ``more`` steps follow."""
+        future = self._next or self._pool.submit(self._make)
+        self._next = None
+        batch, self.generator_state = future.result()  # the worker's exception, if any, is raised here
+        if more:
+            self._next = self._pool.submit(self._make)
+        return batch
+
+    def close(self) -> None:
+        """Drops the batch being made and puts the generator back after the last batch handed out."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self.generator.set_state(self.generator_state)
+
+
 class UnreadableCheckpointError(ValueError):
     """A training checkpoint that does not load (truncated, overwritten, not a checkpoint at all)."""
 
@@ -223,6 +258,10 @@ class Trainer:
         validate: ``validate(module) -> {name: value}``, called with the loss module (its moving
             average when ``ema_decay > 0``) in eval mode every ``config.val_every`` steps and at the
             end; each value is logged as ``scalars/<name>.csv``. It must not draw from the global RNG.
+        prefetch: make the next batch (``sample`` and ``transform``) on a background thread while the
+            current step runs; the batches, their order and the checkpoints stay the same, provided
+            ``sample`` and ``transform`` draw only from the generator they are given (not the global
+            RNG) and read nothing the step changes. Pays where a core is left over for it.
     """
 
     def __init__(
@@ -238,8 +277,11 @@ class Trainer:
         distributed: DistributedContext | None = None,
         activation_bytes_per_sample: float = 0.0,
         validate: Callable[[torch.nn.Module], dict[str, float]] | None = None,
+        prefetch: bool = False,
     ) -> None:
         self.loss_module = loss_module
+        self.prefetch = prefetch
+        self._prefetcher: _BatchPrefetcher | None = None  # while training with prefetch
         self.validate = validate
         self.sample = sample
         self.config = config
@@ -306,7 +348,7 @@ class Trainer:
             "optimizer": optim_sd,
             "scheduler": self.scheduler.state_dict(),
             "torch_rng": torch.get_rng_state(),
-            "data_rng": self.data_rng.get_state(),
+            "data_rng": self.data_rng.get_state() if self._prefetcher is None else self._prefetcher.generator_state,
             "config": json.dumps(self.config.to_dict()),
             **({} if self.ema is None else {"ema": self.ema.state_dict()}),
         }
@@ -390,11 +432,14 @@ class Trainer:
         )
         last_loss, t0, seen = self.last_loss, time.perf_counter(), 0
         self.loss_module.train()
+        if self.prefetch:
+            self._prefetcher = _BatchPrefetcher(self._make_batch, self.data_rng)
         try:
             while self.step < last:
-                batch = self.sample(self.data_rng, self.config.batch_size)
-                if self.transform is not None:
-                    batch = self.transform(batch, self.data_rng)
+                if self._prefetcher is None:
+                    batch = self._make_batch(self.data_rng)
+                else:
+                    batch = self._prefetcher.get(more=self.step + 1 < last)
                 if ctx.is_distributed:  # this rank's share of the global batch
                     batch = batch[ctx.rank_slice(batch.batch_size[0])]
                 if self.device is not None:
@@ -448,7 +493,15 @@ class Trainer:
             raise
         finally:
             bar.close()
+            if self._prefetcher is not None:
+                self._prefetcher.close()
+                self._prefetcher = None
         return {"step": self.step, "loss": last_loss, "wall_s": time.perf_counter() - t0}
+
+    def _make_batch(self, generator: torch.Generator) -> TensorDictBase:
+        """One global training batch: ``sample``, then ``transform``, both drawing from ``generator``."""
+        batch = self.sample(generator, self.config.batch_size)
+        return batch if self.transform is None else self.transform(batch, generator)
 
     def _run_validation(self, logger) -> None:
         module = self.loss_module if self.ema is None else self.ema.module

@@ -80,3 +80,26 @@ def test_bad_inputs_are_named():
         StateQueryAligner(CFG, 4, 6, 5, 2, (2, 3), query_source="nope")
     with pytest.raises(ValueError, match="expected num_views"):
         _aligner()(torch.randn(1, 10, 6), torch.randn(1, 4))
+
+
+@pytest.mark.parametrize("training", [False, True])
+def test_cross_attention_is_multihead_attention(training):
+    """The folded projections (StateQueryAligner.cross_attention) give nn.MultiheadAttention's output,
+    weights and gradients, up to float round-off."""
+    torch.manual_seed(1)
+    a = StateQueryAligner(AlignerConfig(num_queries=4, num_heads=4, state_hidden=8), state_dim=4, d_g=16, d_v=5,
+                          num_views=2, grid_size=(3, 3))
+    with torch.no_grad():
+        for p in a.attn.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    a.train(training)
+    q, kv = torch.randn(3, 4, 16, requires_grad=True), torch.randn(3, 18, 16, requires_grad=True)
+    out, attn = a.cross_attention(q, kv)
+    ref, ref_attn = a.attn(q, kv, kv, need_weights=True, average_attn_weights=False)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(attn, ref_attn, rtol=1e-5, atol=1e-7)
+    weights = torch.randn_like(out)
+    grads = torch.autograd.grad((out * weights).sum(), [q, kv, *a.attn.parameters()])
+    ref_grads = torch.autograd.grad((ref * weights).sum(), [q, kv, *a.attn.parameters()])
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-5)
