@@ -152,8 +152,9 @@ class GEPEncoder(nn.Module):
                 f"[B, {self.config.num_views}, {GEP_CHANNELS}, {self.grid_size[0]}, {self.grid_size[1]}]"
             )
         x = features.to(self.proj.weight.dtype).flatten(3).transpose(2, 3)  # [B, V, h*w, 96]
-        x = self.proj(x)  # [B, V, h*w, d_g]
-        x = x + self.pos_embed + self.view_embed[:, None, :]  # [B, V, h*w, d_g]
+        # the projection's bias, the position and the view embeddings summed once, then added in one pass
+        offset = self.proj.bias + self.pos_embed + self.view_embed[:, None, :]  # [V, h*w, d_g]
+        x = nn.functional.linear(x, self.proj.weight) + offset  # [B, V, h*w, d_g]
         return x.flatten(1, 2)  # [B, V*h*w, d_g]
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:

@@ -147,14 +147,15 @@ class StateQueryAligner(nn.Module):
         w_q, w_k, w_v = mha.in_proj_weight.chunk(3)  # [E, E] each
         b_q, b_k, b_v = mha.in_proj_bias.chunk(3)  # [E] each
         qh = F.linear(q, w_q, b_q).view(B, K, H, d).transpose(1, 2) * d**-0.5  # [B, H, K, d] scaled queries
-        q_k = torch.matmul(qh, w_k.view(H, d, E))  # [B, H, K, E] queries in the grid's space
+        # einsum: one [H, B*K, .] product per head (matmul would copy the weights out to every sample)
+        q_k = torch.einsum("bhkd,hde->bhke", qh, w_k.view(H, d, E))  # [B, H, K, E] queries in the grid's space
         logits = torch.matmul(q_k.reshape(B, H * K, E), kv.transpose(1, 2)).view(B, H, K, -1)  # [B, H, K, L]
         logits = logits + torch.matmul(qh, b_k.view(H, d, 1))  # [B, H, K, L] + [B, H, K, 1] key bias
         attn = torch.softmax(logits, dim=-1)  # [B, H, K, L]
         if self.training and mha.dropout > 0:
             attn = F.dropout(attn, p=mha.dropout)  # [B, H, K, L] as nn.MultiheadAttention
         pooled = torch.matmul(attn.reshape(B, H * K, -1), kv).view(B, H, K, E)  # [B, H, K, E] sum_j a_j x_j
-        heads = torch.matmul(pooled, w_v.view(H, d, E).transpose(1, 2))  # [B, H, K, d]
+        heads = torch.einsum("bhke,hde->bhkd", pooled, w_v.view(H, d, E))  # [B, H, K, d]
         heads = heads + b_v.view(H, 1, d) * attn.sum(-1, keepdim=True)  # [B, H, K, d] value bias
         out = mha.out_proj(heads.transpose(1, 2).reshape(B, K, E))  # [B, K, E]
         return out, attn

@@ -1,10 +1,11 @@
 """The training speed-ups (issue 20) change no result.
 
-A fixed-seed ``train_policy`` run takes the same losses and reaches the same weights as with the code
-paths they replaced, kept here as the reference: the color jitter of commit c38af6d (copied below),
-``nn.MultiheadAttention`` in the aligner, the semantic tokenizer in NCHW memory, and batches made in
-the training loop rather than on a background thread. The jitter is bitwise the same; the others
-reorder float sums, so losses agree to round-off.
+A fixed-seed ``train_policy`` run takes the same losses and trains a policy with the same outputs as
+with the code paths they replaced, kept here as the reference: the color jitter of commit c38af6d
+(copied below), ``nn.MultiheadAttention`` in the aligner, the GEP embedding's three additions, the
+semantic tokenizer in NCHW memory, batches made in the training loop rather than on a background
+thread, and AdamW's per-tensor loop. The jitter, the batches and AdamW are bitwise the same; the
+aligner, the embedding and the tokenizer reorder float sums, so the losses agree to round-off.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import pytest
 import torch
 from torch import Tensor
 
+from geoalign_rl.models.gep_encoder import GEPEncoder
 from geoalign_rl.models.semantic_encoder import CompactSemanticEncoder
 from geoalign_rl.models.state_query_aligner import StateQueryAligner
 from geoalign_rl.policy.actor import TINY_COMPONENTS
@@ -95,6 +97,11 @@ def _reference_cross_attention(self, q: Tensor, kv: Tensor) -> tuple[Tensor, Ten
     return self.attn(q, kv, kv, need_weights=True, average_attn_weights=False)
 
 
+def _reference_embed(self, features: Tensor) -> Tensor:
+    x = self.proj(features.flatten(3).transpose(2, 3))  # [B, V, h*w, d_g]
+    return (x + self.pos_embed + self.view_embed[:, None, :]).flatten(1, 2)
+
+
 @pytest.mark.parametrize("shape", [(32, 3, 112, 112), (7, 2, 3, 20, 24), (5, 3, 1, 1)])
 @pytest.mark.parametrize("amounts", [(0.3, 0.4, 0.5, 0.08), (0.0, 0.4, 0.0, 0.5), (0.0, 0.0, 0.0, 0.0)])
 def test_color_jitter_is_bitwise_the_reference(shape, amounts):
@@ -105,12 +112,30 @@ def test_color_jitter_is_bitwise_the_reference(shape, amounts):
         assert torch.equal(out, ref), f"seed {seed}: {(out != ref).sum()} values differ"
 
 
+def test_adamw_foreach_is_bitwise_the_per_tensor_loop():
+    """The trainer's AdamW(foreach=True) takes the steps of torch's CPU default (foreach=False)."""
+    g = torch.Generator().manual_seed(0)
+    shapes = [(64, 32, 3, 3), (64,), (256, 96), (7,)]
+    start = [torch.randn(s, generator=g) for s in shapes]
+    grads = [[torch.randn(s, generator=g) for s in shapes] for _ in range(4)]
+    final = {}
+    for foreach in (False, True):
+        params = [torch.nn.Parameter(p.clone()) for p in start]
+        opt = torch.optim.AdamW(params, lr=3e-4, weight_decay=1e-5, foreach=foreach)
+        for step in grads:
+            for p, grad in zip(params, step):
+                p.grad = grad.clone()
+            opt.step()
+        final[foreach] = params
+    assert all(torch.equal(a, b) for a, b in zip(final[False], final[True]))
+
+
 # -- train_policy, now and with the reference paths ------------------------------------------------------------
 @pytest.fixture(scope="module")
 def feature_cache(aloha_shaped_store, tmp_path_factory):
     """A GEP feature cache of the tiny store for the tiny policy's encoder (28x28, random weights)."""
     from geoalign_rl.geometry.cache import build_feature_cache, images_from_tensordict
-    from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder
+    from geoalign_rl.models.gep_encoder import GEPConfig
 
     torch.manual_seed(0)
     encoder = GEPEncoder(GEPConfig.from_preset("cpu", num_views=2, **POLICY["gep"]))
@@ -156,8 +181,11 @@ def test_training_matches_the_reference_paths(aloha_shaped_store, feature_cache,
     with monkeypatch.context() as m:
         m.setattr(behavior_cloning, "ColorJitter", ReferenceColorJitter)
         m.setattr(StateQueryAligner, "cross_attention", _reference_cross_attention)
+        m.setattr(GEPEncoder, "embed", _reference_embed)
         m.setattr(CompactSemanticEncoder, "channels_last", False)
         m.setattr(behavior_cloning, "_spare_core", lambda: False)
+        adamw = torch.optim.AdamW
+        m.setattr(torch.optim, "AdamW", lambda *a, **kw: adamw(*a, **{**kw, "foreach": False}))
         ref_losses, ref_chunks = _train(aloha_shaped_store, tmp_path / "reference", variant, cache)
     assert len(losses) == STEPS
     torch.testing.assert_close(losses, ref_losses, rtol=1e-5, atol=1e-6)
