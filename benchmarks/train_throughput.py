@@ -9,8 +9,9 @@ over their wall time (from the trainer's own ``scalars/samples_per_s.csv``: step
 ``k * batch / rate_k`` seconds after the loop started), and the table gives the median over repeats.
 
 The two trees train with the same seed, so the benchmark also compares their loss curves (the
-largest relative difference over the steps of the first repeat): a change that claims to be exact
-shows a difference at float round-off, not a different curve.
+largest relative difference over the steps of the first repeat): between two trees that differ only
+by changes that claim to be exact, a difference at float round-off, not a different curve (commits
+in between that change results, such as c38af6d..11f8065's normalization epsilon, show up here too).
 
 The data: ``--demos`` (e.g. the main job's store) or, by default, a store built once in ``--work``
 with the project's own commands (``geoalign demos collect --task aloha/transfer_cube --num 12
