@@ -226,7 +226,9 @@ def main() -> None:
     if args.child:
         run_child(args)
         return
+    args.work = args.work.resolve()  # the runs start in each tree's root: every path absolute
     args.work.mkdir(parents=True, exist_ok=True)
+    args.demos, args.feature_cache = (p if p is None else p.resolve() for p in (args.demos, args.feature_cache))
     prepare_data(args)
     trees = {"base": baseline_tree(args.baseline, args.work), "now": REPO}
     configs = configurations(args.variants, args.gep)
