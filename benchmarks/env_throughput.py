@@ -50,7 +50,7 @@ def _median_rate(times: list[float], steps: int) -> float:
 
 def maniskill_overhead(steps: int, repeats: int, image_size: int) -> dict:
     env = make_env("maniskill/PickCube-v1", cameras=("base_camera", "hand_camera"), image_size=image_size)
-    raw = env._env
+    raw = env.simulator
     actions = torch.rand(repeats, steps, env.action_dim) * 2 - 1
     raw_t, wrapped_t = [], []
     for r in range(repeats):
@@ -80,13 +80,12 @@ def aloha_overhead(steps: int, repeats: int, image_size: int) -> dict:
         env.reset()
         t = time.perf_counter()
         for a in actions[r].double().numpy():
-            env._apply_action(a)  # the same ctrl mapping (arm joints, gripper normalization)
-            mujoco.mj_step(model, data, nstep=env.n_substeps)
+            # the same ctrl mapping (arm joints, gripper normalization), physics substeps, state
+            # and task logic (evaluation, reward) any env step runs
+            env.simulate(a)
             for cam in cams:
                 renderer.update_scene(data, camera=cam)
                 renderer.render()
-            env._state()
-            env._reward(env._evaluate())  # the task logic any env step runs
         raw_t.append(time.perf_counter() - t)
 
         wrapped_t.append(_time_wrapped(env, r, actions[r]))

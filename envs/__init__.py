@@ -6,7 +6,7 @@ of it: envs by task id come from :func:`geoalign_rl.tasks.make_env` and
 :func:`geoalign_rl.tasks.make_batched_env` (also ``from geoalign_rl import make_env``), which read
 the task registry and build these adapters.
 
-Every env serves one schema (:mod:`geoalign_rl.envs._schema`: specs, observation and step
+Every env serves one schema (:mod:`geoalign_rl.envs.schema`: specs, observation and step
 TensorDicts) and exposes the attributes :data:`ENV_ATTRIBUTES` (plus ``task_id`` when built by
 task id); :func:`check_env_compatible` compares them with what a policy expects.
 
@@ -26,7 +26,7 @@ from __future__ import annotations
 from typing import Any
 
 from geoalign_rl import keys
-from geoalign_rl.envs._schema import check_env_compatible
+from geoalign_rl.envs.schema import check_env_compatible
 
 if __name__ == "envs":  # imported as a top-level module, e.g. `import envs` from the repository root
     raise ImportError("'envs' is not a top-level module: import geoalign_rl.envs instead")

@@ -3,7 +3,7 @@
 ManiSkill returns torch tensors with a leading batch dimension of 1 and an unbatched action space,
 so TorchRL's ``GymWrapper`` rejects it as is. :class:`ManiSkillWrapper` is the adapter: it squeezes
 the leading dimension, turns images to ``[3, H, W]``, depth from int16 millimetres to float32
-metres, reads ``success`` from ``info``, and declares the schema of :mod:`geoalign_rl.envs._schema`.
+metres, reads ``success`` from ``info``, and declares the schema of :mod:`geoalign_rl.envs.schema`.
 :class:`ManiSkillEnv` builds the simulator (``gym.make``) and wraps it.
 
 **Backends.** ``backend="auto"`` picks ``physx_cuda``/``sapien_cuda`` when CUDA and an NVIDIA Vulkan
@@ -49,8 +49,8 @@ from torchrl.envs.common import _EnvWrapper
 
 from geoalign_rl import keys
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
-from geoalign_rl.envs._schema import hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
+from geoalign_rl.envs.schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
+from geoalign_rl.envs.schema import hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
 
 __all__ = ["ManiSkillWrapper", "ManiSkillEnv", "ManiSkillConfig", "CameraPose", "CONTROL_MODES"]
 
@@ -284,6 +284,11 @@ class ManiSkillWrapper(_EnvWrapper):
             calibration=calib if self.camera_params else None,
             device=self.device,
         )
+
+    @property
+    def simulator(self):
+        """The ManiSkill (gymnasium) env this wraps, stepped as it is by :meth:`_step`."""
+        return self._env
 
     # -- simulator state (demo replay) -------------------------------------------------------
     def get_sim_state(self) -> dict:

@@ -2,7 +2,7 @@
 
 :class:`MujocoEnv` owns an ``MjModel``/``MjData`` pair (wrapped in :class:`MujocoPhysics`), steps
 the physics ``n_substeps`` times per control step, renders every served camera each step and
-serves the schema of :mod:`geoalign_rl.envs._schema`. A subclass (:class:`~geoalign_rl.envs.aloha.AlohaEnv`)
+serves the schema of :mod:`geoalign_rl.envs.schema`. A subclass (:class:`~geoalign_rl.envs.aloha.AlohaEnv`)
 fills in the robot: the model, the action, the proprioceptive state, and a task's
 initialization, evaluation and reward.
 
@@ -60,8 +60,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from geoalign_rl.config import ConfigError, PresetConfig, check
-from geoalign_rl.envs._schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec, unnamed_action_layout
-from geoalign_rl.envs._schema import action_array, hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
+from geoalign_rl.envs.schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec, unnamed_action_layout
+from geoalign_rl.envs.schema import action_array, hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
 from geoalign_rl.progress import get_logger
 
 __all__ = ["MujocoConfig", "MujocoEnv", "MujocoPhysics", "fast_render_settings", "import_mujoco", "camera_calibration"]
@@ -311,6 +311,18 @@ class MujocoEnv(EnvBase):
     def _reward(self, info: dict[str, Any]) -> float:
         """The reward of the step that produced ``info``."""
         return 0.0
+
+    def simulate(self, action: np.ndarray) -> tuple[np.ndarray, dict[str, Any], float]:
+        """One control step without TorchRL and without rendering: ``(state, evaluation, reward)``.
+
+        Writes ``action``, runs ``n_substeps`` of physics and evaluates the task, as :meth:`_step`
+        does, but counts no step and checks no divergence (``benchmarks/env_throughput.py`` times
+        the adapter against it).
+        """
+        self._apply_action(action)
+        self.physics.step(self.n_substeps)
+        info = self._evaluate()
+        return self._state(), info, float(self._reward(info))
 
     # -- EnvBase ------------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:

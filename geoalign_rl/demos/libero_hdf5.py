@@ -53,7 +53,7 @@ from tensordict import TensorDict
 from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_file
 from geoalign_rl.demos.store import DemoWriter
-from geoalign_rl.envs._schema import as_image_size
+from geoalign_rl.envs.schema import as_image_size
 
 __all__ = ["import_libero_hdf5", "read_libero_demo", "libero_task_of_file", "write_libero_hdf5", "LiberoImportReport", "CAMERA_DATASETS"]
 

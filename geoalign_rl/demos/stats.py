@@ -25,7 +25,7 @@ import torch
 
 from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_write_text
-from geoalign_rl.demos.store import DemoStore, _key_name
+from geoalign_rl.demos.store import DemoStore, key_name
 
 __all__ = ["FeatureStats", "compute_stats", "save_stats", "load_stats", "summarize", "format_summary"]
 
@@ -88,7 +88,7 @@ def compute_stats(
     rows = torch.cat([torch.arange(e.start, e.stop) for e in episodes])
     out = {}
     for key in features:
-        name = _key_name(key if isinstance(key, tuple) else (key,))
+        name = key_name(key if isinstance(key, tuple) else (key,))
         if name not in store.schema:
             raise KeyError(f"{name!r} is not in the store: it has {sorted(store.schema)}")
         x = store.frames.get(key)[rows]
@@ -118,7 +118,7 @@ def summarize(store: DemoStore) -> dict:
         "frames": store.num_frames,
         "tasks": sorted({e.task for e in store.episodes}),
         "cameras": store.cameras,
-        "depth": any(k.startswith(_key_name(keys.DEPTH) + "/") for k in store.schema),
+        "depth": any(k.startswith(key_name(keys.DEPTH) + "/") for k in store.schema),
         "length": {"min": min(lengths), "mean": sum(lengths) / len(lengths), "max": max(lengths)} if lengths else None,
         "attempts": len(attempts),
         "attempt_successes": sum(bool(a["success"]) for a in attempts),
@@ -126,7 +126,7 @@ def summarize(store: DemoStore) -> dict:
         "non_finite": {},  # name -> {"nan", "inf", "episodes"}: only features that hold NaN or inf
     }
     for key in (keys.STATE, keys.ACTION):
-        name = _key_name(key if isinstance(key, tuple) else (key,))
+        name = key_name(key if isinstance(key, tuple) else (key,))
         if name in store.schema and store.num_frames:
             summary["stats"][name] = compute_stats(store, [key], successful_only=False)[name].to_dict()
             x = store.frames.get(key).reshape(store.num_frames, -1)

@@ -68,7 +68,11 @@ from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
 from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_write_text
 
-__all__ = ["DemoStore", "DemoWriter", "EpisodeInfo", "DemoStoreError", "FORMAT", "VERSION"]
+__all__ = [
+    "DemoStore", "DemoWriter", "EpisodeInfo", "DemoStoreError", "FORMAT", "VERSION",
+    # the format's pieces, shared with demos.stats and demos.validate
+    "key_name", "episode_hash", "row_bytes", "manifest_checksum",
+]
 
 FORMAT = "geoalign-demos"
 VERSION = 1
@@ -118,7 +122,8 @@ class EpisodeInfo:
         return self.start + self.length
 
 
-def _key_name(key: tuple[str, ...]) -> str:
+def key_name(key: tuple[str, ...]) -> str:
+    """The column name of a nested TensorDict key: its parts joined by ``/``."""
     return "/".join(key)
 
 
@@ -133,11 +138,12 @@ def _leaves(td: TensorDictBase) -> dict[str, torch.Tensor]:
         value = td.get(key)
         if not isinstance(value, torch.Tensor):
             continue
-        out[_key_name(key if isinstance(key, tuple) else (key,))] = value
+        out[key_name(key if isinstance(key, tuple) else (key,))] = value
     return out
 
 
-def _episode_hash(columns: dict[str, torch.Tensor]) -> str:
+def episode_hash(columns: dict[str, torch.Tensor]) -> str:
+    """The sha256 an episode is stored with: over its column names and bytes, in name order."""
     digest = hashlib.sha256()
     for name in sorted(columns):
         digest.update(name.encode())
@@ -149,11 +155,13 @@ def _to_bytes(tensor: torch.Tensor) -> bytes:
     return tensor.detach().cpu().contiguous().numpy().tobytes()
 
 
-def _row_bytes(spec: dict) -> int:
+def row_bytes(spec: dict) -> int:
+    """Bytes of one frame of a column with schema entry ``spec`` (``shape``, ``dtype``)."""
     return int(np.prod(spec["shape"], dtype=np.int64)) * torch.empty((), dtype=_DTYPES[spec["dtype"]]).element_size()
 
 
-def _manifest_checksum(manifest: dict) -> str:
+def manifest_checksum(manifest: dict) -> str:
+    """The sha256 of ``manifest`` without its own ``checksum`` entry."""
     body = {k: v for k, v in manifest.items() if k != "checksum"}
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
@@ -184,7 +192,7 @@ class DemoStore:
     def __init__(self, root: str | os.PathLike, verify_manifest: bool = True) -> None:
         self.root = Path(root)
         self.manifest = _read_manifest(self.root)
-        if verify_manifest and self.manifest.get("checksum") != _manifest_checksum(self.manifest):
+        if verify_manifest and self.manifest.get("checksum") != manifest_checksum(self.manifest):
             raise DemoStoreError(
                 f"{self.root / MANIFEST} checksum mismatch: the manifest was edited or damaged "
                 "(run `geoalign demos validate` for details)"
@@ -218,7 +226,7 @@ class DemoStore:
     @property
     def cameras(self) -> list[str]:
         """Camera names that have an RGB image in the store."""
-        prefix = _key_name(keys.IMAGE) + "/"
+        prefix = key_name(keys.IMAGE) + "/"
         return sorted(k[len(prefix):] for k in self.schema if k.startswith(prefix))
 
     def file_of(self, name: str) -> Path:
@@ -250,7 +258,7 @@ class DemoStore:
         td = TensorDict(batch_size=[n])
         for name, spec in self.schema.items():
             path = self.file_of(name)
-            need = n * _row_bytes(spec)
+            need = n * row_bytes(spec)
             size = path.stat().st_size if path.is_file() else -1
             if size < need:
                 raise DemoStoreError(
@@ -330,7 +338,7 @@ class DemoWriter:
         if (self.root / MANIFEST).exists():
             try:
                 self.manifest = _read_manifest(self.root)
-                if self.manifest.get("checksum") != _manifest_checksum(self.manifest):
+                if self.manifest.get("checksum") != manifest_checksum(self.manifest):
                     raise DemoStoreError(f"{self.root / MANIFEST} checksum mismatch: refusing to append to a damaged store")
                 self._truncate_uncommitted()
             except BaseException:
@@ -384,7 +392,7 @@ class DemoWriter:
         length = int(frames.batch_size[0])
         columns = _leaves(frames)
         for key in _WRITER_KEYS:
-            columns.pop(_key_name(key if isinstance(key, tuple) else (key,)), None)
+            columns.pop(key_name(key if isinstance(key, tuple) else (key,)), None)
         index = self.num_episodes
         columns[keys.EPISODE] = torch.full((length,), index, dtype=torch.int64)
         columns[keys.STEP] = torch.arange(length, dtype=torch.int64).unsqueeze(-1)
@@ -401,7 +409,7 @@ class DemoWriter:
             length=length,
             start=start,
             instruction=str(instruction),
-            sha256=_episode_hash(columns),
+            sha256=episode_hash(columns),
             extra=dict(extra or {}),
         )
         self.manifest["schema"] = schema
@@ -420,16 +428,16 @@ class DemoWriter:
 
     def _check_schema(self, columns: dict[str, torch.Tensor]) -> dict[str, dict]:
         for key in _REQUIRED:
-            if _key_name(key if isinstance(key, tuple) else (key,)) not in columns:
+            if key_name(key if isinstance(key, tuple) else (key,)) not in columns:
                 raise DemoStoreError(f"an episode needs the key {key!r}: got {sorted(columns)}")
         schema = {}
         for name, tensor in columns.items():
             if tensor.dtype not in _DTYPE_NAMES:
                 raise DemoStoreError(f"key {name!r} has dtype {tensor.dtype}: expected one of {sorted(_DTYPES)}")
             schema[name] = {"dtype": _DTYPE_NAMES[tensor.dtype], "shape": list(tensor.shape[1:])}
-            if name.startswith(_key_name(keys.IMAGE) + "/") and tensor.dtype != torch.uint8:
+            if name.startswith(key_name(keys.IMAGE) + "/") and tensor.dtype != torch.uint8:
                 raise DemoStoreError(f"image {name!r} has dtype {tensor.dtype}: expected torch.uint8 [3, H, W]")
-            if name.startswith(_key_name(keys.DEPTH) + "/") and tensor.dtype != torch.float32:
+            if name.startswith(key_name(keys.DEPTH) + "/") and tensor.dtype != torch.float32:
                 raise DemoStoreError(f"depth {name!r} has dtype {tensor.dtype}: expected torch.float32 metres")
         old = self.manifest["schema"]
         if old and old != schema:
@@ -446,7 +454,7 @@ class DemoWriter:
         with open(path, "ab") as f:
             pass
         with open(path, "r+b") as f:
-            f.truncate(start_row * _row_bytes(spec))
+            f.truncate(start_row * row_bytes(spec))
             f.seek(0, os.SEEK_END)
             f.write(_to_bytes(tensor))
             f.flush()
@@ -457,7 +465,7 @@ class DemoWriter:
         n = int(self.manifest["num_frames"])
         for name, spec in self.manifest["schema"].items():
             path = self.root / FRAMES / f"{name}.bin"
-            need = n * _row_bytes(spec)
+            need = n * row_bytes(spec)
             size = path.stat().st_size if path.is_file() else -1
             if size < need:
                 raise DemoStoreError(f"{path} holds {max(size, 0)} bytes, fewer than the {need} committed: the store is damaged")
@@ -466,7 +474,7 @@ class DemoWriter:
                     f.truncate(need)
 
     def _commit(self) -> None:
-        self.manifest["checksum"] = _manifest_checksum(self.manifest)
+        self.manifest["checksum"] = manifest_checksum(self.manifest)
         atomic_write_text(self.root / MANIFEST, json.dumps(self.manifest, indent=1), fsync=True)
 
     def close(self) -> None:

@@ -29,10 +29,10 @@ from geoalign_rl import keys
 from geoalign_rl.demos.store import (
     DemoStore,
     DemoStoreError,
-    _episode_hash,
-    _key_name,
-    _manifest_checksum,
-    _row_bytes,
+    episode_hash,
+    key_name,
+    manifest_checksum,
+    row_bytes,
 )
 
 __all__ = ["Problem", "check_frames", "validate_store"]
@@ -57,7 +57,7 @@ def validate_store(root: str | os.PathLike) -> list[Problem]:
     except DemoStoreError as err:
         return [Problem("store", str(err))]
     problems: list[Problem] = []
-    if store.manifest.get("checksum") != _manifest_checksum(store.manifest):
+    if store.manifest.get("checksum") != manifest_checksum(store.manifest):
         problems.append(Problem("store", "manifest checksum mismatch (manifest.json was edited or damaged)"))
     layout = _check_layout(store)
     problems.extend(layout)
@@ -90,7 +90,7 @@ def _check_layout(store: DemoStore) -> list[Problem]:
     problems = []
     for name, spec in store.schema.items():
         path = store.file_of(name)
-        need = store.num_frames * _row_bytes(spec)
+        need = store.num_frames * row_bytes(spec)
         size = path.stat().st_size if path.is_file() else -1
         if size < need:
             problems.append(Problem("store", f"frame file {path} holds {max(size, 0)} bytes: expected {need}"))
@@ -108,7 +108,7 @@ def _check_layout(store: DemoStore) -> list[Problem]:
 
 def _check_checksum(store: DemoStore, ep, e) -> list[Problem]:
     """The episode's rows hash to the sha256 recorded when it was committed."""
-    if _episode_hash({name: ep.get(tuple(name.split("/"))) for name in store.schema}) != e.sha256:
+    if episode_hash({name: ep.get(tuple(name.split("/"))) for name in store.schema}) != e.sha256:
         return [Problem(e.name, "checksum mismatch: its frames changed on disk after they were committed")]
     return []
 
@@ -117,7 +117,7 @@ def _check_finite(store: DemoStore, ep, e) -> list[Problem]:
     """No NaN or inf in the episode's actions and states (they would make the loss NaN)."""
     out = []
     for key in (keys.ACTION, keys.STATE):
-        name = _key_name(key if isinstance(key, tuple) else (key,))
+        name = key_name(key if isinstance(key, tuple) else (key,))
         if name in store.schema:
             x = ep.get(key).reshape(e.length, -1)
             bad = ~torch.isfinite(x)
@@ -145,14 +145,14 @@ def _check_episode(store: DemoStore, frames, e) -> list[Problem]:
         out.append(Problem(e.name, f"done is set before the last frame at steps {done[:-1].nonzero().flatten().tolist()}"))
     out.extend(_check_finite(store, ep, e))
     for name, spec in store.schema.items():
-        if name.startswith(_key_name(keys.IMAGE) + "/"):
+        if name.startswith(key_name(keys.IMAGE) + "/"):
             if spec["dtype"] != "uint8" or len(spec["shape"]) != 3 or spec["shape"][0] != 3:
                 out.append(Problem(e.name, f"image {name!r} is {spec['dtype']} {spec['shape']}: expected uint8 [3, H, W]"))
-        if name.startswith(_key_name(keys.DEPTH) + "/"):
+        if name.startswith(key_name(keys.DEPTH) + "/"):
             d = ep.get(tuple(name.split("/")))
             if spec["dtype"] != "float32" or not bool(torch.isfinite(d).all()) or bool((d < 0).any()):
                 out.append(Problem(e.name, f"depth {name!r} must be finite non-negative float32 metres"))
-    success_name = _key_name(("next", keys.SUCCESS))
+    success_name = key_name(("next", keys.SUCCESS))
     if success_name in store.schema:
         last = bool(ep.get(("next", keys.SUCCESS))[-1].any())
         if last != e.success:

@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
 from geoalign_rl import keys
-from geoalign_rl.envs._schema import action_spec, done_spec, observation_spec, reset_seed, reward_spec
+from geoalign_rl.envs.schema import action_spec, done_spec, observation_spec, reset_seed, reward_spec
 
 
 class CountingEnv(EnvBase):
