@@ -33,6 +33,7 @@ from geoalign_rl.atomic import atomic_torch_save, atomic_write
 from geoalign_rl.config import CheckpointMismatchError
 from geoalign_rl.models.dinov2 import DINOv2
 from geoalign_rl.models.dpt_head import DPTHead
+from geoalign_rl.models.weights import state_dict_differences
 
 __all__ = [
     "DepthAnythingV2",
@@ -122,11 +123,8 @@ def read_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
 
 def check_state_dict(model: nn.Module, state_dict: dict[str, torch.Tensor], source: str = "state dict") -> None:
     """Raises :class:`CheckpointMismatchError` naming every missing, unexpected and mis-shaped key."""
-    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
-    got = {k: tuple(v.shape) for k, v in state_dict.items()}
-    missing = sorted(set(expected) - set(got))
-    unexpected = sorted(set(got) - set(expected))
-    misshaped = sorted(f"{k}: got {list(got[k])}, expected {list(expected[k])}" for k in set(got) & set(expected) if got[k] != expected[k])
+    missing, unexpected, wrong = state_dict_differences(model, state_dict)
+    misshaped = [f"{k}: got {list(g)}, expected {list(e)}" for k, g, e in wrong]
     if missing or unexpected or misshaped:
         lines = [f"{source} does not have the official Depth Anything V2-Small layout:"]
         for label, items in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped)):

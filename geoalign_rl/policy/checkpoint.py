@@ -37,6 +37,7 @@ from torch import nn
 
 from geoalign_rl.atomic import atomic_write, atomic_write_text
 from geoalign_rl.config import CheckpointMismatchError, ConfigError
+from geoalign_rl.models.weights import state_dict_differences
 from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
 from geoalign_rl.run_dir import file_sha256
@@ -91,11 +92,8 @@ def read_config(directory: str | os.PathLike) -> GeoAlignConfig:
 
 
 def _check_state(model: nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
-    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
-    got = {k: tuple(v.shape) for k, v in state.items()}
-    missing = sorted(set(expected) - set(got))
-    unexpected = sorted(set(got) - set(expected))
-    shapes = sorted(f"{k}: checkpoint {got[k]} vs policy {expected[k]}" for k in set(got) & set(expected) if got[k] != expected[k])
+    missing, unexpected, wrong = state_dict_differences(model, state)
+    shapes = [f"{k}: checkpoint {g} vs policy {e}" for k, g, e in wrong]
     if missing or unexpected or shapes:
         parts = []
         for title, items in (("missing", missing), ("unexpected", unexpected), ("shape mismatch", shapes)):
