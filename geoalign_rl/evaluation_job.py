@@ -226,6 +226,7 @@ def _record(job: EvaluationJob, task: str, options: dict[str, Any], folder: Path
 
     actor = load_policy(job.checkpoint, keep_intermediates=True)
     actor.eval()
+    actor.set_inference(initial_noise=job.initial_noise, ensemble_decay=job.ensemble_decay)  # as evaluated
     env = make_env(task, depth=True, **options)
     try:
         for seed in range(job.seed, job.seed + min(job.record, job.episodes)):

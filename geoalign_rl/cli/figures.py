@@ -3,6 +3,7 @@
 Subcommands::
 
     geoalign figures depth     --ckpt POLICY --task TASK [--seed S] [--steps T] --out depth.png
+    geoalign figures depth     --gep GEP.pth --task TASK [--seed S] [--size S] --out depth.png
     geoalign figures attention --ckpt POLICY --task TASK [--seed S] [--steps T] [--head J] --out attention.png
     geoalign figures success   EVAL_DIR [EVAL_DIR ...] --out success.png
     geoalign figures curves    RUN_DIR [RUN_DIR ...] [--scalars loss lr] --out curves.png
@@ -13,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common, non_negative_int
+from geoalign_rl.cli.common import add_common, non_negative_int, positive_int
 
 __all__ = ["register"]
 
@@ -31,12 +32,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                             ("attention", "every state query's attention over every view at one rollout step")):
         p = gsub.add_parser(name, help=help_text, description=help_text + " (deterministic policy, step --steps "
                             "of the episode reset with --seed).")
-        add_common(p, "ckpt", "task", "seed", "out", ckpt={"required": True, "help": "policy checkpoint directory"},
+        add_common(p, "ckpt", "task", "seed", "out", ckpt={"required": name == "attention",
+                                                            "help": "policy checkpoint directory"},
                    task={"required": True}, out={"required": True, "help": "PNG to write"})
         p.add_argument("--steps", type=non_negative_int, default=0,
                        help="policy steps taken before the figure's step (default 0)")
         if name == "attention":
             p.add_argument("--head", type=non_negative_int, help="one attention head (default: the mean over heads)")
+        else:
+            p.add_argument("--gep", type=Path, help="a DA-V2 weight file instead of --ckpt (geoalign geometry train's "
+                           "post_trained.pth): its depth of the reset frame of --task, on the task's default cameras")
+            p.add_argument("--size", type=positive_int, default=112,
+                           help="with --gep: the model's input crop, a multiple of 14 (default 112)")
         p.set_defaults(func=_policy_figure, figure=name)
 
     p = gsub.add_parser("success", help="success bar chart across variants and tasks from evaluation folders")
@@ -56,6 +63,19 @@ def _policy_figure(args: argparse.Namespace) -> int:
     from geoalign_rl.diagnostics.figures import attention_panel, depth_panel, rollout_inputs
     from geoalign_rl.policy.checkpoint import load_policy
 
+    if args.figure == "depth" and (args.ckpt is None) == (args.gep is None):
+        raise SystemExit("geoalign figures depth: give exactly one of --ckpt (a policy) and --gep (a DA-V2 file)")
+    if args.figure == "depth" and args.gep is not None:
+        from geoalign_rl.diagnostics.figures import gep_depth_inputs
+
+        try:
+            x = gep_depth_inputs(args.gep, args.task, seed=args.seed, size=args.size)
+        except ValueError as err:
+            raise SystemExit(f"geoalign figures depth: {err}") from None
+        path = depth_panel(x["rgb"], x["measured"], x["predicted"], args.out, size=x["size"],
+                           max_depth=x["max_depth"], camera_names=x["camera_names"])
+        print(f"wrote {path}")
+        return 0
     actor = load_policy(args.ckpt, keep_intermediates=True)
     actor.eval()
     x = rollout_inputs(actor, args.task, seed=args.seed, steps=args.steps)

@@ -37,9 +37,10 @@ import torch
 
 from geoalign_rl.atomic import atomic_write
 from geoalign_rl.diagnostics.recording import attention_overlay, gep_view, predicted_depth
-from geoalign_rl.models.preprocess import preprocess_depth
+from geoalign_rl.models.preprocess import preprocess_depth, preprocess_images
 
-__all__ = ["depth_panel", "attention_panel", "success_chart", "training_curves", "rollout_inputs"]
+__all__ = ["depth_panel", "attention_panel", "success_chart", "training_curves", "rollout_inputs",
+           "gep_depth_inputs"]
 
 
 def _plt():
@@ -214,6 +215,44 @@ def training_curves(run_dirs: Sequence[str | os.PathLike], path: str | os.PathLi
             ax.legend()
     fig.tight_layout()
     return _save(fig, path)
+
+
+def gep_depth_inputs(checkpoint: str | os.PathLike, task: str, *, seed: int = 0, size: int = 112,
+                     max_depth: float = 20.0) -> dict[str, Any]:
+    """The reset frame of ``task`` (``seed``, its default cameras, measured depth on) and a DA-V2 file's depth of it.
+
+    For a GEP checkpoint on its own (``geoalign geometry train``'s ``post_trained.pth``, or an official
+    ``depth_anything_v2_vits.pth``) rather than a policy's GEP stage: the depth panel of a run whose
+    policy has no GEP branch. ``size`` is the model's input crop (a multiple of 14). Returns the keys
+    of :func:`rollout_inputs` except ``attention``.
+    """
+    from tensordict import TensorDict
+
+    from geoalign_rl import keys
+    from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2
+    from geoalign_rl.tasks import make_env
+
+    if size <= 0 or size % 14:
+        raise ValueError(f"size={size} is invalid: expected a positive multiple of 14 (the DA-V2 patch size)")
+    model = load_depth_anything_v2(checkpoint, max_depth=max_depth).eval()
+    env = make_env(task, depth=True)
+    try:
+        cams = list(env.camera_names)
+        td = env.reset(TensorDict({keys.SEED: torch.tensor([int(seed)])}, []))
+    finally:
+        env.close()
+    rgb = torch.stack([td.get(keys.image_key(c)) for c in cams])  # [V, 3, H, W]
+    depths = [td.get(keys.depth_key(c), None) for c in cams]
+    with torch.no_grad():
+        predicted = model(preprocess_images(rgb, size)).float()  # [V, S, S]
+    return {
+        "rgb": rgb,
+        "measured": None if any(d is None for d in depths) else torch.stack(depths).float(),
+        "predicted": predicted,
+        "size": size,
+        "max_depth": max_depth,
+        "camera_names": cams,
+    }
 
 
 @torch.no_grad()

@@ -2,9 +2,10 @@
 
 :func:`record_episode` resets an env with one seed (through :data:`~geoalign_rl.keys.SEED`, like
 :func:`geoalign_rl.evaluation.evaluate`), runs a GeoAlign actor built with ``keep_intermediates=True``
-with the same receding-horizon schedule as :class:`~geoalign_rl.policy.replanning.ReplanningPolicy`
-(a new chunk every ``replan_every`` steps, deterministic noise) and logs every step on the ``step``
-timeline:
+with the same execution as :class:`~geoalign_rl.policy.replanning.ReplanningPolicy` (a new chunk
+every ``replan_every`` steps or, with ACT temporal ensembling, a chunk every step and the ensembled
+action; deterministic noise from the actor's ``initial_noise``), so a recording of a seed replays the
+evaluated episode, and logs every step on the ``step`` timeline:
 
 ====================================  ==========================================================
 entity                                what
@@ -48,6 +49,7 @@ from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_file
 from geoalign_rl.models.preprocess import IMAGENET_MEAN, IMAGENET_STD, preprocess_depth, preprocess_images
 from geoalign_rl.policy.actor import GeoAlignActor
+from geoalign_rl.policy.replanning import TemporalEnsemble
 
 __all__ = ["RecordedEpisode", "record_episode", "predicted_depth", "gep_view", "attention_overlay"]
 
@@ -124,6 +126,7 @@ def record_episode(
     seed: int = 0,
     max_steps: int | None = None,
     replan_every: int | None = None,
+    ensemble_decay: float | None = None,
     application_id: str = "geoalign",
 ) -> RecordedEpisode:
     """Runs one episode of ``actor`` on ``env`` from ``seed`` and writes a rerun recording to ``path``.
@@ -134,7 +137,10 @@ def record_episode(
         path: the ``.rrd`` file to write (parent folders are made).
         seed: the episode's seed.
         max_steps: cap on steps (default: until the env reports done).
-        replan_every: actions executed per chunk (default: ``actor.config.replan_every``).
+        replan_every: actions executed per chunk (default: ``actor.config.replan_every``); with
+            ensembling the geometry and attention are logged every ``replan_every`` steps.
+        ensemble_decay: ACT temporal ensembling (default: ``actor.config.ensemble_decay``; ``None``
+            there executes chunks).
         application_id: the rerun application id.
     """
     import rerun as rr
@@ -147,6 +153,10 @@ def record_episode(
         raise ValueError(f"replan_every={replan_every} is invalid: expected an integer in [1, horizon={cfg.horizon}]")
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps={max_steps} is invalid: expected None or >= 1")
+    decay = getattr(cfg, "ensemble_decay", None) if ensemble_decay is None else float(ensemble_decay)
+    if decay is not None and decay < 0:
+        raise ValueError(f"ensemble_decay={decay} is invalid: expected None (no ensembling) or >= 0")
+    ensemble = None if decay is None else TemporalEnsemble(actor, decay)
     cams = list(cfg.camera_names)
     has_gep = keys.GEP_STAGE in actor.module
     gep_size = actor.stage(keys.GEP_STAGE).encoder.config.image_size if has_gep else None
@@ -169,14 +179,17 @@ def record_episode(
                         if depth is not None:
                             rec.log(f"camera/{c}/depth", rr.DepthImage(_np(depth.float()), meter=1.0))
                     rec.log("state", rr.Scalars(_np(td.get(keys.STATE).float())))
-                    if steps % replan_every == 0:
+                    if ensemble is not None or steps % replan_every == 0:
                         out = actor(td.clone())
                         chunk = out.get(keys.ACTION_CHUNK)  # [H, A]
                         replans += 1
                         rec.log("action/chunk", rr.Tensor(_np(chunk), dim_names=["step", "action_dim"]))
-                        if has_gep:
+                        if has_gep and steps % replan_every == 0:
                             _log_geometry(rec, rr, actor, out, images, cams, gep_size)
-                    action = chunk[steps % replan_every]  # [A]
+                    if ensemble is not None:  # the chunk of every step, ensembled as in evaluation
+                        action = ensemble.add(chunk[None], torch.tensor([steps == 0]))[0]  # [A]
+                    else:
+                        action = chunk[steps % replan_every]  # [A]
                     rec.log("action/executed", rr.Scalars(_np(action)))
                     td.set(keys.ACTION, action.clone())
                     td = env.step(td)

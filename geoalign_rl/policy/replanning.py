@@ -118,14 +118,21 @@ class TemporalEnsemble(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         (B,) = tensordict.batch_size
         chunk = self.actor(tensordict.copy()).get(keys.ACTION_CHUNK)  # [B, H, A]
-        H, A = chunk.shape[-2:]
+        tensordict.set(keys.ACTION, self.add(chunk, tensordict.get(self.init_key).reshape(B)))
+        return tensordict
+
+    def add(self, chunk: torch.Tensor, is_init: torch.Tensor) -> torch.Tensor:
+        """Adds the chunks ``[B, H, A]`` predicted at this step; returns the actions to execute ``[B, A]``.
+
+        ``is_init [B]`` (bool) empties the ensemble of the sub-envs that were just reset.
+        """
+        B, H, A = chunk.shape
         if self._sum is None or self._sum.shape[0] != B:
             self._sum, self._weight = chunk.new_zeros(B, H, A), chunk.new_zeros(B, H)
-        keep = (~tensordict.get(self.init_key).reshape(B)).to(chunk.dtype) * math.exp(self.decay)  # [B]
+        keep = (~is_init.reshape(B)).to(chunk.dtype) * math.exp(self.decay)  # [B]
         self._sum = self._sum * keep[:, None, None] + chunk  # [B, H, A]
         self._weight = self._weight * keep[:, None] + 1.0  # [B, H]
         action = self._sum[:, 0] / self._weight[:, :1]  # [B, A]
         self._sum = torch.cat([self._sum[:, 1:], chunk.new_zeros(B, 1, A)], dim=1)  # [B, H, A] one step on
         self._weight = torch.cat([self._weight[:, 1:], chunk.new_zeros(B, 1)], dim=1)  # [B, H]
-        tensordict.set(keys.ACTION, action)
-        return tensordict
+        return action

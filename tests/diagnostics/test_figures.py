@@ -233,3 +233,29 @@ def test_training_curves_plot_the_logged_values(tmp_path, saved_figures):
         np.testing.assert_allclose(line.get_ydata(), want)
     np.testing.assert_allclose(lr_ax.get_lines()[1].get_ydata(), [2e-3] * 5)
     assert [t.get_text() for t in loss_ax.get_legend().get_texts()] == ["a", "b"]
+
+
+def test_depth_panel_of_a_gep_file(tmp_path):
+    """`figures depth --gep FILE`: a DA-V2 weight file's depth of a task's reset frame, no policy needed."""
+    from geoalign_rl.cli import main
+    from geoalign_rl.diagnostics.figures import gep_depth_inputs
+    from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2, save_state_dict
+    from geoalign_rl.models.preprocess import preprocess_images
+
+    torch.manual_seed(0)
+    model = load_depth_anything_v2(None).eval()
+    save_state_dict(model, tmp_path / "gep.pth")
+    x = gep_depth_inputs(tmp_path / "gep.pth", "aloha/plate_top", seed=2, size=28)
+    V = len(x["camera_names"])
+    assert x["rgb"].shape[:2] == (V, 3) and x["measured"].shape[0] == V and x["predicted"].shape == (V, 28, 28)
+    with torch.no_grad():
+        torch.testing.assert_close(x["predicted"], model(preprocess_images(x["rgb"], 28)).float())
+    out = tmp_path / "depth.png"
+    assert main(["figures", "depth", "--gep", str(tmp_path / "gep.pth"), "--task", "aloha/plate_top",
+                 "--size", "28", "--out", str(out)]) == 0
+    assert_nontrivial_png(out)
+    with pytest.raises(SystemExit, match="exactly one of --ckpt"):
+        main(["figures", "depth", "--task", "aloha/plate_top", "--out", str(out)])
+    with pytest.raises(SystemExit, match="size=30 is invalid"):
+        main(["figures", "depth", "--gep", str(tmp_path / "gep.pth"), "--task", "aloha/plate_top", "--size", "30",
+              "--out", str(out)])

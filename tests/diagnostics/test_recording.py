@@ -107,3 +107,35 @@ def test_a_recording_replays_the_evaluated_episode(tmp_path, aloha_env, aloha_ac
     rec = record_episode(env, actor, tmp_path / "ep.rrd", seed=4)
     assert (rec.steps, rec.success) == (evaluated.steps, evaluated.success)
     assert rec.episode_return == pytest.approx(evaluated.episode_return, rel=1e-5, abs=1e-7)
+
+
+def test_an_ensembled_recording_executes_the_evaluated_actions(tmp_path, aloha_env, aloha_actor):
+    """With ACT temporal ensembling the recording sends the env the actions `evaluate` sent, step for step."""
+    from unittest.mock import patch
+
+    from geoalign_rl import keys
+    from geoalign_rl.evaluation import evaluate
+    from geoalign_rl.policy.replanning import ReplanningPolicy
+
+    env = aloha_env(max_episode_steps=6)
+    actor = aloha_actor().set_inference(ensemble_decay=0.01)
+    sent: dict[str, list[torch.Tensor]] = {}
+
+    def capturing(name):
+        original, seen = env._step, sent.setdefault(name, [])
+
+        def step(td):
+            seen.append(td.get(keys.ACTION).reshape(-1).clone())
+            return original(td)
+
+        return patch.object(env, "_step", step)
+
+    with capturing("evaluated"), torch.inference_mode():
+        evaluate(env, ReplanningPolicy(actor), seeds=[4])
+    with capturing("recorded"):
+        rec = record_episode(env, actor, tmp_path / "ens.rrd", seed=4)
+    with capturing("chunked"):
+        record_episode(env, aloha_actor(), tmp_path / "chunked.rrd", seed=4, replan_every=4)  # no ensembling
+    assert rec.replans == rec.steps == 6  # a chunk every step
+    torch.testing.assert_close(torch.stack(sent["recorded"]), torch.stack(sent["evaluated"]))
+    assert not torch.allclose(torch.stack(sent["chunked"]), torch.stack(sent["evaluated"]))
