@@ -3,6 +3,7 @@
 Subcommands::
 
     geoalign policy info [--preset cpu|paper] [--variant geoalign] [--ckpt DIR]   # parameter counts per stage
+    geoalign policy export RUN --out DIR   # the policy of a training run's last checkpoint (also mid-run)
 
 The policy is built on the meta device, so ``--preset paper`` (about 1.2 B parameters) allocates
 no memory.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from geoalign_rl.cli.common import add_common
 
@@ -31,6 +33,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                variant={"default": None, "help": "policy variant (default: geoalign, or the checkpoint's)"})
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_info)
+    p = psub.add_parser("export", help="write the policy of a training run's last resumable checkpoint (the moving "
+                        "average when kept), e.g. to evaluate a run before it ends")
+    p.add_argument("run", type=Path, help="a `geoalign train --out` run directory")
+    add_common(p, "out", out={"required": True, "help": "policy checkpoint directory to write"})
+    p.set_defaults(func=_export)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -54,4 +61,17 @@ def _info(args: argparse.Namespace) -> int:
           f"{config.image_size}, d_v={config.d_v}, {config.head.depth}-block DiT")
     for name, n in counts.items():
         print(f"  {name:12s} {n:>15,d}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from geoalign_rl.training.behavior_cloning import export_run_policy
+
+    if Path(args.out).resolve() == (Path(args.run) / "policy").resolve():
+        raise SystemExit(f"geoalign policy export: --out {args.out} is the run's own policy/ folder: choose another")
+    try:
+        out, step = export_run_policy(args.run, args.out)
+    except FileNotFoundError as err:
+        raise SystemExit(f"geoalign policy export: {err}") from None
+    print(f"wrote the policy of {args.run} at step {step} to {out}")
     return 0

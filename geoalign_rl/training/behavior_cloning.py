@@ -37,7 +37,7 @@ from geoalign_rl.training.config import TrainConfig
 from geoalign_rl.training.distributed import DistributedContext, policy_activation_bytes
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
-__all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error"]
+__all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error", "export_run_policy"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -218,17 +218,43 @@ def train_policy(
             loss.load_state_dict(trainer.averaged_state_dict())
         save_policy(actor, policy_dir)
     elif ctx.is_main:  # the actor is wrapped or sharded: export the full weights of the final checkpoint
-        final = FlowMatchingLoss(make_policy(config, use_cached_features=cache is not None))
-        state = load_train_state(trainer.checkpoint_path)
-        final.load_state_dict(state["model"])
-        if "ema" in state:  # AveragedModel's state: "module.<name>" weights and n_averaged
-            final.load_state_dict({k[len("module."):]: v for k, v in state["ema"].items() if k.startswith("module.")})
-        save_policy(final.actor_network, policy_dir)
+        export_run_policy(run_dir, policy_dir)
     ctx.barrier()
     if ctx.is_main:
         log.info("trained %s for %d steps, final loss %.4f: %s", config.variant, result["step"], result["loss"],
                  policy_dir)
     return policy_dir
+
+
+def export_run_policy(run_dir: str | os.PathLike, out: str | os.PathLike) -> tuple[Path, int]:
+    """Writes the policy of ``run_dir``'s resumable checkpoint (``checkpoints/last.pt``) to ``out``.
+
+    The weights' moving average when the run keeps one (what training exports at its end), else the
+    weights; a run still training gives the policy of its last checkpoint, to evaluate before it ends
+    (``geoalign policy export RUN --out DIR``). Returns ``(out, step)``; a finished run's export equals
+    its ``policy/``.
+
+    Raises:
+        FileNotFoundError: ``run_dir`` has no ``run.json`` or no checkpoint yet.
+    """
+    from geoalign_rl.policy.actor import make_policy
+    from geoalign_rl.policy.checkpoint import save_policy
+    from geoalign_rl.policy.config import GeoAlignConfig
+    from geoalign_rl.policy.loss import FlowMatchingLoss
+
+    run_dir = Path(run_dir)
+    settings, last = run_dir / "run.json", run_dir / "checkpoints" / "last.pt"
+    for path in (settings, last):
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist: expected a `geoalign train --out` run with a checkpoint")
+    run = json.loads(settings.read_text())
+    config = GeoAlignConfig.from_dict(run["policy"])
+    final = FlowMatchingLoss(make_policy(config, use_cached_features=bool(run.get("feature_cache"))))
+    state = load_train_state(last)
+    final.load_state_dict(state["model"])
+    if "ema" in state:  # AveragedModel's state: "module.<name>" weights and n_averaged
+        final.load_state_dict({k[len("module."):]: v for k, v in state["ema"].items() if k.startswith("module.")})
+    return save_policy(final.actor_network, out), int(state["step"])
 
 
 def _check_store(config, store) -> None:

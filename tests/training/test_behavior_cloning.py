@@ -96,3 +96,19 @@ def test_held_out_episodes_are_not_trained_on_and_their_action_error_is_logged(s
     assert all(float(r[1]) > 0 for r in rows)  # a random-ish policy is off the demonstrations
     with pytest.raises(ConfigError, match="val_episodes=3"):
         split_episodes(DemoStore(store), 3)  # every task keeps a training episode
+
+
+def test_a_runs_checkpoint_exports_the_policy_it_ends_with(store, tmp_path):
+    """`geoalign policy export RUN`: the last checkpoint's moving average; for a finished run, its policy/."""
+    from geoalign_rl.cli import main
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    cfg = TrainConfig.from_preset("tiny", steps=4, ckpt_every=2, log_every=1, ema_decay=0.9)
+    policy_dir = train_policy(store, tmp_path / "run", variant="rgb_only", train_config=cfg, show_progress=False, **TINY)
+    assert main(["policy", "export", str(tmp_path / "run"), "--out", str(tmp_path / "exported")]) == 0
+    final, exported = load_policy(policy_dir).state_dict(), load_policy(tmp_path / "exported").state_dict()
+    assert final.keys() == exported.keys() and all(torch.equal(final[k], exported[k]) for k in final)
+    with pytest.raises(SystemExit, match="does not exist"):
+        main(["policy", "export", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")])
+    with pytest.raises(SystemExit, match="own policy/ folder"):
+        main(["policy", "export", str(tmp_path / "run"), "--out", str(policy_dir)])
