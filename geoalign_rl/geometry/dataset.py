@@ -10,10 +10,19 @@ On-disk format (``geoalign-rgbd/1``), one directory, every array a memory-mappab
       intrinsics.npy       float32 [N, 3, 3]      OpenCV pinhole intrinsics of each frame
       episode.npy          int32   [N]            episode index of each frame
       camera.npy           int16   [N]            index into meta["cameras"]
+      classes.npy          uint8   [N, H, W]      optional: pixel class, an index into PIXEL_CLASSES
+                                                  (UNLABELLED = 255 where the renderer gives none)
+      frame_classes.npy    uint8   [N]            with classes.npy: bit c set when class c is in the frame
 
 ``meta["splits"]`` maps ``train``/``val``/``test`` to episode indices: a seeded episode-level 90/5/5
-split (the paper's ratio; frames of one episode never straddle splits). A dataset is written into
-a temporary sibling directory and renamed into place, so a crash never leaves a half dataset.
+split (the paper's ratio; frames of one episode never straddle splits). Episodes rendered with
+held-out objects (the policy evaluation's props, see :mod:`~geoalign_rl.geometry.object_library`)
+form a fourth split, ``test_objects``, and are in no other; stores written before it existed have
+no ``test_objects`` split and no class masks, and read as before. ``meta["pixel_classes"]`` names
+the class indices and ``meta["episode_info"]`` (rendered stores) says per episode what was in it.
+A dataset is written into a temporary sibling directory and renamed into place, so a crash never
+leaves a half dataset (:mod:`~geoalign_rl.geometry.shards` does the same for a render written
+shard by shard).
 
 External folders (:func:`import_rgbd_folder`) hold ``rgb/NAME.png|jpg``, ``depth/NAME.png`` (16-bit,
 millimetres) or ``depth/NAME.npy`` (metres), and optionally ``intrinsics/NAME.txt|npy`` (3x3) or one
@@ -31,6 +40,8 @@ Example:
     (4, 8, 8, ['test', 'train', 'val'])
     >>> ds.frames("train").size + ds.frames("val").size + ds.frames("test").size
     4
+    >>> make_splits(5, held_out=[4], seed=0)["test_objects"]
+    [4]
 """
 
 from __future__ import annotations
@@ -45,10 +56,15 @@ import numpy as np
 
 from geoalign_rl.atomic import atomic_dir
 
-__all__ = ["FORMAT", "RGBDWriter", "RGBDDataset", "split_episodes", "import_rgbd_folder", "read_image", "read_depth"]
+__all__ = ["FORMAT", "SPLITS", "PIXEL_CLASSES", "UNLABELLED", "FrameBuffer", "RGBDWriter", "RGBDDataset", "split_episodes",
+           "make_splits", "dataset_meta", "frame_class_bits", "import_rgbd_folder", "read_image", "read_depth"]
 
 FORMAT = "geoalign-rgbd/1"
-SPLITS = ("train", "val", "test")
+SPLITS = ("train", "val", "test", "test_objects")
+# Pixel classes of classes.npy (the index is the stored value): "scene" is the robot, table, floor
+# and background; the others are the object classes of geoalign_rl.geometry.object_library.
+PIXEL_CLASSES = ("scene", "opaque", "transparent", "thin", "reflective")
+UNLABELLED = 255  # pixels of frames whose renderer gives no classes (ManiSkill)
 
 
 def split_episodes(num_episodes: int, seed: int = 42, ratios: tuple[float, float, float] = (0.90, 0.05, 0.05)) -> dict[str, list[int]]:
@@ -64,20 +80,63 @@ def split_episodes(num_episodes: int, seed: int = 42, ratios: tuple[float, float
     return {"train": sorted(train), "val": sorted(val), "test": sorted(test)}
 
 
-class RGBDWriter:
-    """Collects frames in memory and writes one dataset directory atomically on :meth:`close`."""
+def make_splits(num_episodes: int, held_out: list[int] | tuple[int, ...] = (), seed: int = 42) -> dict[str, list[int]]:
+    """:func:`split_episodes` of the episodes not in ``held_out``, which form ``test_objects`` (when any)."""
+    held = sorted(set(int(e) for e in held_out))
+    if any(not 0 <= e < num_episodes for e in held):
+        raise ValueError(f"held_out={held} is invalid: expected episode indices in [0, {num_episodes})")
+    regular = [e for e in range(num_episodes) if e not in set(held)]
+    splits = {"train": [], "val": [], "test": []}
+    if regular:
+        splits = {k: [regular[i] for i in v] for k, v in split_episodes(len(regular), seed).items()}
+    if held:
+        splits["test_objects"] = held
+    return splits
 
-    def __init__(self, path: str | os.PathLike, source: str, extra_meta: dict[str, Any] | None = None):
-        self.path = Path(path)
-        if self.path.exists():
-            raise FileExistsError(f"dataset directory {str(self.path)!r} already exists: choose a new --out or remove it")
-        self.source = source
-        self.extra_meta = dict(extra_meta or {})
+
+def frame_class_bits(classes: np.ndarray) -> np.ndarray:
+    """Per frame of ``classes`` ``[N, H, W]``, a uint8 with bit ``c`` set when pixel class ``c`` occurs."""
+    classes = np.asarray(classes)
+    bits = np.zeros(len(classes), np.uint8)
+    for c in range(len(PIXEL_CLASSES)):
+        bits |= (classes == c).reshape(len(classes), -1).any(1).astype(np.uint8) << c
+    return bits
+
+
+def dataset_meta(source: str, height: int, width: int, frames: int, episodes: int, cameras: list[str], has_raw_depth: bool,
+                 has_classes: bool, splits: dict[str, list[int]], split_seed: int, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``meta.json`` of a dataset (one owner for the fields every writer fills)."""
+    meta = {
+        "format": FORMAT,
+        "source": source,
+        "height": int(height),
+        "width": int(width),
+        "frames": int(frames),
+        "episodes": int(episodes),
+        "cameras": list(cameras),
+        "has_raw_depth": bool(has_raw_depth),
+        "has_classes": bool(has_classes),
+        "depth_unit": "m",
+        "split_seed": split_seed,
+        "splits": splits,
+    }
+    if has_classes:
+        meta["pixel_classes"] = list(PIXEL_CLASSES)
+    return {**meta, **(extra or {})}
+
+
+class FrameBuffer:
+    """Frames collected in memory, checked as they come: one frame shape, and raw depth and pixel
+    classes given for every frame or for none."""
+
+    def __init__(self):
         self.cameras: list[str] = []
-        self._rgb, self._depth, self._raw, self._K, self._ep, self._cam = [], [], [], [], [], []
+        self._rgb, self._depth, self._raw, self._classes, self._K, self._ep, self._cam = [], [], [], [], [], [], []
 
-    def add(self, rgb: np.ndarray, depth: np.ndarray, intrinsic: np.ndarray, episode: int, camera: str = "camera", raw_depth: np.ndarray | None = None) -> None:
-        """Adds one frame: RGB uint8 ``[H, W, 3]``, depth metres ``[H, W]`` (0 = invalid), ``K [3, 3]``."""
+    def add(self, rgb: np.ndarray, depth: np.ndarray, intrinsic: np.ndarray, episode: int, camera: str = "camera",
+            raw_depth: np.ndarray | None = None, classes: np.ndarray | None = None) -> None:
+        """Adds one frame: RGB uint8 ``[H, W, 3]``, depth metres ``[H, W]`` (0 = invalid), ``K [3, 3]``,
+        optionally a raw depth ``[H, W]`` and pixel classes uint8 ``[H, W]`` (indices into PIXEL_CLASSES)."""
         rgb = np.asarray(rgb)
         depth = np.asarray(depth, dtype=np.float32)
         if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -88,6 +147,13 @@ class RGBDWriter:
             raise ValueError(f"frame of shape {rgb.shape} is invalid: expected {self._rgb[0].shape} like the first frame")
         if self._rgb and (raw_depth is not None) != bool(self._raw):
             raise ValueError("raw_depth must be given for every frame or for none")
+        if self._rgb and (classes is not None) != bool(self._classes):
+            raise ValueError("classes must be given for every frame or for none")
+        if classes is not None:
+            classes = np.asarray(classes)
+            if classes.dtype != np.uint8 or classes.shape != rgb.shape[:2]:
+                raise ValueError(f"classes of dtype {classes.dtype} and shape {classes.shape} is invalid: expected uint8 {rgb.shape[:2]}")
+            self._classes.append(classes)
         if camera not in self.cameras:
             self.cameras.append(camera)
         self._rgb.append(rgb)
@@ -101,36 +167,52 @@ class RGBDWriter:
     def __len__(self) -> int:
         return len(self._rgb)
 
-    def close(self, seed: int = 42) -> RGBDDataset:
-        """Writes the dataset (temporary directory, then rename) and returns it opened."""
-        if not self._rgb:
-            raise ValueError(f"no frames were added to {str(self.path)!r}")
-        episodes = sorted(set(self._ep))
-        remap = {e: i for i, e in enumerate(episodes)}
+    @property
+    def episodes(self) -> list[int]:
+        """The episode indices of the frames, sorted, once each."""
+        return sorted(set(self._ep))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The frames stacked under their file names (``episode`` as given, ``camera`` into :attr:`cameras`)."""
         arrays = {
             "rgb": np.stack(self._rgb),
             "depth": np.stack(self._depth),
             "intrinsics": np.stack(self._K),
-            "episode": np.array([remap[e] for e in self._ep], dtype=np.int32),
+            "episode": np.array(self._ep, dtype=np.int32),
             "camera": np.array(self._cam, dtype=np.int16),
         }
         if self._raw:
             arrays["raw_depth"] = np.stack(self._raw)
+        if self._classes:
+            arrays["classes"] = np.stack(self._classes)
+            arrays["frame_classes"] = frame_class_bits(arrays["classes"])
+        return arrays
+
+
+class RGBDWriter(FrameBuffer):
+    """Collects frames in memory and writes one dataset directory atomically on :meth:`close`."""
+
+    def __init__(self, path: str | os.PathLike, source: str, extra_meta: dict[str, Any] | None = None):
+        super().__init__()
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"dataset directory {str(self.path)!r} already exists: choose a new --out or remove it")
+        self.source = source
+        self.extra_meta = dict(extra_meta or {})
+
+    def close(self, seed: int = 42, held_out: list[int] | tuple[int, ...] = ()) -> RGBDDataset:
+        """Writes the dataset (temporary directory, then rename) and returns it opened; the episodes
+        ``held_out`` (as given to :meth:`add`) form the ``test_objects`` split."""
+        if not self._rgb:
+            raise ValueError(f"no frames were added to {str(self.path)!r}")
+        episodes = self.episodes
+        remap = {e: i for i, e in enumerate(episodes)}
+        arrays = self.arrays()
+        arrays["episode"] = np.array([remap[e] for e in self._ep], dtype=np.int32)
         H, W = arrays["rgb"].shape[1:3]
-        meta = {
-            "format": FORMAT,
-            "source": self.source,
-            "height": int(H),
-            "width": int(W),
-            "frames": len(self._rgb),
-            "episodes": len(episodes),
-            "cameras": self.cameras,
-            "has_raw_depth": bool(self._raw),
-            "depth_unit": "m",
-            "split_seed": seed,
-            "splits": split_episodes(len(episodes), seed),
-            **self.extra_meta,
-        }
+        splits = make_splits(len(episodes), [remap[e] for e in held_out if e in remap], seed)
+        meta = dataset_meta(self.source, H, W, len(self), len(episodes), self.cameras, "raw_depth" in arrays,
+                            "classes" in arrays, splits, seed, self.extra_meta)
         with atomic_dir(self.path) as tmp:
             for name, arr in arrays.items():
                 np.save(tmp / f"{name}.npy", arr)
@@ -144,6 +226,7 @@ class _Frame:
     depth: np.ndarray
     intrinsic: np.ndarray
     raw_depth: np.ndarray | None
+    classes: np.ndarray | None = None
 
 
 class RGBDDataset:
@@ -161,13 +244,20 @@ class RGBDDataset:
         self.depth = np.load(self.path / "depth.npy", mmap_mode="r")
         self.intrinsics = np.load(self.path / "intrinsics.npy", mmap_mode="r")
         self.episode = np.load(self.path / "episode.npy", mmap_mode="r")
-        raw = self.path / "raw_depth.npy"
-        self.raw_depth = np.load(raw, mmap_mode="r") if raw.is_file() else None
+        self.raw_depth = self._optional("raw_depth")
+        # Pixel classes: None in stores written before they existed (per-class metrics are skipped).
+        self.classes = self._optional("classes")
+        self.frame_classes = self._optional("frame_classes")
         n = len(self.rgb)
-        for name in ("depth", "intrinsics", "episode"):
-            if len(getattr(self, name)) != n:
-                raise ValueError(f"{str(self.path)!r}: {name}.npy has {len(getattr(self, name))} frames, expected {n} like rgb.npy")
+        for name in ("depth", "intrinsics", "episode", "raw_depth", "classes", "frame_classes"):
+            arr = getattr(self, name)
+            if arr is not None and len(arr) != n:
+                raise ValueError(f"{str(self.path)!r}: {name}.npy has {len(arr)} frames, expected {n} like rgb.npy")
         self.splits: dict[str, list[int]] = self.meta["splits"]
+
+    def _optional(self, name: str) -> np.ndarray | None:
+        path = self.path / f"{name}.npy"
+        return np.load(path, mmap_mode="r", allow_pickle=False) if path.is_file() else None
 
     @property
     def height(self) -> int:
@@ -177,19 +267,28 @@ class RGBDDataset:
     def width(self) -> int:
         return int(self.meta["width"])
 
+    @property
+    def pixel_classes(self) -> tuple[str, ...]:
+        """The names of the class indices of :attr:`classes` (empty when the store has none)."""
+        return tuple(self.meta.get("pixel_classes", PIXEL_CLASSES)) if self.classes is not None else ()
+
     def __len__(self) -> int:
         return len(self.rgb)
 
     def __getitem__(self, i: int) -> _Frame:
         raw = None if self.raw_depth is None else np.asarray(self.raw_depth[i])
-        return _Frame(np.asarray(self.rgb[i]), np.asarray(self.depth[i]), np.asarray(self.intrinsics[i]), raw)
+        classes = None if self.classes is None else np.asarray(self.classes[i])
+        return _Frame(np.asarray(self.rgb[i]), np.asarray(self.depth[i]), np.asarray(self.intrinsics[i]), raw, classes)
 
     def frames(self, split: str) -> np.ndarray:
-        """Frame indices of ``split`` (``train``, ``val``, ``test`` or ``all``)."""
+        """Frame indices of ``split`` (``train``, ``val``, ``test``, ``test_objects`` or ``all``)."""
         if split == "all":
             return np.arange(len(self))
         if split not in SPLITS:
             raise ValueError(f"split={split!r} is invalid: expected one of {(*SPLITS, 'all')}")
+        if split not in self.splits:
+            raise ValueError(f"{str(self.path)!r} has no {split!r} split: it was rendered without held-out objects "
+                             "(render with `geoalign geometry render --objects library --held-out-objects N`)")
         return np.flatnonzero(np.isin(np.asarray(self.episode), self.splits[split]))
 
 

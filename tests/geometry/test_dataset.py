@@ -8,7 +8,18 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from geoalign_rl.geometry.dataset import FORMAT, RGBDDataset, RGBDWriter, import_rgbd_folder, split_episodes
+from geoalign_rl.geometry.dataset import (
+    FORMAT,
+    PIXEL_CLASSES,
+    UNLABELLED,
+    FrameBuffer,
+    RGBDDataset,
+    RGBDWriter,
+    frame_class_bits,
+    import_rgbd_folder,
+    make_splits,
+    split_episodes,
+)
 
 
 def test_split_is_episode_level_and_seeded():
@@ -70,3 +81,50 @@ def test_import_external_folder(tmp_path):
     (root / "depth" / "ep2" / "1.png").unlink()
     with pytest.raises(FileNotFoundError, match="no depth for"):
         import_rgbd_folder(root, tmp_path / "ds2")
+
+
+def test_held_out_episodes_form_test_objects_only():
+    assert make_splits(100, seed=42) == split_episodes(100, seed=42)  # no held-out episodes: as before
+    s = make_splits(23, held_out=[20, 21, 22], seed=0)
+    assert s["test_objects"] == [20, 21, 22]
+    regular = s["train"] + s["val"] + s["test"]
+    assert sorted(regular) == list(range(20)) and not set(regular) & {20, 21, 22}
+    assert {k: len(v) for k, v in s.items()} == {"train": 18, "val": 1, "test": 1, "test_objects": 3}
+    with pytest.raises(ValueError, match=r"held_out=\[30\] is invalid"):
+        make_splits(5, held_out=[30])
+
+
+def test_pixel_classes_round_trip(tmp_path):
+    w = RGBDWriter(tmp_path / "d", source="t")
+    transparent, thin = PIXEL_CLASSES.index("transparent"), PIXEL_CLASSES.index("thin")
+    for ep in range(4):
+        classes = np.zeros((4, 4), np.uint8)
+        classes[0, 0] = transparent if ep == 3 else thin
+        w.add(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4)), np.eye(3), ep, classes=classes)
+    ds = w.close(seed=0, held_out=[3])
+    assert ds.pixel_classes == PIXEL_CLASSES and ds.meta["has_classes"]
+    assert ds.classes.shape == (4, 4, 4) and ds[3].classes[0, 0] == transparent
+    assert np.asarray(ds.frame_classes).tolist() == [0b1001, 0b1001, 0b1001, 0b0101]  # bit 0: scene
+    assert ds.splits["test_objects"] == [3] and ds.frames("test_objects").tolist() == [3]
+    assert frame_class_bits(np.full((1, 2, 2), UNLABELLED, np.uint8)).tolist() == [0]  # unlabelled: no class
+
+
+def test_frame_buffer_checks_classes():
+    b = FrameBuffer()
+    with pytest.raises(ValueError, match=r"classes of dtype int64 and shape \(4, 4\) is invalid"):
+        b.add(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4)), np.eye(3), 0, classes=np.zeros((4, 4), np.int64))
+    b.add(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4)), np.eye(3), 0, classes=np.zeros((4, 4), np.uint8))
+    with pytest.raises(ValueError, match="classes must be given for every frame or for none"):
+        b.add(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4)), np.eye(3), 0)
+
+
+def test_a_store_of_the_old_format_still_reads(tiny_dataset):
+    meta = json.loads((tiny_dataset.path / "meta.json").read_text())
+    for key in ("has_classes", "pixel_classes"):  # what the writer of before test_objects left out
+        meta.pop(key, None)
+    (tiny_dataset.path / "meta.json").write_text(json.dumps(meta))
+    ds = RGBDDataset(tiny_dataset.path)
+    assert ds.classes is None and ds.frame_classes is None and ds.pixel_classes == () and ds[0].classes is None
+    assert ds.frames("test").size > 0 and "test_objects" not in ds.splits
+    with pytest.raises(ValueError, match="has no 'test_objects' split: it was rendered without held-out objects"):
+        ds.frames("test_objects")
