@@ -14,6 +14,9 @@ several forms):
   reported as such even when the caller hides it (torch's writer turns it into
   ``RuntimeError: unexpected pos``), and they are ``fsync``ed.
 * :func:`atomic_dir` is :func:`atomic_file` for a directory written file by file.
+* :func:`partial_dir` names where a directory too big to rebuild is built resumably
+  (``.NAME.partial`` beside ``NAME``) before it is renamed to ``NAME`` (the GEP feature cache, a
+  sharded RGB-D render).
 
 The temporary is ``.NAME.<random>.tmp`` beside the target, created with the permissions a plain
 write gives (the umask's). A full disk or quota raises one ``OSError`` naming the target
@@ -48,7 +51,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
-__all__ = ["atomic_file", "atomic_dir", "atomic_write", "atomic_write_stream", "atomic_write_text", "atomic_torch_save"]
+__all__ = ["atomic_file", "atomic_dir", "atomic_write", "atomic_write_stream", "atomic_write_text", "atomic_torch_save",
+           "partial_dir"]
 
 # errnos of a file system with no room left: reported as "cannot write PATH: <reason>"
 _NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
@@ -193,3 +197,9 @@ def atomic_write_text(path: str | os.PathLike, text: str, *, fsync: bool = False
                 os.fsync(f.fileno())
 
     atomic_write(path, write)
+
+
+def partial_dir(out: str | os.PathLike) -> Path:
+    """Where the directory ``out`` is built resumably before it is renamed to ``out`` (``.NAME.partial`` beside it)."""
+    out = Path(out)
+    return out.with_name(f".{out.name}.partial")

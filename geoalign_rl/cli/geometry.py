@@ -2,7 +2,8 @@
 
 Subcommands::
 
-    geoalign geometry render --out DATA [--source mixed|maniskill|mujoco] [--preset cpu] [--episodes N]
+    geoalign geometry render --out DATA [--source mixed|maniskill|mujoco] [--preset cpu|large] [--episodes N]
+                             [--objects fixed|library] [--held-out-objects N] [--shard-size N]   # resumable
     geoalign geometry import FOLDER --out DATA             # external RGB-D folder -> dataset
     geoalign geometry train  --data DATA --out RUN [--preset cpu] [--init depth_anything_v2_vits.pth]
     geoalign geometry eval   --data DATA --ckpt RUN [--split test]
@@ -15,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common, positive_int
+from geoalign_rl.cli.common import add_common, non_negative_int, positive_int
 
 __all__ = ["register"]
 
@@ -29,10 +30,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     group.set_defaults(func=None, _parser=group)
     gsub = group.add_subparsers(dest="geometry_command", metavar="ACTION")
 
-    p = gsub.add_parser("render", help="render an RGB-D dataset from ManiSkill and/or MuJoCo scenes")
+    p = gsub.add_parser("render", help="render an RGB-D dataset from ManiSkill and/or MuJoCo scenes (resumable)",
+                        description="Renders RGB-D frames shard by shard: run the same command again and a killed "
+                                    "render resumes at its first missing shard.")
     add_common(p, "out", "preset", "episodes", "seed", out={"required": True, "help": "new dataset directory"},
+               preset={"help": "cpu (default), large (issue #21's 27,600-frame library set) or paper"},
                episodes={"help": "scene randomizations to render (default: the preset's)"})
     p.add_argument("--source", choices=("mixed", "maniskill", "mujoco"), help="scenes (default: the preset's)")
+    p.add_argument("--objects", choices=("fixed", "library"),
+                   help="MuJoCo objects: the fixed glass bottle, rod and cube, or random library scenes (default: the preset's)")
+    p.add_argument("--held-out-objects", type=non_negative_int, metavar="N",
+                   help="extra MuJoCo episodes with the policy evaluation's props, the test_objects split (library only)")
+    p.add_argument("--maniskill-fraction", type=float, help="with --source mixed: the fraction of ManiSkill episodes")
+    p.add_argument("--shard-size", type=positive_int, help="episodes per shard (default: the preset's)")
     p.add_argument("--frames-per-episode", type=positive_int, help="frames per episode (default: the preset's)")
     p.add_argument("--size", type=positive_int, nargs=2, metavar=("W", "H"), help="camera image size (default: the preset's)")
     p.add_argument("--tasks", nargs="+", help="ManiSkill task ids (default: the preset's)")
@@ -76,7 +86,9 @@ def _render(args: argparse.Namespace) -> int:
     from geoalign_rl.geometry.render import RenderConfig, render_dataset
 
     over = {"seed": args.seed, "raw_depth": not args.no_raw_depth}
-    for name, value in (("source", args.source), ("episodes", args.episodes), ("frames_per_episode", args.frames_per_episode), ("tasks", args.tasks)):
+    for name, value in (("source", args.source), ("episodes", args.episodes), ("frames_per_episode", args.frames_per_episode),
+                        ("tasks", args.tasks), ("objects", args.objects), ("held_out_objects", args.held_out_objects),
+                        ("maniskill_fraction", args.maniskill_fraction), ("shard_size", args.shard_size)):
         if value is not None:
             over[name] = tuple(value) if name == "tasks" else value
     if args.size:

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 
 from geoalign_rl import keys
-from geoalign_rl.atomic import atomic_write_text
+from geoalign_rl.atomic import atomic_write_text, partial_dir
 from geoalign_rl.models.gep_encoder import GEPConfig, GEPEncoder
 from geoalign_rl.progress import get_logger, progress
 from geoalign_rl.run_dir import file_sha256
@@ -91,12 +91,6 @@ def images_from_tensordict(path: str | os.PathLike, cameras: list[str] | None = 
     per_cam = [image_td.get(c) for c in cameras]
     per_cam = [t.reshape(-1, *t.shape[-3:]) for t in per_cam]  # [N, 3, H, W] each
     return _StackedViews(per_cam), cameras
-
-
-def partial_dir(out: str | os.PathLike) -> Path:
-    """Where the cache ``out`` is built before it is renamed to ``out`` (``.NAME.partial`` beside it)."""
-    out = Path(out)
-    return out.with_name(f".{out.name}.partial")
 
 
 def _weights_sha256(module: torch.nn.Module) -> str:
