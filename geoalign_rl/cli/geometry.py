@@ -6,7 +6,7 @@ Subcommands::
                              [--objects fixed|library] [--held-out-objects N] [--shard-size N]   # resumable
     geoalign geometry import FOLDER --out DATA             # external RGB-D folder -> dataset
     geoalign geometry train  --data DATA --out RUN [--preset cpu] [--init depth_anything_v2_vits.pth]
-    geoalign geometry eval   --data DATA --ckpt RUN [--split test]
+    geoalign geometry eval   --data DATA --ckpt RUN [--split test test_objects] [--json T.json] [--markdown T.md]
     geoalign geometry cache  --demos STORE|IMAGES.npy --out CACHE [--ckpt post_trained.pth]   # resumable
 """
 
@@ -68,9 +68,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="dataset directory")
     add_common(p, "ckpt", ckpt={"required": True, "help": "run directory (post_trained.pth + before.pth) or a weights file"})
     p.add_argument("--before", type=Path, help="weights before post-training (default: RUN/before.pth)")
-    p.add_argument("--split", default="test", choices=("train", "val", "test", "all"), help="split (default: test)")
+    p.add_argument("--split", nargs="+", default=["test", "test_objects"], choices=("train", "val", "test", "test_objects", "all"),
+                   help="splits, each with its per-pixel-class tables (default: test test_objects; a split the "
+                        "dataset lacks is skipped with a note)")
     p.add_argument("--image-size", type=positive_int, help="input size (default: the run's, else 518)")
-    p.add_argument("--json", type=Path, help="also write the table as JSON here")
+    p.add_argument("--json", type=Path, help="also write the tables as JSON here")
+    p.add_argument("--markdown", type=Path, help="also write the tables as Markdown here")
     p.set_defaults(func=_eval)
 
     p = gsub.add_parser("cache", help="precompute GEP features for a demonstration store (memory-mapped)")
@@ -118,9 +121,10 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from geoalign_rl.atomic import atomic_write_text
     from geoalign_rl.geometry.dataset import RGBDDataset
-    from geoalign_rl.geometry.metrics import format_table
-    from geoalign_rl.geometry.train import constant_baseline, default_device, evaluate
+    from geoalign_rl.geometry.depth_report import depth_report, report_markdown
+    from geoalign_rl.geometry.train import default_device
     from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2
 
     ckpt = Path(args.ckpt)
@@ -132,17 +136,18 @@ def _eval(args: argparse.Namespace) -> int:
         size = json.loads((run / "config.json").read_text())["image_size"]
     size = size or 518
     ds = RGBDDataset(args.data)
-    rows = {}
+    models = {}
     if before is not None:
-        rows["before post-training"] = evaluate(load_depth_anything_v2(before).to(default_device()), ds, args.split, size)
-    rows["post-trained"] = evaluate(load_depth_anything_v2(after).to(default_device()), ds, args.split, size)
-    rows["constant (train median)"] = constant_baseline(ds, args.split, size)
-    n = rows["post-trained"]["images"]
-    print(f"{args.split} split of {ds.path}: {n} images at {size}x{size}, per-image metrics on valid pixels, averaged\n")
-    print(format_table(rows))
+        models["before post-training"] = load_depth_anything_v2(before).to(default_device())
+    models["post-trained"] = load_depth_anything_v2(after).to(default_device())
+    report = depth_report(ds, models, tuple(dict.fromkeys(args.split)), size)
+    text = report_markdown(report)
+    print(text)
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
-    return 0
+        atomic_write_text(args.json, json.dumps(report, indent=1))
+    if args.markdown:
+        atomic_write_text(args.markdown, text)
+    return 0 if report["splits"] else 1
 
 
 def _cache(args: argparse.Namespace) -> int:

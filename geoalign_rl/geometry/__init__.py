@@ -9,5 +9,6 @@
 * :mod:`~geoalign_rl.geometry.raw_depth`: sensor-like raw depth (glass holes, thin-object and edge dropout, noise).
 * :mod:`~geoalign_rl.geometry.losses` / :mod:`~geoalign_rl.geometry.metrics`: SiLog and the paper's depth table.
 * :mod:`~geoalign_rl.geometry.train`: resumable post-training and evaluation.
+* :mod:`~geoalign_rl.geometry.depth_report`: the table per test split and pixel class, before / after / constant.
 * :mod:`~geoalign_rl.geometry.cache`: memory-mapped GEP features for frozen-encoder policy training.
 """

@@ -48,7 +48,7 @@ from geoalign_rl.models.precision import PRECISIONS, autocast_context
 from geoalign_rl.models.preprocess import preprocess_depth, preprocess_images
 from geoalign_rl.progress import get_logger, progress
 
-__all__ = ["PostTrainConfig", "post_train", "evaluate", "load_batch", "constant_baseline", "default_device"]
+__all__ = ["PostTrainConfig", "post_train", "evaluate", "load_batch", "load_classes", "constant_baseline", "default_device"]
 
 log = get_logger(__name__)
 
@@ -139,40 +139,68 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-@torch.no_grad()
-def evaluate(model: DepthAnythingV2, ds: RGBDDataset, split: str = "test", image_size: int = 518, batch_size: int = 8, precision: str = "float32") -> dict[str, float]:
-    """The paper's metrics table on ``split`` (per image on valid pixels, then averaged), on the model's device."""
+def load_classes(ds: RGBDDataset, idx: np.ndarray, size: int) -> torch.Tensor:
+    """Pixel classes of frames ``idx`` ``[B, S, S]`` uint8, resized and cropped like :func:`load_batch`'s depth."""
+    if ds.classes is None:
+        raise ValueError(f"{str(ds.path)!r} has no pixel classes: expected a store rendered with classes.npy")
+    idx = np.sort(np.asarray(idx))  # the order of load_batch
+    classes = torch.from_numpy(np.ascontiguousarray(ds.classes[idx])).float()  # [B, H, W]
+    return preprocess_depth(classes, size).round().to(torch.uint8)  # nearest: class values survive
+
+
+def _split_metrics(ds: RGBDDataset, split: str, image_size: int, batch_size: int, predict, by_class: bool) -> dict:
+    """Metrics of ``predict(images) -> depth [B, S, S]`` on ``split``: all valid pixels, and with
+    ``by_class`` (and pixel classes in ``ds``) each class's valid pixels under ``"by_class"``."""
     frames = ds.frames(split)
     if frames.size == 0:
         raise ValueError(f"split {split!r} of {str(ds.path)!r} has no frames: render more episodes (val/test get 5% each)")
-    was_training = model.training
-    model.eval()
-    device = next(model.parameters()).device
     acc = MetricAccumulator()
+    per_class = {name: MetricAccumulator() for name in ds.pixel_classes} if by_class else {}
     for start in range(0, frames.size, batch_size):
-        images, depth = load_batch(ds, frames[start : start + batch_size], image_size)
-        with autocast_context(precision, device):
-            pred = model(images.to(device))
-        acc.update(pred.float().cpu(), depth)
-    model.train(was_training)
+        idx = frames[start : start + batch_size]
+        images, depth = load_batch(ds, idx, image_size)
+        pred = predict(images)  # [B, S, S] float, CPU
+        acc.update(pred, depth)
+        if per_class:
+            classes = load_classes(ds, idx, image_size)  # [B, S, S]
+            for c, class_acc in enumerate(per_class.values()):
+                class_acc.update(pred, torch.where(classes == c, depth, torch.zeros_like(depth)))  # others invalid
     out = acc.compute()
     out["images"] = acc.images
+    if per_class:  # a class counts the images with valid pixels of it
+        out["by_class"] = {name: {**a.compute(), "images": a.images} for name, a in per_class.items() if a.images}
     return out
 
 
-def constant_baseline(ds: RGBDDataset, split: str = "test", image_size: int = 518, batch_size: int = 32) -> dict[str, float]:
+@torch.no_grad()
+def evaluate(model: DepthAnythingV2, ds: RGBDDataset, split: str = "test", image_size: int = 518, batch_size: int = 8,
+             precision: str = "float32", by_class: bool = False) -> dict:
+    """The paper's metrics table on ``split`` (per image on valid pixels, then averaged), on the model's device.
+
+    With ``by_class`` (and a store with pixel classes) the table of each pixel class is under
+    ``"by_class"``: ``{class: metrics + "images"}`` for the classes some image of the split has.
+    """
+    was_training = model.training
+    model.eval()
+    device = next(model.parameters()).device
+
+    def predict(images: torch.Tensor) -> torch.Tensor:
+        with autocast_context(precision, device):
+            return model(images.to(device)).float().cpu()
+
+    try:
+        return _split_metrics(ds, split, image_size, batch_size, predict, by_class)
+    finally:
+        model.train(was_training)
+
+
+def constant_baseline(ds: RGBDDataset, split: str = "test", image_size: int = 518, batch_size: int = 32, by_class: bool = False) -> dict:
     """Metrics of predicting the median valid training depth everywhere (a floor any model must beat)."""
     train = ds.frames("train")
     sample = np.asarray(ds.depth[np.sort(train)[:: max(1, train.size // 64)]])
     median = float(np.median(sample[(sample >= 0.001) & (sample <= 20)]))
-    acc = MetricAccumulator()
-    frames = ds.frames(split)
-    for start in range(0, frames.size, batch_size):
-        _, depth = load_batch(ds, frames[start : start + batch_size], image_size)
-        acc.update(torch.full_like(depth, median), depth)
-    out = acc.compute()
-    out["images"] = acc.images
-    return out
+    return _split_metrics(ds, split, image_size, batch_size,
+                          lambda images: torch.full((images.shape[0], *images.shape[2:]), median), by_class)
 
 
 def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.PathLike, init: str | os.PathLike | None = None) -> Path:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -44,8 +45,38 @@ def test_import_then_eval(tmp_path, tiny_dataset, capsys):
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "| before post-training |" in text and "| post-trained |" in text and "AbsRel" in text
-    rows = json.loads(out.read_text())
+    # a store without test_objects and classes (as rendered before them): those parts are skipped, saying why
+    assert "Skipped: test_objects:" in text and "Skipped: per-class tables:" in text
+    report = json.loads(out.read_text())
+    assert list(report["splits"]) == ["test"] and report["splits"]["test"]["classes"] == {}
+    rows = report["splits"]["test"]["rows"]
+    assert list(rows) == ["before post-training", "post-trained", "constant (train median)"]
     assert rows["post-trained"]["images"] == tiny_dataset.frames("test").size
+    assert main(argv[:-2] + ["--split", "test_objects"]) == 1  # nothing to evaluate
+
+
+HAS_ALOHA = importlib.util.find_spec("gym_aloha") is not None
+
+
+@pytest.mark.skipif(not HAS_ALOHA, reason="needs the aloha extra (pip install -e .[aloha])")
+def test_render_library_then_eval_per_split_and_class(tmp_path, capsys):
+    data = tmp_path / "rgbd"
+    argv = ["geometry", "render", "--out", str(data), "--source", "mujoco", "--objects", "library", "--episodes", "3",
+            "--held-out-objects", "1", "--frames-per-episode", "2", "--size", "32", "32", "--shard-size", "2"]
+    assert main(argv) == 0
+    assert '"test_objects": 1' in capsys.readouterr().out
+    weights = save_state_dict(load_depth_anything_v2(), tmp_path / "w.pth")
+    md, js = tmp_path / "t.md", tmp_path / "t.json"
+    assert main(["geometry", "eval", "--data", str(data), "--ckpt", str(weights), "--image-size", "28",
+                 "--markdown", str(md), "--json", str(js)]) == 0
+    report = json.loads(js.read_text())
+    assert list(report["splits"]) == ["test", "test_objects"] and not report["skipped"]
+    for split in report["splits"].values():
+        assert split["classes"] and set(split["classes"]) <= {"scene", "opaque", "transparent", "thin", "reflective"}
+        for rows in (split["rows"], *split["classes"].values()):
+            assert list(rows) == ["post-trained", "constant (train median)"]
+    text = md.read_text()
+    assert "## test_objects split of" in text and "### test: scene pixels" in text
 
 
 def test_cache_from_npy(tmp_path):
