@@ -15,9 +15,12 @@ A run directory holds::
       log.jsonl          one JSON line per logged step / validation
 
 Training runs on CUDA when torch sees a GPU, else on the CPU. Checkpoints are written atomically every ``ckpt_interval`` steps, at each validation, at the end
-and on Ctrl-C, so an interruption loses at most the last interval; running again with the same
-``RUN`` resumes from ``train_state.pt``. The data order and flips depend only on ``seed``, the epoch
-and the step, so a resumed run sees the same batches as an uninterrupted one.
+and on Ctrl-C, so an interruption loses at most the last interval (a kill, the steps since the last
+checkpoint); running again with the same ``RUN`` resumes from ``train_state.pt``. The data order and
+flips depend only on ``seed``, the epoch and the step, and the model has no dropout, so a resumed run
+sees the same batches and ends with the same weights as an uninterrupted one, bit for bit on the
+CPU; ``log.jsonl`` loses the records a killed run wrote after its last checkpoint (they are logged
+again).
 
 Example:
     >>> cfg = PostTrainConfig.from_preset("paper")
@@ -203,6 +206,22 @@ def constant_baseline(ds: RGBDDataset, split: str = "test", image_size: int = 51
                           lambda images: torch.full((images.shape[0], *images.shape[2:]), median), by_class)
 
 
+def _truncate_log(path: Path, step: int) -> None:
+    """Drops the records of ``path`` (log.jsonl) after ``step``, so a resumed run's log reads like an uninterrupted one's."""
+    if not path.is_file():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    kept = []
+    for line in lines:
+        try:
+            if json.loads(line)["step"] <= step:
+                kept.append(line)
+        except (ValueError, KeyError, TypeError):  # a line cut by the kill
+            continue
+    if len(kept) != len(lines):
+        atomic_write_text(path, "".join(kept))
+
+
 def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.PathLike, init: str | os.PathLike | None = None) -> Path:
     """Post-trains on ``data``'s train split into ``run_dir`` (resuming if it holds a ``train_state.pt``).
 
@@ -251,6 +270,7 @@ def post_train(cfg: PostTrainConfig, data: str | os.PathLike, run_dir: str | os.
                                        "scheduler": sched.state_dict(), "step": step, "config": cfg.to_dict()})
         save_state_dict(model, run / "post_trained.pth")
 
+    _truncate_log(run / "log.jsonl", step)  # a killed run logged steps after its last checkpoint: they run again
     logf = open(run / "log.jsonl", "a")
     model.train()
     bar = progress(total=total, desc="post-train", initial=step)

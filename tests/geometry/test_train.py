@@ -74,3 +74,40 @@ def test_interrupt_then_resume_gives_the_same_weights(tiny_dataset, tmp_path, mo
         torch.testing.assert_close(a, b, rtol=0, atol=1e-6, msg=k)
     with pytest.raises(ValueError, match="different config"):
         post_train(cfg(batch_size=2), tiny_dataset.path, tmp_path / "run")
+
+
+class _Killed(BaseException):
+    """Stands for SIGKILL: no handler of post_train runs for it (no checkpoint on the way out)."""
+
+
+def test_kill_between_checkpoints_resumes_to_identical_weights_and_log(tiny_dataset, tmp_path, monkeypatch):
+    config = cfg(epochs=2, ckpt_interval=2)  # 2 x 4 steps, a checkpoint every 2
+    reference = load_depth_anything_v2(post_train(config, tiny_dataset.path, tmp_path / "ref"))
+    calls = {"n": 0}
+    real = train_mod.silog_loss
+
+    def killed_at_step_6(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 6:  # steps 1-5 done, the last checkpoint at step 4
+            raise _Killed
+        return real(*a, **k)
+
+    monkeypatch.setattr(train_mod, "silog_loss", killed_at_step_6)
+    with pytest.raises(_Killed):
+        post_train(config, tiny_dataset.path, tmp_path / "run")
+    assert torch.load(tmp_path / "run" / "train_state.pt", weights_only=True)["step"] == 4
+    monkeypatch.setattr(train_mod, "silog_loss", real)
+    resumed = load_depth_anything_v2(post_train(config, tiny_dataset.path, tmp_path / "run"))
+    for (k, a), b in zip(reference.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), k  # bit for bit
+    ref_state = torch.load(tmp_path / "ref" / "train_state.pt", weights_only=True)
+    run_state = torch.load(tmp_path / "run" / "train_state.pt", weights_only=True)
+    assert ref_state["step"] == run_state["step"] == 8 and ref_state["scheduler"] == run_state["scheduler"]
+    for a, b in zip(ref_state["optimizer"]["state"].values(), run_state["optimizer"]["state"].values()):
+        assert all(torch.equal(a[n], b[n]) for n in ("exp_avg", "exp_avg_sq"))
+
+    def records(run):  # the log without wall-clock times
+        lines = (tmp_path / run / "log.jsonl").read_text().splitlines()
+        return [{k: v for k, v in json.loads(line).items() if k != "seconds"} for line in lines]
+
+    assert records("run") == records("ref")  # the steps logged after the checkpoint are not repeated
