@@ -2,10 +2,11 @@
 
 Subcommands::
 
-    geoalign geometry render --out DATA [--source mixed|maniskill|mujoco] [--preset cpu] [--episodes N]
+    geoalign geometry render --out DATA [--source mixed|maniskill|mujoco] [--preset cpu|large] [--episodes N]
+                             [--objects fixed|library] [--held-out-objects N] [--shard-size N]   # resumable
     geoalign geometry import FOLDER --out DATA             # external RGB-D folder -> dataset
     geoalign geometry train  --data DATA --out RUN [--preset cpu] [--init depth_anything_v2_vits.pth]
-    geoalign geometry eval   --data DATA --ckpt RUN [--split test]
+    geoalign geometry eval   --data DATA --ckpt RUN [--split test test_objects] [--json T.json] [--markdown T.md]
     geoalign geometry cache  --demos STORE|IMAGES.npy --out CACHE [--ckpt post_trained.pth]   # resumable
 """
 
@@ -15,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common, positive_int
+from geoalign_rl.cli.common import add_common, non_negative_int, positive_int
 
 __all__ = ["register"]
 
@@ -29,10 +30,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     group.set_defaults(func=None, _parser=group)
     gsub = group.add_subparsers(dest="geometry_command", metavar="ACTION")
 
-    p = gsub.add_parser("render", help="render an RGB-D dataset from ManiSkill and/or MuJoCo scenes")
+    p = gsub.add_parser("render", help="render an RGB-D dataset from ManiSkill and/or MuJoCo scenes (resumable)",
+                        description="Renders RGB-D frames shard by shard: run the same command again and a killed "
+                                    "render resumes at its first missing shard.")
     add_common(p, "out", "preset", "episodes", "seed", out={"required": True, "help": "new dataset directory"},
+               preset={"help": "cpu (default), large (issue #21's 27,600-frame library set) or paper"},
                episodes={"help": "scene randomizations to render (default: the preset's)"})
     p.add_argument("--source", choices=("mixed", "maniskill", "mujoco"), help="scenes (default: the preset's)")
+    p.add_argument("--objects", choices=("fixed", "library"),
+                   help="MuJoCo objects: the fixed glass bottle, rod and cube, or random library scenes (default: the preset's)")
+    p.add_argument("--held-out-objects", type=non_negative_int, metavar="N",
+                   help="extra MuJoCo episodes with the policy evaluation's props, the test_objects split (library only)")
+    p.add_argument("--maniskill-fraction", type=float, help="with --source mixed: the fraction of ManiSkill episodes")
+    p.add_argument("--shard-size", type=positive_int, help="episodes per shard (default: the preset's)")
     p.add_argument("--frames-per-episode", type=positive_int, help="frames per episode (default: the preset's)")
     p.add_argument("--size", type=positive_int, nargs=2, metavar=("W", "H"), help="camera image size (default: the preset's)")
     p.add_argument("--tasks", nargs="+", help="ManiSkill task ids (default: the preset's)")
@@ -58,9 +68,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="dataset directory")
     add_common(p, "ckpt", ckpt={"required": True, "help": "run directory (post_trained.pth + before.pth) or a weights file"})
     p.add_argument("--before", type=Path, help="weights before post-training (default: RUN/before.pth)")
-    p.add_argument("--split", default="test", choices=("train", "val", "test", "all"), help="split (default: test)")
+    p.add_argument("--split", nargs="+", default=["test", "test_objects"], choices=("train", "val", "test", "test_objects", "all"),
+                   help="splits, each with its per-pixel-class tables (default: test test_objects; a split the "
+                        "dataset lacks is skipped with a note)")
     p.add_argument("--image-size", type=positive_int, help="input size (default: the run's, else 518)")
-    p.add_argument("--json", type=Path, help="also write the table as JSON here")
+    p.add_argument("--json", type=Path, help="also write the tables as JSON here")
+    p.add_argument("--markdown", type=Path, help="also write the tables as Markdown here")
     p.set_defaults(func=_eval)
 
     p = gsub.add_parser("cache", help="precompute GEP features for a demonstration store (memory-mapped)")
@@ -76,7 +89,9 @@ def _render(args: argparse.Namespace) -> int:
     from geoalign_rl.geometry.render import RenderConfig, render_dataset
 
     over = {"seed": args.seed, "raw_depth": not args.no_raw_depth}
-    for name, value in (("source", args.source), ("episodes", args.episodes), ("frames_per_episode", args.frames_per_episode), ("tasks", args.tasks)):
+    for name, value in (("source", args.source), ("episodes", args.episodes), ("frames_per_episode", args.frames_per_episode),
+                        ("tasks", args.tasks), ("objects", args.objects), ("held_out_objects", args.held_out_objects),
+                        ("maniskill_fraction", args.maniskill_fraction), ("shard_size", args.shard_size)):
         if value is not None:
             over[name] = tuple(value) if name == "tasks" else value
     if args.size:
@@ -106,9 +121,10 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from geoalign_rl.atomic import atomic_write_text
     from geoalign_rl.geometry.dataset import RGBDDataset
-    from geoalign_rl.geometry.metrics import format_table
-    from geoalign_rl.geometry.train import constant_baseline, default_device, evaluate
+    from geoalign_rl.geometry.depth_report import depth_report, report_markdown
+    from geoalign_rl.geometry.train import default_device
     from geoalign_rl.models.depth_anything_v2 import load_depth_anything_v2
 
     ckpt = Path(args.ckpt)
@@ -120,17 +136,18 @@ def _eval(args: argparse.Namespace) -> int:
         size = json.loads((run / "config.json").read_text())["image_size"]
     size = size or 518
     ds = RGBDDataset(args.data)
-    rows = {}
+    models = {}
     if before is not None:
-        rows["before post-training"] = evaluate(load_depth_anything_v2(before).to(default_device()), ds, args.split, size)
-    rows["post-trained"] = evaluate(load_depth_anything_v2(after).to(default_device()), ds, args.split, size)
-    rows["constant (train median)"] = constant_baseline(ds, args.split, size)
-    n = rows["post-trained"]["images"]
-    print(f"{args.split} split of {ds.path}: {n} images at {size}x{size}, per-image metrics on valid pixels, averaged\n")
-    print(format_table(rows))
+        models["before post-training"] = load_depth_anything_v2(before).to(default_device())
+    models["post-trained"] = load_depth_anything_v2(after).to(default_device())
+    report = depth_report(ds, models, tuple(dict.fromkeys(args.split)), size)
+    text = report_markdown(report)
+    print(text)
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
-    return 0
+        atomic_write_text(args.json, json.dumps(report, indent=1))
+    if args.markdown:
+        atomic_write_text(args.markdown, text)
+    return 0 if report["splits"] else 1
 
 
 def _cache(args: argparse.Namespace) -> int:
