@@ -14,6 +14,12 @@ stay right: geometry, colours and transparency are unchanged; edges are aliased 
 shadows. Set ``fast_render=False`` for MuJoCo's look on a GPU. Renderers are closed explicitly in
 :meth:`MujocoEnv.close` (EGL and OSMesa print errors when they are garbage-collected at exit).
 
+**Frames on demand.** ``render_every=k`` renders the cameras only at the steps ``0, k, 2k, ...`` of an
+episode (counted from its reset) and serves the last frames (images, depth, calibration) at the steps
+in between. A policy that reads images only when it replans every ``k`` steps (``geoalign eval
+--skip-unread-frames``) then runs the same episodes, bit for bit, with ``1/k`` of the rendering: the
+physics, the state, the reward and the success never depend on what was rendered.
+
 **Divergence.** When the physics diverges (MuJoCo's "Nan, Inf or huge value in QPOS/QVEL/QACC" warnings,
 e.g. under random absolute joint targets on gym-aloha's arms) MuJoCo resets the state; the step
 then ends the episode as ``truncated`` with ``last_info["physics_diverged"] = True``. MuJoCo's
@@ -180,6 +186,7 @@ class MujocoConfig(PresetConfig):
     terminate_on_success: bool = True  # terminated=True once the task's success holds
     # Rendering.
     fast_render: bool = True  # offsamples=0 and no shadows (about 50x faster in software)
+    render_every: int = 1  # render at episode steps 0, k, 2k, ...; serve the last frames in between
 
     PRESETS: ClassVar[dict] = {
         # Paper, training configuration table: 224 x 224 images, 20 Hz control.
@@ -199,6 +206,8 @@ class MujocoConfig(PresetConfig):
             self.max_episode_steps,
             "None or a positive integer",
         )
+        check(isinstance(self.render_every, int) and not isinstance(self.render_every, bool) and self.render_every >= 1,
+              "render_every", self.render_every, "a positive integer (1 renders every step)")
 
 
 class MujocoEnv(EnvBase):
@@ -260,6 +269,7 @@ class MujocoEnv(EnvBase):
         except Exception as error:  # mujoco.FatalError or RuntimeError: no OpenGL context
             raise RuntimeError(f"{type(self).__name__} cannot render its cameras {self.camera_names}: {error}") from error
         self._elapsed = 0
+        self._frames: tuple[dict, dict, dict] | None = None  # the last rendered (images, depths, calibration)
         self._next_seed: int | None = None
         self._episode_seed = -1
         self._last_info: dict[str, Any] = {}
@@ -361,7 +371,8 @@ class MujocoEnv(EnvBase):
         w, warning = self.physics.mujoco.mjtWarning, self.physics.data.warning
         return sum(int(warning[k].number) for k in (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC))
 
-    def _observation(self, info: dict[str, Any]) -> TensorDict:
+    def _render_frames(self) -> tuple[dict, dict, dict]:
+        """``(images, depths, calibration)`` of every served camera now, by camera name."""
         images, depths, calib = {}, {}, {}
         model, data = self.physics.model, self.physics.data
         for cam, cam_id in zip(self.camera_names, self._camera_ids):
@@ -372,6 +383,15 @@ class MujocoEnv(EnvBase):
                 depths[cam] = torch.from_numpy(self._depth_renderer.render().astype(np.float32))  # [H, W] m
             if self.config.camera_params:
                 calib[cam] = camera_calibration(model, data, cam_id, self.image_size)
+        return images, depths, calib
+
+    def _observation(self, info: dict[str, Any]) -> TensorDict:
+        if self._frames is None or self._elapsed % self.config.render_every == 0:
+            self._frames = self._render_frames()
+        images, depths, calib = self._frames
+        if self.config.render_every > 1:  # the frames may be served again: hand out copies
+            images, depths = ({k: v.clone() for k, v in d.items()} for d in (images, depths))
+            calib = {k: (K.clone(), E.clone()) for k, (K, E) in calib.items()}
         return observation_tensordict(
             images,
             self._state(),

@@ -12,7 +12,10 @@ wall clock. So:
   free up once all N seeds have started run unscheduled episodes (seeds ``>= seed + N``) until the
   last scheduled one ends; those are never counted;
 * the same ``seed`` gives the same scenes, and with a deterministic policy the same episodes, for
-  any number of sub-envs.
+  any number of sub-envs, as long as the policy's output for a row does not depend on the other rows
+  of the batch (a batched matrix product rounds differently from a single row's:
+  :class:`~geoalign_rl.policy.rowwise_actor.RowwiseActor` runs the GeoAlign actor row by row) nor on
+  the number of torch threads, which must stay the same.
 
 Example:
     >>> from geoalign_rl.tasks import make_env

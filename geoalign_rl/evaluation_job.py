@@ -16,6 +16,23 @@ A job appends one record per episode to ``OUT/<log_name>.jsonl`` (shard ``i`` of
 * one process writes a log at a time: the job holds a :func:`~geoalign_rl.run_lock.run_lock` on
   ``OUT`` (a shard: on ``OUT/.shard-i-of-n``) while it runs.
 
+Throughput, with the same records (success, steps, return) for the same seeds:
+
+* ``num_envs=N`` runs N episodes at once: N sub-envs in ``ParallelEnv`` worker processes
+  (:func:`~geoalign_rl.tasks.make_batched_env`, no more than the shard has episodes), so the envs
+  step on several cores while this process runs the policy, once per batched step, on the rows that
+  replan, each row alone (:class:`~geoalign_rl.policy.rowwise_actor.RowwiseActor`: a batched matrix
+  product rounds differently, and the state-seeded initial noise would turn that into other episodes).
+  The workers hand their results back through pipes and this process sleeps until they arrive
+  (TorchRL's shared buffers would have it spin on a core the workers need), and it keeps its torch
+  threads (the policy's numerics are those of ``num_envs=1``). A ``SerialEnv`` in this process was
+  not chosen: it steps the envs one after another on one core, and with the policy run row by row
+  it would save only some per-step overhead. ``num_envs=1`` (the default) is one env in this process, as before.
+* ``skip_unread_frames=True`` renders the cameras only at the steps the policy reads them: every
+  ``replan_every``-th step of an episode, the replans (``MujocoConfig.render_every``; the ALOHA tasks,
+  :data:`~geoalign_rl.tasks.make.RENDER_EVERY_SUITES`; every step with ACT ensembling, which queries
+  the actor every step, and for a random policy).
+
 Example:
     >>> job = EvaluationJob(out="runs/eval", tasks=["aloha/plate_top"], episodes=2, shard=(1, 2))
     >>> job.log_path.name
@@ -66,6 +83,9 @@ class EvaluationJob:
     max_steps: int | None = None  # cap on steps per episode (None: the task's budget)
     ensemble_decay: float | None = None  # ACT temporal ensembling (checkpoint only)
     initial_noise: str | None = None  # where the flow sampler starts: "gaussian" or "zeros" (checkpoint only)
+    # How fast (the records stay those of one env rendering every step; see the module docstring).
+    num_envs: int = 1  # episodes at once, in ParallelEnv worker processes (1: one env in this process)
+    skip_unread_frames: bool = False  # render only the steps the policy reads (its replans; ALOHA tasks)
     # Extras.
     record: int = 0  # rerun recordings of the first N seeds of each task (shard 0 writes them; needs checkpoint)
     log_name: str = "episodes"
@@ -95,6 +115,8 @@ class EvaluationJob:
               "ensemble_decay", self.ensemble_decay, "None or a finite number >= 0")
         check(self.initial_noise is None or self.initial_noise in INITIAL_NOISE, "initial_noise", self.initial_noise,
               f"None or one of {INITIAL_NOISE}")
+        check(_is_count(self.num_envs, 1), "num_envs", self.num_envs, "a positive integer")
+        check(isinstance(self.skip_unread_frames, bool), "skip_unread_frames", self.skip_unread_frames, "True or False")
         check(_is_count(self.record, 0), "record", self.record, "a non-negative integer")
         check(self.record == 0 or self.checkpoint is not None, "record", self.record,
               "0 without a checkpoint (a random or finetuned policy has no intermediates to record)")
@@ -155,6 +177,11 @@ def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any],
     """
     from geoalign_rl.policy.checkpoint import weights_digest
     from geoalign_rl.policy.replanning import ReplanningPolicy
+    from geoalign_rl.policy.rowwise_actor import RowwiseActor
+
+    def executed(actor: Any, replan_every: int | None) -> ReplanningPolicy:
+        # several envs: each row of a batched step alone, as one env would run it
+        return ReplanningPolicy(actor if job.num_envs == 1 else RowwiseActor(actor), replan_every)
 
     policy, config, fields, options = None, None, {"variant": job.label or "random"}, {}
     provenance: dict[str, Any] = {"checkpoint": "random", "replan_every": None, "max_steps": job.max_steps}
@@ -164,7 +191,7 @@ def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any],
         actor = load_policy(job.checkpoint)
         actor.eval()
         actor.set_inference(initial_noise=job.initial_noise, ensemble_decay=job.ensemble_decay)
-        policy = ReplanningPolicy(actor, job.replan_every)
+        policy = executed(actor, job.replan_every)
         config = actor.config
         fields = {"variant": job.label or config.variant, "checkpoint": str(job.checkpoint.resolve()),
                   "initial_noise": config.initial_noise, "ensemble_decay": config.ensemble_decay}
@@ -175,7 +202,7 @@ def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any],
         from geoalign_rl.finetune.dsrl import load_finetuned_policy
 
         actor = load_finetuned_policy(job.finetuned)
-        policy = ReplanningPolicy(actor, job.replan_every or actor.execute_steps)
+        policy = executed(actor, job.replan_every or actor.execute_steps)
         config = actor.config
         fields = {"variant": job.label or f"{config.variant}+dsrl", "checkpoint": str(job.finetuned.resolve())}
         digests = [weights_digest(job.finetuned / part) for part in ("base_policy", "latent_policy")]
@@ -191,24 +218,51 @@ def _run(job: EvaluationJob) -> None:
     """Evaluates the job's share of every task's seeds into its log (only the episodes it lacks)."""
     import torch
 
-    from geoalign_rl.tasks import make_env
     from geoalign_rl.evaluation import evaluate_to_log
+    from geoalign_rl.reporting.episode_log import shard_of
+    from geoalign_rl.tasks.make import frame_options
 
     policy, config, fields, provenance, options = _load(job)
+    # the steps whose frames the policy reads: its replans (every step with ensembling)
+    render_every = policy.replan_every if job.skip_unread_frames and policy is not None else 1
+    i, n = job.shard
+    num_envs = min(job.num_envs, sum(shard_of(k, n) == i for k in range(job.episodes)))  # no idle sub-env
     log_path = job.log_path
     siblings = [p for p in sorted(job.out.glob(f"{job.log_name}*.jsonl")) if p != log_path]  # other shards' logs
     for task in job.tasks:
-        env = make_env(task, **options)
-        try:
+        with _task_env(task, num_envs, {**options, **frame_options(task, render_every)}) as env:
             if config is not None:
                 config.check_env(env)
             with torch.inference_mode():
                 evaluate_to_log(env, policy, log_path, task=task, num_episodes=job.episodes, seed=job.seed,
                                 shard=job.shard, extra=fields, provenance=provenance, sibling_logs=siblings)
-        finally:
-            env.close()
         if job.record and job.shard[0] == 0:  # shard 0 records, so shards never write the same file
             _record(job, task, options, job.out / "recordings")
+
+
+@contextlib.contextmanager
+def _task_env(task: str, num_envs: int, options: dict[str, Any]) -> Iterator[Any]:
+    """One env of ``task`` in this process, or ``num_envs`` in ``ParallelEnv`` workers (module docstring),
+    closed afterwards with this process's torch threads as they were.
+
+    The policy's numerics depend on the thread count (the tiny policy runs another episode on 2
+    threads than on 1), and TorchRL's ``ParallelEnv.close()`` raises it (to at most the count at
+    ``import torchrl``): the next task would run another policy.
+    """
+    import torch
+
+    from geoalign_rl.tasks import make_batched_env, make_env
+
+    threads = torch.get_num_threads()
+    if num_envs == 1:
+        env = make_env(task, **options)
+    else:
+        env = make_batched_env(task, num_envs, num_threads=threads, shared_buffers=False, **options)
+    try:
+        yield env
+    finally:
+        env.close(raise_if_closed=False)  # a batched env whose workers failed to start is closed already
+        torch.set_num_threads(threads)
 
 
 def _record(job: EvaluationJob, task: str, options: dict[str, Any], folder: Path) -> None:

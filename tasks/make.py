@@ -22,7 +22,11 @@ from typing import Any
 from geoalign_rl.envs import ENV_ATTRIBUTES
 from geoalign_rl.tasks.registry import get_task
 
-__all__ = ["make_env", "make_batched_env"]
+__all__ = ["make_env", "make_batched_env", "frame_options", "RENDER_EVERY_SUITES"]
+
+# Suites whose envs are MujocoEnv subclasses, which can render every k-th step only
+# (MujocoConfig.render_every); LIBERO's robosuite and ManiSkill render inside their own step.
+RENDER_EVERY_SUITES = ("aloha",)
 
 
 def make_env(task_id: str, **overrides: Any):
@@ -69,6 +73,8 @@ def make_batched_env(
     *,
     parallel: bool = True,
     mp_start_method: str = "spawn",
+    num_threads: int | None = None,
+    shared_buffers: bool = True,
     **overrides: Any,
 ):
     """``num_envs`` envs of ``task_id`` as one batched env (batch size ``[num_envs]``).
@@ -79,6 +85,12 @@ def make_batched_env(
         parallel: one process per sub-env (``ParallelEnv``); ``False`` steps them in this
             process (``SerialEnv``), the only choice where subprocesses are not allowed.
         mp_start_method: ``spawn`` or ``forkserver`` (``fork`` hangs with SAPIEN rendering).
+        num_threads: torch threads of this process once the workers run (``ParallelEnv`` only;
+            ``None``: TorchRL's default, the cores left after one per worker).
+        shared_buffers: ``ParallelEnv`` only. ``True`` (TorchRL's default): the workers write into
+            shared memory and this process spin-polls a flag per worker until they are done, which
+            takes a core from them where there are no more cores than workers; ``False``: the
+            results come back through the pipes and this process sleeps until they arrive.
 
     Each sub-env resets on its own (``_reset`` masks); the env attributes are copied from the
     first sub-env.
@@ -91,7 +103,8 @@ def make_batched_env(
         raise ValueError(f"mp_start_method={mp_start_method!r} is invalid: expected 'spawn' or 'forkserver'")
     factory = _TaskEnvFactory(task_id, dict(overrides))
     if parallel:
-        env = ParallelEnv(num_envs, factory, mp_start_method=mp_start_method)
+        env = ParallelEnv(num_envs, factory, mp_start_method=mp_start_method, num_threads=num_threads,
+                          use_buffers=None if shared_buffers else False)
     else:
         env = SerialEnv(num_envs, factory)
         env.start()
@@ -101,3 +114,18 @@ def make_batched_env(
         setattr(env, name, value)
     env.task_id = task_id
     return env
+
+
+def frame_options(task_id: str, render_every: int) -> dict[str, Any]:
+    """The :func:`make_env` options that render ``task_id``'s cameras only every ``render_every`` steps.
+
+    ``{}`` where its env renders every step anyway (``render_every=1``) or cannot skip frames (a suite
+    outside :data:`RENDER_EVERY_SUITES`).
+
+    Example:
+        >>> frame_options("aloha/transfer_cube", 8), frame_options("maniskill/PickCube-v1", 8)
+        ({'render_every': 8}, {})
+    """
+    if render_every == 1 or get_task(task_id).suite not in RENDER_EVERY_SUITES:
+        return {}
+    return {"render_every": int(render_every)}

@@ -157,3 +157,21 @@ def test_interrupted_evaluation_resumes_without_counting_twice(tmp_path):
         evaluate_to_log(SeedLengthEnv(), None, path, task="toy", num_episodes=6, seed=0, shard=(i, 2))
     merged = merge_logs(shards)
     assert [(r["seed"], r["success"], r["steps"]) for r in merged] == [(r["seed"], r["success"], r["steps"]) for r in records]
+
+
+def test_an_interrupted_batched_evaluation_resumes_without_counting_twice(tmp_path):
+    """Two sub-envs, Ctrl-C while both are in an episode: the ended episodes are in the log, the rest run once."""
+    from geoalign_rl.evaluation import evaluate_to_log
+    from geoalign_rl.reporting.episode_log import EpisodeLog
+
+    log = tmp_path / "episodes.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_to_log(SerialEnv(2, CrashingEnv), None, log, task="toy", num_episodes=9, seed=0)
+    partial = sorted(r["seed"] for r in EpisodeLog(log).records())
+    assert 0 < len(partial) < 9
+    env = SerialEnv(2, SeedLengthEnv)
+    records = evaluate_to_log(env, None, log, task="toy", num_episodes=9, seed=0)
+    assert sorted(r["seed"] for r in records) == list(range(9))  # in the order they ended
+    assert sorted(r["seed"] for r in EpisodeLog(log).records()) == list(range(9))  # once each
+    assert all(r["steps"] == 1 + r["seed"] % 3 for r in records)  # whole episodes
+    env.close()

@@ -32,6 +32,8 @@ def _job(**changes) -> EvaluationJob:
     ({"max_steps": -3}, "max_steps", -3),
     ({"ensemble_decay": -0.5}, "ensemble_decay", -0.5),
     ({"initial_noise": "uniform"}, "initial_noise", "uniform"),
+    ({"num_envs": 0}, "num_envs", 0),
+    ({"skip_unread_frames": 1}, "skip_unread_frames", 1),
     ({"record": 1}, "record", 1),  # without a checkpoint
     ({"checkpoint": "a", "finetuned": "b"}, "finetuned", "b"),
     ({"log_name": "a/b"}, "log_name", "a/b"),
@@ -71,17 +73,23 @@ def _episodes(path):
     return [{k: v for k, v in json.loads(line).items() if k != "wall_time"} for line in path.read_text().splitlines()]
 
 
+def _tiny_checkpoint(directory):
+    """A tiny untrained rgb_only checkpoint speaking ALOHA's cam_high at 28x28 (replanning every 2 of 4 steps)."""
+    from geoalign_rl.policy.actor import make_policy, tiny_config
+    from geoalign_rl.policy.checkpoint import save_policy
+
+    torch.manual_seed(0)
+    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, variant="rgb_only",
+                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
+    return save_policy(make_policy(cfg), directory)
+
+
 def test_the_cli_and_the_ablation_write_the_same_log_for_the_same_job(tmp_path):
     from geoalign_rl.ablation import AblationConfig, _evaluate_variant, _evaluation_job
     from geoalign_rl.cli import build_parser, main
     from geoalign_rl.cli.eval import build_job
-    from geoalign_rl.policy.actor import make_policy, tiny_config
-    from geoalign_rl.policy.checkpoint import save_policy
 
-    torch.manual_seed(0)  # a tiny untrained rgb_only checkpoint speaking ALOHA's cam_high at 28x28
-    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, variant="rgb_only",
-                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
-    policy_dir = save_policy(make_policy(cfg), tmp_path / "policy")
+    policy_dir = _tiny_checkpoint(tmp_path / "policy")
     config = AblationConfig.from_preset("cpu", tasks=(TASK,), episodes=2, eval_seed=1000, max_steps=3,
                                         latency_calls=1)
     log_path = tmp_path / "ablation" / "eval" / "episodes.rgb_only.jsonl"
@@ -98,3 +106,61 @@ def test_the_cli_and_the_ablation_write_the_same_log_for_the_same_job(tmp_path):
     assert [r["seed"] for r in cli] == [1000, 1001]
     assert _episodes(log_path) == cli
     assert cli[0]["provenance"]["max_steps"] == 3 and cli[0]["variant"] == "rgb_only"
+
+
+BATCH_TASK = "aloha/transfer_cube"
+
+
+def _outcomes(job: EvaluationJob) -> list[tuple]:
+    """Runs ``job``; ``(seed, success, steps, return, peak reward)`` of every record in its log, in log order."""
+    from geoalign_rl.evaluation_job import run_evaluation
+    from geoalign_rl.reporting.episode_log import EpisodeLog
+
+    run_evaluation(job, report=False)
+    return [(r["seed"], r["success"], r["steps"], r["episode_return"], r["max_reward"])
+            for r in EpisodeLog(job.log_path).records()]
+
+
+def _batch_job(tmp_path, out: str, **changes) -> EvaluationJob:
+    return EvaluationJob(**{"out": tmp_path / out, "tasks": (BATCH_TASK,), "checkpoint": tmp_path / "policy",
+                            "episodes": 5, "seed": 3, "max_steps": 9, **changes})
+
+
+def test_several_envs_and_skipped_frames_give_the_records_of_one_env(tmp_path):
+    """5 episodes on 2 sub-envs (not a multiple), rendering every 2nd step only: the records of one env,
+    exactly (float returns included), in the log once each."""
+    from geoalign_rl.cli import build_parser
+    from geoalign_rl.cli.eval import build_job
+
+    _tiny_checkpoint(tmp_path / "policy")
+    one = sorted(_outcomes(_batch_job(tmp_path, "one")))
+    assert [o[0] for o in one] == [3, 4, 5, 6, 7] and all(o[2] == 9 for o in one)
+    assert len({o[3] for o in one}) == 5  # the seeds gave different episodes
+    batched = _outcomes(_batch_job(tmp_path, "two", num_envs=2, skip_unread_frames=True))
+    assert sorted(batched) == one
+
+    argv = ["eval", "--ckpt", "p", "--task", BATCH_TASK, "--out", "o", "--num-envs", "2", "--skip-unread-frames"]
+    job = build_job(build_parser().parse_args(argv))
+    assert job.num_envs == 2 and job.skip_unread_frames
+    default = build_job(build_parser().parse_args(argv[:-3]))
+    assert default.num_envs == 1 and not default.skip_unread_frames
+
+
+@pytest.mark.slow
+def test_a_batched_evaluation_resumes_and_shards_like_one_env(tmp_path):
+    """A batched run resumes a log without running or counting an episode twice, and batched shards merge
+    into the records of one env."""
+    from geoalign_rl.reporting.episode_log import merge_logs
+
+    _tiny_checkpoint(tmp_path / "policy")
+    one = sorted(_outcomes(_batch_job(tmp_path, "one")))
+    first = _outcomes(_batch_job(tmp_path, "resumed", episodes=3, num_envs=2))
+    assert sorted(first) == one[:3]
+    resumed = _outcomes(_batch_job(tmp_path, "resumed", num_envs=2))
+    assert resumed[:3] == first and sorted(resumed) == one  # the first 3 kept, 2 added, none twice
+
+    shards = [_batch_job(tmp_path, "sharded", num_envs=2, shard=(i, 2)) for i in range(2)]
+    for job in shards:
+        _outcomes(job)
+    merged = merge_logs([job.log_path for job in shards])
+    assert [(r["seed"], r["success"], r["steps"], r["episode_return"], r["max_reward"]) for r in merged] == one

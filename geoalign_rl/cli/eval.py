@@ -47,6 +47,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts (default: the policy's; gaussian is the paper's)")
     p.add_argument("--label", help="name of this policy in the tables (default: its variant)")
+    p.add_argument("--num-envs", type=positive_int, default=1, metavar="N",
+                   help="run N episodes at once, in env worker processes, the policy queried once per step for all "
+                   "of them, row by row (default 1: one env in this process); the records are those of one env, "
+                   "seed for seed")
+    p.add_argument("--skip-unread-frames", action="store_true",
+                   help="render the cameras only at the steps the policy reads them (its replans; ALOHA tasks): "
+                   "the same records, less rendering")
     p.add_argument("--record", type=non_negative_int, default=0, metavar="N",
                    help="also write rerun recordings of the first N seeds of each task to OUT/recordings/ "
                    "(extra rollouts with the same seeds, measured depth on, run after the evaluation; needs --ckpt)")
@@ -91,4 +98,5 @@ def build_job(args: argparse.Namespace) -> EvaluationJob:
         out=args.out, tasks=tuple(args.task or suite_tasks(args.suite)), checkpoint=args.ckpt or None,
         finetuned=args.finetuned or None, label=args.label, episodes=args.episodes, seed=args.seed,
         shard=parse_shard(args.shard), replan_every=args.replan_every, max_steps=args.max_steps,
-        ensemble_decay=args.ensemble_decay, initial_noise=args.initial_noise, record=args.record)
+        ensemble_decay=args.ensemble_decay, initial_noise=args.initial_noise, num_envs=args.num_envs,
+        skip_unread_frames=args.skip_unread_frames, record=args.record)

@@ -198,3 +198,37 @@ def test_oracle_state_holds_each_objects_pose_and_yaw_harmonics():
                 )
     finally:
         env.close()
+
+
+def test_render_every_serves_the_last_frames_between_renders_and_changes_nothing_else():
+    """render_every=3 renders at episode steps 0, 3, 6, ...: those frames equal an every-step env's, the
+    steps between serve the last ones (wrist camera calibration included), and states and rewards stay."""
+    options = dict(image_size=16, cameras=("cam_high", "cam_left_wrist"), max_episode_steps=7)
+    every, sparse = make_env("aloha/transfer_cube", **options), make_env("aloha/transfer_cube", render_every=3, **options)
+    runs = []
+    for env in (every, sparse):
+        env.set_seed(4)
+        td = env.reset()
+        frames = [td.select(keys.IMAGE, keys.CAMERA).clone()]
+        states, rewards = [td[keys.STATE].clone()], []
+        for t in range(7):
+            td = env.step(td.set(keys.ACTION, states[0] + 0.1 * (t % 3)))["next"]
+            frames.append(td.select(keys.IMAGE, keys.CAMERA).clone())
+            states.append(td[keys.STATE].clone())
+            rewards.append(td[keys.REWARD].clone())
+            if t == 4:  # a reset mid-way renders again (its step counter restarts)
+                env.set_seed(5)
+                td = env.reset()
+                frames.append(td.select(keys.IMAGE, keys.CAMERA).clone())
+        runs.append((frames, states, rewards))
+        env.close()
+    (frames_a, states_a, rewards_a), (frames_b, states_b, rewards_b) = runs
+    assert all(torch.equal(a, b) for a, b in zip(states_a, states_b)) and len(states_a) == 8
+    assert all(torch.equal(a, b) for a, b in zip(rewards_a, rewards_b))
+    for i in (0, 3, 6):  # episode steps 0 and 3, then the second episode's step 0
+        assert (frames_a[i] == frames_b[i]).all()
+    for i, last in ((1, 0), (2, 0), (4, 3), (5, 3), (7, 6), (8, 6)):
+        assert (frames_b[i] == frames_b[last]).all(), i
+    assert not (frames_a[2] == frames_a[0]).all()  # the arms moved: every-step frames change
+    with pytest.raises(ConfigError, match="render_every"):
+        make_env("aloha/transfer_cube", render_every=0, **options)
