@@ -13,14 +13,13 @@ so one bit of difference in an action becomes another state, another noise, anot
 Example:
     >>> import torch
     >>> from tensordict import TensorDict
-    >>> from geoalign_rl import keys
-    >>> from geoalign_rl.policy.actor import make_policy, tiny_config
-    >>> cfg = tiny_config()
-    >>> actor = make_policy(cfg, variant="rgb_only").eval()
-    >>> td = TensorDict({keys.image_key(c): torch.zeros(3, 3, 28, 28, dtype=torch.uint8) for c in cfg.camera_names}, [3])
-    >>> td[keys.STATE] = torch.randn(3, cfg.state_dim)
-    >>> td[keys.INSTRUCTION] = "pick"
     >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+    >>> from geoalign_rl import keys, make_policy
+    >>> from geoalign_rl.policy.actor import tiny_config
+    >>> actor = make_policy(tiny_config(), variant="rgb_only").eval()
+    >>> views = {keys.image_key(c): torch.zeros(3, 3, 28, 28, dtype=torch.uint8) for c in actor.config.camera_names}
+    >>> td = TensorDict({**views, keys.STATE: torch.randn(3, actor.config.state_dim)}, [3])
+    >>> td[keys.INSTRUCTION] = "pick"
     >>> with set_exploration_type(ExplorationType.DETERMINISTIC):  # as evaluated: the state-seeded noise
     ...     rows = RowwiseActor(actor)(td.clone())[keys.ACTION_CHUNK]  # [3, H, A]
     ...     alone = [actor(td[i : i + 1].clone())[keys.ACTION_CHUNK][0] for i in range(3)]

@@ -39,3 +39,23 @@ def test_child_run_times_a_real_training(benchmark_script, aloha_shaped_store, c
     tp.run_child(args)
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["samples_per_s"] > 0 and len(out["losses"]) == 3
+
+
+@pytest.mark.slow
+def test_eval_mode_times_every_mode_and_prints_the_min_speedup(benchmark_script, tmp_path, capsys, monkeypatch):
+    """--eval --quick with this tree as its own baseline: a fresh tiny policy, a row per mode whose records
+    all equal the baseline's, and the min speedup last."""
+    import re
+    import sys
+
+    tp = benchmark_script("train_throughput")
+    monkeypatch.setattr(sys, "argv", ["train_throughput.py", "--eval", "--quick", "--work", str(tmp_path),
+                                      "--baseline-tree", str(tp.REPO), "--threads", "1"])
+    tp.main()
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("saving a fresh tiny rgb_only policy") and lines[1].startswith("machine: ")
+    assert "flags" in lines[1] and "torch threads per run: 1" in lines[2]
+    rows = [line for line in lines if line.startswith("| rgb_only | aloha/transfer_cube |")]
+    assert [row.split(" | ")[2] for row in rows] == ["base", "envs", "frames", "now"]
+    assert all(row.endswith("| 3/3 |") for row in rows), rows  # the same episodes in every mode
+    assert re.fullmatch(r"min speedup over baseline: \d+\.\d\d", lines[-1]), lines[-1]
