@@ -38,6 +38,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_common(c, "task", "num", "out", "seed", "preset", task={"required": True}, out={"required": True},
                num={"help": "successful demonstrations wanted (default: the preset's: 5 for cpu, the paper's data regime for paper)"})
     c.add_argument("--max-attempts", type=positive_int, help="stop after this many seeds tried in all (default 3 * num + 10)")
+    c.add_argument("--action-noise", type=float, default=0.0, metavar="STD",
+                   help="ALOHA: DART noise injection, the std (rad) of correlated noise added to the executed arm-joint "
+                        "targets; the frames keep the expert's action (default 0: none)")
+    c.add_argument("--noise-correlation", type=float, default=0.9, metavar="RHO",
+                   help="step-to-step correlation of that noise, in [0, 1) (default 0.9)")
     _add_env_flags(c)
     c.set_defaults(func=run_collect)
 
@@ -106,7 +111,8 @@ def run_collect(args: argparse.Namespace) -> int:
     configure_rendering()
     from geoalign_rl.demos.collection import CollectConfig, collect
 
-    fields = {"task": args.task, "seed": args.seed, "max_attempts": args.max_attempts, **_env_overrides(args)}
+    fields = {"task": args.task, "seed": args.seed, "max_attempts": args.max_attempts, **_env_overrides(args),
+              "action_noise": args.action_noise, "noise_correlation": args.noise_correlation}
     if args.num is not None:
         fields["num"] = args.num
     config = CollectConfig.from_preset(args.preset, **fields)

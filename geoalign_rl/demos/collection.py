@@ -36,6 +36,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -93,6 +94,11 @@ class CollectConfig(PresetConfig):
     depth: bool = True  # record metric depth per camera (the geometry pipeline needs it)
     oracle: bool = False  # ALOHA: append the task objects' poses to the state (privileged observation)
     env_preset: str = "cpu"  # the env's preset (image size)
+    # DART noise injection (ALOHA's scripted experts, registered policy experts): the std (rad) of the
+    # correlated noise added to the executed arm-joint targets (grippers untouched); frames keep the
+    # expert's action. 0: none.
+    action_noise: float = 0.0
+    noise_correlation: float = 0.9  # step-to-step correlation of that noise, in [0, 1)
     # Resuming.
     seeds_per_round: int = 10  # seeds per planner run; episodes are committed one by one
 
@@ -116,6 +122,12 @@ class CollectConfig(PresetConfig):
         check(self.seed >= 0, "seed", self.seed, "a non-negative seed")
         check(not self.oracle or self.task.startswith("aloha/"), "oracle", self.oracle,
               f"False for {self.task!r}: the oracle observation exists for aloha/ tasks only")
+        check(isinstance(self.action_noise, (int, float)) and math.isfinite(self.action_noise) and self.action_noise >= 0,
+              "action_noise", self.action_noise, "a finite std >= 0 (radians)")
+        check(0 <= self.noise_correlation < 1, "noise_correlation", self.noise_correlation, "a number in [0, 1)")
+        check(not self.action_noise or not self.task.startswith("maniskill/"), "action_noise", self.action_noise,
+              f"0 for {self.task!r}: ManiSkill's motion-planner demonstrations are not recorded with injected noise "
+              "(the ALOHA experts and registered policy experts are)")
         if self.max_attempts is None:
             self.max_attempts = 3 * self.num + 10
         check(self.max_attempts >= self.num, "max_attempts", self.max_attempts, f">= num ({self.num})")
@@ -241,6 +253,23 @@ def _log_demo(writer: DemoWriter, config: CollectConfig, seed: int, outcome: str
              config.num)
 
 
+def _noise(config: CollectConfig, env) -> dict[str, Any]:
+    """``record_episode``'s noise-injection arguments: the config's noise on the arm joints (no gripper;
+    every dim of an env that does not name its action dims)."""
+    if not config.action_noise:
+        return {}
+    layout = getattr(env, "action_layout", None)  # the project's envs name their action dims
+    arm = None if layout is None else [i for i, name in enumerate(layout) if not name.endswith("gripper")]
+    return {"action_noise": config.action_noise, "noise_correlation": config.noise_correlation, "noise_dims": arm}
+
+
+def _noise_record(config: CollectConfig) -> dict[str, float]:
+    """What an episode's record says about the noise it was collected with (nothing when none)."""
+    if not config.action_noise:
+        return {}
+    return {"action_noise": config.action_noise, "noise_correlation": config.noise_correlation}
+
+
 def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], out: Path) -> int:
     """Scripted experts that plan a whole action sequence per seed (``expert.joint_trajectory``),
     e.g. the ALOHA end-effector experts, replayed in the task's env (where its success decides)."""
@@ -257,13 +286,15 @@ def _collect_with_trajectories(expert, config: CollectConfig, seeds: list[int], 
                     writer.record_attempt(config.task, seed, False, "the scripted run did not solve the task")
                     _log_demo(writer, config, seed, "dropped: the scripted run did not solve the task")
                     continue
-                frames, success = record_episode(env, seed, actions=torch.as_tensor(actions, dtype=torch.float32))
+                frames, success = record_episode(env, seed, actions=torch.as_tensor(actions, dtype=torch.float32),
+                                                 **_noise(config, env))
                 if not success:
                     writer.record_attempt(config.task, seed, False, "replaying the scripted actions did not solve the task")
                     _log_demo(writer, config, seed, "dropped: replaying the scripted actions did not solve the task")
                     continue
                 writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
-                                   extra={"source": "scripted", "expert": type(expert).__name__})
+                                   extra={"source": "scripted", "expert": type(expert).__name__,
+                                          **_noise_record(config)})
                 _log_demo(writer, config, seed, "kept")
                 added += 1
     finally:
@@ -280,15 +311,16 @@ def _collect_with_policy(config: CollectConfig, seeds: list[int], out: Path) -> 
     added = 0
     try:
         policy = _POLICY_EXPERTS[config.task](env)
+        extra = {"source": "scripted", **_noise_record(config)}
         with DemoWriter(out) as writer:
             for seed in seeds:
-                frames, success = record_episode(env, seed, policy=policy, stop_on_success=False)
+                frames, success = record_episode(env, seed, policy=policy, stop_on_success=False, **_noise(config, env))
                 if not success:
                     writer.record_attempt(config.task, seed, False, "scripted expert did not solve the task")
                     _log_demo(writer, config, seed, "dropped: scripted expert did not solve the task")
                     continue
                 writer.add_episode(frames, task=config.task, seed=seed, success=True, instruction=env.instruction,
-                                   extra={"source": "scripted"})
+                                   extra=extra)
                 _log_demo(writer, config, seed, "kept")
                 added += 1
     finally:

@@ -154,3 +154,30 @@ def test_the_oracle_observation_is_refused_before_collecting_for_a_task_without_
     with pytest.raises(ConfigError, match="aloha/ tasks only"):
         CollectConfig(task="maniskill/PushCube-v1", num=1, oracle=True)
     assert CollectConfig(task="aloha/transfer_cube", num=1, oracle=True).env_overrides()["oracle"] is True
+
+
+def test_noise_injection_perturbs_what_runs_and_keeps_the_experts_action(toy_task, tmp_path):
+    """DART: the env executes the expert's action plus seeded correlated noise; the frame keeps the expert's."""
+    from geoalign_rl.demos.recording import record_episode
+
+    env = CountEnv()
+    expert = lambda td: torch.full((1,), 0.5)  # noqa: E731
+    clean, _ = record_episode(env, 0, policy=expert)
+    noisy, _ = record_episode(env, 0, policy=expert, action_noise=0.2, noise_correlation=0.9)
+    again, _ = record_episode(env, 0, policy=expert, action_noise=0.2, noise_correlation=0.9)
+    assert torch.equal(noisy[keys.ACTION], clean[keys.ACTION])  # the labels are the expert's actions
+    assert not torch.equal(noisy[keys.STATE], clean[keys.STATE])  # what ran was perturbed
+    assert torch.equal(noisy[keys.STATE], again[keys.STATE])  # seeded by the episode's seed
+    executed = torch.diff(noisy[keys.STATE].flatten(), append=torch.tensor([env.total]))  # the state sums them
+    noise = executed - 0.5
+    assert 0.02 < noise.abs().mean() < 1.0 and torch.corrcoef(torch.stack([noise[:-1], noise[1:]]))[0, 1] > 0
+    replayed, _ = record_episode(env, 0, actions=torch.full((6, 1), 0.5), action_noise=0.2, noise_dims=[])
+    assert torch.equal(replayed[keys.STATE], clean[keys.STATE])  # no dim perturbed: the clean run
+    with pytest.raises(ValueError, match="noise_correlation=1"):
+        record_episode(env, 0, policy=expert, action_noise=0.1, noise_correlation=1)
+    with pytest.raises(ValueError, match="noise_dims"):
+        record_episode(env, 0, policy=expert, action_noise=0.1, noise_dims=[3])
+    with pytest.raises(ConfigError, match="action_noise"):
+        CollectConfig(task="maniskill/PickCube-v1", num=1, action_noise=0.1)
+    report = collect(CollectConfig(task=toy_task, num=1, depth=False, action_noise=0.05), tmp_path)
+    assert report.episodes == 1
