@@ -31,8 +31,9 @@ PACKAGE, ENVS, TASKS = "geoalign_rl", "geoalign_rl.envs", "geoalign_rl.tasks"
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # helpers any layer may use: nested keys, configs, atomic writes, run directories and their
     # lock, logging and progress bars (models/instruction_encoder logs with it), render-backend
-    # setup, the episode log and result tables
-    ("helpers", ("keys", "config", "atomic", "run_dir", "run_lock", "progress", "rendering", "reporting")),
+    # setup, the episode log and result tables, the shipped weights' files and digests
+    ("helpers", ("keys", "config", "atomic", "run_dir", "run_lock", "progress", "rendering", "reporting",
+                 "pretrained")),
     ("models", ("models",)),  # pure math: nn.Modules, flow math, image preprocessing
     ("components", ("policy", "geometry", "envs", "tasks", "demos")),
     # what runs the components; doctor checks the install like diagnostics/ checks a run

@@ -1,50 +1,75 @@
 """``geoalign demo``: the main job on its embedded default, end to end, in one command.
 
-The default (under 30 minutes on a 2-core CPU machine):
+The default (about 15 minutes on a 2-core CPU machine; the stages print their own times):
 
 1. ``geoalign doctor``: the render paths this needs work here.
-2. ``geoalign demos collect``: scripted-expert demonstrations of one ALOHA geometry task
-   (``aloha/transparent_bottle`` by default), two cameras at 112x112, with depth.
-3. ``geoalign geometry render`` + ``train`` + ``eval``: a small robot-domain RGB-D set rendered from
-   the ALOHA scenes, a short SiLog post-training of the DA-V2-Small branch, and the held-out depth
-   metrics before and after.
-4. ``geoalign train``: a small GeoAlign policy (``cpu`` preset) on the post-trained GEP features.
-5. ``geoalign eval``: the policy in a TorchRL collector on fixed seeds, as a success table.
-6. The control check (the learning ladder's first rung, ``benchmarks/LADDER.md``): a state-only
+2. The policy: an image policy this project trained with its own commands and ships with its sha256
+   (:mod:`geoalign_rl.pretrained`; two cameras at 112x112, no privileged state), checked and loaded.
+   ``--from-scratch`` runs the commands that made it instead (its demonstrations and its training;
+   about 2 hours here) and uses the policy it trains.
+3. ``geoalign geometry render`` + ``train`` + ``eval`` + ``figures depth``: a small robot-domain RGB-D set
+   rendered from the ALOHA scenes, a short SiLog post-training of the DA-V2-Small branch from random
+   weights (no official file here), the held-out depth metrics before and after, and a depth panel
+   of the evaluation task's first held-out frame. Always trained here.
+4. ``geoalign eval``: the policy in a TorchRL collector on held-out seeds (1000, 1001, ...: no
+   demonstration, tuning step or checkpoint choice used them; two envs in worker processes, the
+   records of one env), as a success table with Wilson 95% intervals and a bar chart, and a rerun
+   recording of the first episode.
+5. The control check (the learning ladder's first rung, ``benchmarks/LADDER.md``): a state-only
    policy on the oracle observation (the cube's pose in the state, no image) of
-   ``aloha/transfer_cube``, trained with the same flow-matching head, loss and trainer, evaluated in
-   the same collector on held-out seeds. It shows the training loop solves a task on this machine;
-   the GeoAlign pixel run above is smoke-scale and is not expected to (``--skip-control`` skips it).
+   ``aloha/transfer_cube``, trained here with the same flow-matching head, loss and trainer, evaluated
+   in the same collector on held-out seeds (``--skip-control`` skips it).
 
 Every stage is resumable: rerunning the command skips what is finished (demonstrations, the GEP run,
-the policy run, evaluated episodes). The stages are the ordinary subcommands, so a longer run is the
-same commands with bigger numbers (printed at the end).
+the policy run, evaluated episodes). The stages are the ordinary subcommands (:func:`plan` lists
+them), so a longer run is the same commands with bigger numbers.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from geoalign_rl.cli.common import add_common, positive_int
 
-__all__ = ["register"]
+__all__ = ["register", "plan", "Stage", "EVAL_SEED", "CONTROL_TASK"]
 
 CONTROL_TASK = "aloha/transfer_cube"  # the control check's task (the ladder's rung 1)
+EVAL_SEED = 1000  # the first held-out evaluation seed: demonstrations use seeds from 0 (a few hundred at most)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of the demo: a ``geoalign`` subcommand, or ``argv=None`` for the shipped-policy check."""
+
+    name: str
+    argv: tuple[str, ...] | None
+    trained: bool = False  # trains something on this machine (for the summary)
+    skip_if_exists: str | None = None  # a file whose presence means the stage is done (stages that do not resume)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from geoalign_rl.pretrained import SHIPPED_POLICIES
+
     p = sub.add_parser(
         "demo",
         help="run the end-to-end demonstration on its embedded default (resumable)",
-        description="Collect demonstrations, post-train the GEP branch, train a GeoAlign policy, evaluate it.",
+        description="Load (or, with --from-scratch, train) an image policy, post-train the GEP branch, evaluate the "
+        "policy on held-out seeds with a rerun recording, and run the state-only control check.",
     )
-    add_common(p, "task", "out", "seed", "episodes", "num",
-               task={"default": "aloha/transparent_bottle"}, out={"default": Path("outputs/demo")},
-               episodes={"default": 10, "help": "evaluation episodes (default: 10)"},
-               num={"default": 12, "help": "demonstrations to collect (default: 12)"})
-    p.add_argument("--steps", type=positive_int, default=400, help="policy training steps (default: 400)")
+    add_common(p, "out", "seed", "episodes", "num", out={"default": Path("outputs/demo")},
+               seed={"help": "first demonstration seed of --from-scratch and of the control check (default: 0)"},
+               episodes={"default": 20, "help": f"evaluation episodes, seeds {EVAL_SEED}, {EVAL_SEED + 1}, ... "
+                         "(default: 20)"},
+               num={"help": "with --from-scratch: demonstrations to collect (default: the shipped policy's)"})
+    p.add_argument("--policy", default="transfer_cube_pixels", choices=sorted(SHIPPED_POLICIES),
+                   help="the shipped policy to load, or whose commands --from-scratch runs (default: %(default)s)")
+    p.add_argument("--from-scratch", action="store_true",
+                   help="train the policy here with the commands that made the shipped one (about 2 hours on 2 cores)")
+    p.add_argument("--steps", type=positive_int,
+                   help="with --from-scratch: policy training steps (default: the shipped policy's)")
     p.add_argument("--gep-epochs", type=positive_int, default=1, help="GEP post-training epochs (default: 1)")
     p.add_argument("--skip-doctor", action="store_true", help="do not run the doctor first")
     p.add_argument("--skip-control", action="store_true",
@@ -54,69 +79,140 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _stage(title: str) -> float:
-    print(f"\n=== {title}", flush=True)
-    return time.perf_counter()
+def _with(argv: tuple[str, ...], flag: str, value) -> tuple[str, ...]:
+    """``argv`` with the value after ``flag`` replaced (``value=None`` keeps it)."""
+    if value is None:
+        return argv
+    i = argv.index(flag)
+    return (*argv[: i + 1], str(value), *argv[i + 2 :])
+
+
+def policy_dir(args: argparse.Namespace) -> Path:
+    """Where the evaluated policy checkpoint is: trained under ``--out`` or shipped in the package."""
+    from geoalign_rl.pretrained import SHIPPED_POLICIES
+
+    if args.from_scratch:
+        return Path(args.out) / "policy_run" / "policy"
+    return SHIPPED_POLICIES[args.policy].path
+
+
+def plan(args: argparse.Namespace) -> list[Stage]:
+    """The demo's stages for parsed ``args``, in order (nothing runs).
+
+    >>> from geoalign_rl.cli import build_parser
+    >>> [s.name for s in plan(build_parser().parse_args(["demo", "--skip-control"]))]
+    ['doctor', 'policy: shipped weights', 'render RGB-D', 'GEP post-training', 'depth metrics', 'depth panel', 'evaluation']
+    """
+    from geoalign_rl.pretrained import SHIPPED_POLICIES
+
+    out, entry = Path(args.out), SHIPPED_POLICIES[args.policy]
+    stages = []
+    if not args.skip_doctor:
+        stages.append(Stage("doctor", ("doctor", "--only", "torch", "torchrl", "tensordict", "mujoco_egl",
+                                       "mujoco_osmesa")))
+    policy = policy_dir(args)
+    if args.from_scratch:
+        demos = out / "demos"
+        collect = _with(_with(entry.collect_argv, "--num", args.num), "--seed", args.seed)
+        stages.append(Stage("demonstrations", (*collect, "--out", str(demos))))
+        train = _with(entry.train_argv, "--steps", args.steps)
+        stages.append(Stage("policy training", (*train, "--demos", str(demos), "--out", str(policy.parent)),
+                            trained=True))
+    else:
+        stages.append(Stage("policy: shipped weights", None))
+    rgbd, gep_run = out / "rgbd", out / "gep"
+    stages += [
+        Stage("render RGB-D", ("geometry", "render", "--out", str(rgbd), "--source", "mujoco", "--episodes", "16",
+                               "--frames-per-episode", "6", "--size", "112", "112", "--seed", str(args.seed)),
+              skip_if_exists=str(rgbd / "meta.json")),
+        Stage("GEP post-training", ("geometry", "train", "--data", str(rgbd), "--out", str(gep_run),
+                                    "--epochs", str(args.gep_epochs)), trained=True),
+        Stage("depth metrics", ("geometry", "eval", "--data", str(rgbd), "--ckpt", str(gep_run), "--split", "test",
+                                "--json", str(out / "depth_metrics.json"))),
+        Stage("depth panel", ("figures", "depth", "--gep", str(gep_run / "post_trained.pth"), "--task", entry.task,
+                              "--seed", str(EVAL_SEED), "--out", str(out / "depth_panel.png"))),
+        Stage("evaluation", ("--threads", "1", "eval", "--ckpt", str(policy), "--task", entry.task,
+                             "--episodes", str(args.episodes), "--seed", str(EVAL_SEED), "--record", "1", "--num-envs", "2",
+                             *entry.eval_argv, "--out", str(out / "eval"))),
+    ]
+    if not args.skip_control:
+        control = out / "control"
+        stages += [
+            Stage("control: oracle demonstrations", (
+                "demos", "collect", "--task", CONTROL_TASK, "--num", "100", "--seed", str(args.seed), "--no-images",
+                "--oracle", "--out", str(control / "demos"))),
+            Stage("control: state-only policy", (
+                "--threads", "1", "train", "--demos", str(control / "demos"), "--out", str(control / "policy_run"),
+                "--variant", "rgb_only", "--steps", str(args.control_steps), "--absolute-actions", "--ema-decay",
+                "0.999", "--initial-noise", "zeros"), trained=True),
+            Stage("control: evaluation", (
+                "--threads", "1", "eval", "--ckpt", str(control / "policy_run" / "policy"), "--task", CONTROL_TASK,
+                "--episodes", "20", "--seed", str(EVAL_SEED), "--num-envs", "2", "--out", str(control / "eval"))),
+        ]
+    return stages
+
+
+def _success_line(eval_dir: Path) -> str:
+    """``k/n = p% [lo, hi]`` of an evaluation folder's episode logs."""
+    from geoalign_rl.reporting.episode_log import merge_logs
+    from geoalign_rl.reporting.success_table import Cell
+
+    records = merge_logs(sorted(eval_dir.glob("episodes*.jsonl")))
+    cell = Cell(sum(bool(r["success"]) for r in records), len(records))
+    return f"{cell.successes}/{cell.trials} = {cell}"
 
 
 def run(args: argparse.Namespace) -> int:
     from geoalign_rl.cli import main
+    from geoalign_rl.pretrained import SHIPPED_POLICIES, ShippedWeightsError, shipped_policy_dir
 
-    out = Path(args.out)
-    cameras = ["cam_high", "cam_right_wrist"]
+    if args.num is not None and not args.from_scratch or args.steps is not None and not args.from_scratch:
+        raise SystemExit("geoalign demo: --num and --steps change the --from-scratch training: add --from-scratch")
+    out, entry = Path(args.out), SHIPPED_POLICIES[args.policy]
     timings: dict[str, float] = {}
-
-    def step(name: str, argv: list[str]) -> None:
-        t0 = _stage(f"{name}: geoalign {' '.join(argv)}")
-        code = main(argv)
-        timings[name] = time.perf_counter() - t0
-        if code:
-            raise SystemExit(f"demo stage {name!r} failed with exit code {code}")
-
-    if not args.skip_doctor:
-        step("doctor", ["doctor", "--only", "torch", "torchrl", "tensordict", "mujoco_egl", "mujoco_osmesa"])
-    demos = out / "demos"
-    step("demonstrations", ["demos", "collect", "--task", args.task, "--num", str(args.num), "--out", str(demos),
-                            "--seed", str(args.seed), "--cameras", *cameras, "--image-size", "112"])
-    rgbd, gep_run = out / "rgbd", out / "gep"
-    if not (rgbd / "meta.json").exists():
-        step("render RGB-D", ["geometry", "render", "--out", str(rgbd), "--source", "mujoco", "--episodes", "16",
-                              "--frames-per-episode", "6", "--size", "112", "112", "--seed", str(args.seed)])
-    step("GEP post-training", ["geometry", "train", "--data", str(rgbd), "--out", str(gep_run),
-                               "--epochs", str(args.gep_epochs)])
-    step("depth metrics", ["geometry", "eval", "--data", str(rgbd), "--ckpt", str(gep_run),
-                           "--json", str(out / "depth_metrics.json")])
-    policy_run = out / "policy_run"
-    step("policy training", ["train", "--demos", str(demos), "--out", str(policy_run), "--steps", str(args.steps),
-                             "--gep-checkpoint", str(gep_run / "post_trained.pth"),
-                             "--gep-base-checkpoint", str(gep_run / "before.pth")])
-    step("evaluation", ["eval", "--ckpt", str(policy_run / "policy"), "--task", args.task,
-                        "--episodes", str(args.episodes), "--seed", "1000", "--out", str(out / "eval")])
-    if not args.skip_control:
-        control = out / "control"
-        step("control: oracle demonstrations", [
-            "demos", "collect", "--task", CONTROL_TASK, "--num", "100", "--seed", str(args.seed), "--no-images",
-            "--oracle", "--out", str(control / "demos")])
-        step("control: state-only policy", [
-            "--threads", "1", "train", "--demos", str(control / "demos"), "--out", str(control / "policy_run"),
-            "--variant", "rgb_only", "--steps", str(args.control_steps), "--absolute-actions", "--ema-decay", "0.999",
-            "--initial-noise", "zeros"])
-        step("control: evaluation", [
-            "--threads", "1", "eval", "--ckpt", str(control / "policy_run" / "policy"), "--task", CONTROL_TASK,
-            "--episodes", "20", "--seed", "1000", "--out", str(control / "eval")])
+    for stage in plan(args):
+        print(f"\n=== {stage.name}" + (f": geoalign {' '.join(stage.argv)}" if stage.argv else ""), flush=True)
+        t0 = time.perf_counter()
+        if stage.argv is None:
+            try:
+                path = shipped_policy_dir(args.policy)
+            except ShippedWeightsError as err:
+                raise SystemExit(f"geoalign demo: {err}") from None
+            print(f"loaded {path} (sha256 checked): {entry.variant} policy of {entry.task}\n"
+                  f"  made by: geoalign {' '.join(entry.collect_argv)} --out DEMOS\n"
+                  f"           geoalign {' '.join(entry.train_argv)} --demos DEMOS --out RUN\n"
+                  f"  measured: {entry.result}")
+        elif stage.skip_if_exists and Path(stage.skip_if_exists).exists():
+            print(f"done already ({stage.skip_if_exists} exists)")
+        else:
+            code = main(list(stage.argv))
+            if code:
+                raise SystemExit(f"demo stage {stage.name!r} failed with exit code {code}")
+        timings[stage.name] = time.perf_counter() - t0
     print("\n=== done")
     for name, seconds in timings.items():
-        print(f"  {name:20s} {seconds / 60:6.1f} min")
+        print(f"  {name:32s} {seconds / 60:6.1f} min")
+    trained = [s.name for s in plan(args) if s.trained]
+    loaded = [] if args.from_scratch else [f"the {entry.variant} policy ({policy_dir(args)}, sha256 checked)"]
+    control = "" if args.skip_control else (
+        f"\n  control/eval/                     the control check, a state-only oracle policy on {CONTROL_TASK}: "
+        f"{_success_line(out / 'control' / 'eval')}")
+    recordings = sorted((out / "eval" / "recordings").glob("*.rrd"))
+    recording = f"{recordings[0]} (rerun FILE.rrd)" if recordings else "none written"
     print(f"""
-outputs in {out}/:
-  demos/              the demonstration store (geoalign demos info {demos})
-  gep/                GEP post-training run (post_trained.pth, before.pth); depth_metrics.json
-  policy_run/loss.png the policy's loss curve; policy_run/policy/ its checkpoint
-  eval/results.md     success with Wilson 95% intervals; eval/overview.png the bar chart
-  control/eval/       the control check: a state-only oracle policy on {CONTROL_TASK} (benchmarks/LADDER.md)
+policy success on {entry.task}, held-out seeds {EVAL_SEED}-{EVAL_SEED + args.episodes - 1}: {_success_line(out / 'eval')}
+trained here: {', '.join(trained)}
+loaded: {', '.join(loaded) or 'nothing (--from-scratch)'}
 
-This default is a smoke-scale run: {args.num} demonstrations, {args.steps} training steps and a
-one-epoch GEP post-training from random weights (no official DA-V2 file here), so expect a low
-success rate. The same commands at the cpu presets (geoalign train --preset cpu: 6,000 steps;
-geometry train --preset cpu: 6 epochs; 40 demonstrations) are what benchmarks/RESULTS.md reports.""")
+outputs in {out}/:
+  eval/results.md                   success with Wilson 95% intervals
+  eval/overview.png                 the success chart
+  eval/recordings/                  the rerun recording of the first episode: {recording}
+  depth_panel.png                   RGB | measured depth | the post-trained GEP's depth, first held-out frame
+  depth_metrics.json                held-out depth metrics before / after post-training / constant
+  gep/                              the GEP post-training run (post_trained.pth, before.pth){control}
+
+The GEP post-training here is one short epoch from random weights (no official DA-V2 file on this
+machine) and the shipped policy is {entry.variant}, so the geometry branch does not drive the policy
+yet (benchmarks/GEP.md, benchmarks/LADDER.md).""")
     return 0

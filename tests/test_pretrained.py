@@ -1,0 +1,43 @@
+"""The weights the project ships: their digests hold, they load strictly, and a changed file is refused."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from geoalign_rl import pretrained
+from geoalign_rl.pretrained import SHIPPED_POLICIES, ShippedWeightsError, shipped_policy_dir
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_POLICIES))
+def test_every_shipped_policy_matches_its_digests_and_loads(name):
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    entry = SHIPPED_POLICIES[name]
+    actor = load_policy(shipped_policy_dir(name))
+    assert actor.config.variant == entry.variant
+    assert sorted(p.name for p in entry.path.iterdir() if not p.name.endswith(".md")) == sorted(entry.sha256)
+    assert "PENDING" not in entry.result and entry.result
+    train = entry.train_argv
+    assert train[train.index("--variant") + 1] == entry.variant
+    assert entry.collect_argv[entry.collect_argv.index("--task") + 1] == entry.task
+
+
+def test_a_changed_or_missing_file_is_refused(tmp_path, monkeypatch):
+    name = sorted(SHIPPED_POLICIES)[0]
+    copy = tmp_path / name
+    shutil.copytree(SHIPPED_POLICIES[name].path, copy)
+    monkeypatch.setattr(pretrained, "WEIGHTS_DIR", tmp_path)
+    assert shipped_policy_dir(name) == copy
+    weights = copy / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-1] ^= 1
+    weights.write_bytes(bytes(data))
+    with pytest.raises(ShippedWeightsError, match="model.safetensors has sha256"):
+        shipped_policy_dir(name)
+    weights.unlink()
+    with pytest.raises(ShippedWeightsError, match="is missing"):
+        shipped_policy_dir(name)
+    with pytest.raises(KeyError, match="unknown"):
+        shipped_policy_dir("no_such_policy")
