@@ -147,7 +147,8 @@ def plan(args: argparse.Namespace) -> list[Stage]:
                 "0.999", "--initial-noise", "zeros"), trained=True),
             Stage("control: evaluation", (
                 "--threads", "1", "eval", "--ckpt", str(control / "policy_run" / "policy"), "--task", CONTROL_TASK,
-                "--episodes", "20", "--seed", str(EVAL_SEED), "--num-envs", "2", "--out", str(control / "eval"))),
+                "--episodes", "20", "--seed", str(EVAL_SEED), "--out", str(control / "eval"))),  # one env: a
+            # camera-less env's empty camera specs are refused by ParallelEnv
         ]
     return stages
 
