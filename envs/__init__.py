@@ -49,8 +49,9 @@ __all__ = [
 # The attributes every env of this package exposes (batched envs copy them from a sub-env).
 # action_layout: one name per action dim; a dim that is an absolute target of a state entry carries that entry's
 # name (ALOHA's joint targets, ManiSkill's pd_joint_pos arm), so a policy can predict it relative to the state.
-ENV_ATTRIBUTES = ("camera_names", "image_size", "state_layout", "action_dim", "action_layout", "instruction",
-                  "max_episode_steps")
+# camera_zoom: {camera: factor} of the served cameras rendered zoomed in (MujocoConfig.camera_zoom; {} elsewhere).
+ENV_ATTRIBUTES = ("camera_names", "image_size", "camera_zoom", "state_layout", "action_dim", "action_layout",
+                  "instruction", "max_episode_steps")
 
 _LAZY = {
     "ManiSkillWrapper": "geoalign_rl.envs.maniskill",

@@ -64,8 +64,10 @@ import io
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -285,6 +287,8 @@ class LiberoEnv(EnvBase):
         camera_names, image_size, state_layout, action_dim, action_layout, instruction, max_episode_steps,
         suite, task_name, num_init_states, last_info.
     """
+
+    camera_zoom: ClassVar[Mapping[str, float]] = MappingProxyType({})  # cameras served as robosuite renders them
 
     state_layout = STATE_LAYOUT
 

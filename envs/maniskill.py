@@ -40,6 +40,7 @@ from __future__ import annotations
 import importlib.util
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -145,6 +146,8 @@ class ManiSkillWrapper(_EnvWrapper):
     Attributes:
         camera_names, image_size, state_layout, action_dim, action_layout, instruction, max_episode_steps.
     """
+
+    camera_zoom: ClassVar[Mapping[str, float]] = MappingProxyType({})  # cameras served as ManiSkill renders them
 
     git_url = "https://github.com/haosulab/ManiSkill"
     libname = "mani_skill"

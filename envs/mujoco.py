@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -178,6 +178,10 @@ class MujocoConfig(PresetConfig):
     cameras: tuple[str, ...] | None = None  # served camera names, in this order; None: the subclass's
     #   default; () serves no image at all (a state-only policy, e.g. with the oracle state)
     image_size: tuple[int, int] = (128, 128)  # (H, W) of every camera
+    # Optical zoom per served camera, {name: factor}: the camera's vertical field of view narrowed so
+    # its image shows the central 1/factor of the original view at the same pixel count (what a render
+    # at factor x image_size, center-cropped to image_size, shows); depth and intrinsics follow.
+    camera_zoom: dict[str, float] = field(default_factory=dict)
     depth: bool = False  # also serve metric depth per camera
     camera_params: bool = True  # also serve intrinsics / extrinsics per camera
     # Time.
@@ -199,6 +203,13 @@ class MujocoConfig(PresetConfig):
         if self.cameras is not None:
             self.cameras = tuple(self.cameras)
         check(self.cameras is None or len(set(self.cameras)) == len(self.cameras), "cameras", self.cameras, "distinct names")
+        check(isinstance(self.camera_zoom, Mapping) and all(
+            isinstance(z, (int, float)) and not isinstance(z, bool) and math.isfinite(z) and z > 0
+            for z in self.camera_zoom.values()), "camera_zoom", self.camera_zoom,
+            "a mapping of camera name to a positive zoom factor, e.g. {'cam_high': 2.0}")
+        self.camera_zoom = {str(c): float(z) for c, z in self.camera_zoom.items()}
+        check(self.cameras is None or set(self.camera_zoom) <= set(self.cameras), "camera_zoom", self.camera_zoom,
+              f"zoom factors for served cameras only ({self.cameras})")
         check(self.control_hz > 0, "control_hz", self.control_hz, "a positive rate in Hz")
         check(
             self.max_episode_steps is None or self.max_episode_steps > 0,
@@ -242,6 +253,14 @@ class MujocoEnv(EnvBase):
                 served = sorted(set(self.camera_aliases) | set(model_cams))
                 raise ConfigError(f"camera {cam!r} is not in the model: expected one of {served}")
             self._camera_ids.append(model.camera(name).id)
+        unknown = sorted(set(self.config.camera_zoom) - set(self.camera_names))
+        if unknown:
+            raise ConfigError(f"camera_zoom names {unknown}: expected served cameras ({list(self.camera_names)})")
+        self.camera_zoom = dict(self.config.camera_zoom)
+        for cam, cam_id in zip(self.camera_names, self._camera_ids):
+            if cam in self.camera_zoom:  # narrower field of view: tan(fovy / 2) divided by the factor
+                half = math.atan(math.tan(math.radians(model.cam_fovy[cam_id]) / 2) / self.camera_zoom[cam])
+                model.cam_fovy[cam_id] = math.degrees(2 * half)
         self.image_size = self.config.image_size
         substeps = 1.0 / (self.config.control_hz * model.opt.timestep)
         if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:

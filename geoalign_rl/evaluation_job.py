@@ -161,8 +161,10 @@ def run_evaluation(job: EvaluationJob, *, report: bool = True) -> str | None:
 
 def policy_env_options(config: Any) -> dict[str, Any]:
     """The :func:`~geoalign_rl.tasks.make_env` options that give a policy of ``config`` (a
-    ``GeoAlignConfig``) its observations: its cameras and image size, oracle state if it reads it."""
+    ``GeoAlignConfig``) its observations: its cameras, image size and zoom, oracle state if it reads it."""
     options: dict[str, Any] = {"cameras": tuple(config.camera_names), "image_size": tuple(config.image_size)}
+    if config.camera_zoom:
+        options["camera_zoom"] = dict(config.camera_zoom)
     if config.oracle_state:
         options["oracle"] = True
     return options

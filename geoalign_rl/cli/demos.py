@@ -81,6 +81,9 @@ def _add_env_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cameras", nargs="+", help="cameras to record (default: the task's)")
     p.add_argument("--no-images", action="store_true", help="record no camera at all (state-only demonstrations)")
     p.add_argument("--image-size", type=positive_int, help="square image size (default: the env preset's)")
+    p.add_argument("--camera-zoom", nargs="+", metavar="CAM=FACTOR",
+                   help="ALOHA: render these cameras zoomed in (e.g. cam_high=2: the central half of its view, "
+                        "as a 2x render center-cropped); the policy trained on them is evaluated with the same zoom")
     p.add_argument("--no-depth", action="store_true", help="do not record depth")
     p.add_argument("--oracle", action="store_true",
                    help="ALOHA tasks: append the task objects' poses to the state (privileged, for state-only policies)")
@@ -102,6 +105,31 @@ def _env_overrides(args: argparse.Namespace) -> dict:
         out["oracle"] = True
     if args.image_size:
         out["image_size"] = args.image_size
+    if getattr(args, "camera_zoom", None):
+        out["camera_zoom"] = parse_camera_zoom(args.camera_zoom)
+    return out
+
+
+def parse_camera_zoom(items: list[str]) -> dict[str, float]:
+    """``["cam_high=2"]`` -> ``{"cam_high": 2.0}``; a malformed item is a :class:`ConfigError` naming it.
+
+    Example:
+        >>> parse_camera_zoom(["cam_high=2", "cam_left_wrist=1.5"])
+        {'cam_high': 2.0, 'cam_left_wrist': 1.5}
+    """
+    from geoalign_rl.config import ConfigError
+
+    out = {}
+    for item in items:
+        name, _, factor = item.partition("=")
+        try:
+            value = float(factor)
+        except ValueError:
+            value = float("nan")
+        if not name or not value > 0 or value == float("inf"):
+            raise ConfigError(f"--camera-zoom {item!r} is invalid: expected CAMERA=FACTOR with a positive factor, "
+                              "e.g. cam_high=2")
+        out[name] = value
     return out
 
 

@@ -91,6 +91,7 @@ class CollectConfig(PresetConfig):
     control_mode: str | None = None  # the policy's action space
     cameras: tuple[str, ...] | None = None  # cameras to record
     image_size: int | tuple[int, int] | None = None  # None: the env preset's (128 cpu, 224 paper)
+    camera_zoom: dict[str, float] | None = None  # MuJoCo envs: {camera: zoom factor} (MujocoConfig.camera_zoom)
     depth: bool = True  # record metric depth per camera (the geometry pipeline needs it)
     oracle: bool = False  # ALOHA: append the task objects' poses to the state (privileged observation)
     env_preset: str = "cpu"  # the env's preset (image size)
@@ -142,7 +143,7 @@ class CollectConfig(PresetConfig):
         out: dict[str, Any] = {"depth": self.depth, "preset": self.env_preset}
         if self.oracle:
             out["oracle"] = True
-        for name in ("control_mode", "cameras", "image_size"):
+        for name in ("control_mode", "cameras", "image_size", "camera_zoom"):
             if getattr(self, name) is not None:
                 out[name] = getattr(self, name)
         return out

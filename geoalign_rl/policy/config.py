@@ -101,6 +101,9 @@ class GeoAlignConfig(PresetConfig):
     # Observation / action interface; checked against an environment by check_env().
     camera_names: tuple[str, ...] = ("cam_high", "cam_right_wrist")
     image_size: tuple[int, int] = (112, 112)  # (H, W) of each camera image
+    # Cameras rendered zoomed in, {name: factor} (the env's MujocoConfig.camera_zoom, from the
+    # demonstrations); evaluation builds the env with the same zoom.
+    camera_zoom: dict[str, float] = field(default_factory=dict)
     state_dim: int = 14
     action_dim: int = 14
     state_layout: tuple[str, ...] | None = None  # one name per state dim; checked when set
@@ -226,9 +229,11 @@ class GeoAlignConfig(PresetConfig):
         action_layout = getattr(env, "action_layout", None)
         relative = ({"relative_action_dims": ()} if action_layout is None
                     else relative_dims_for_layouts(layout, tuple(action_layout)))
+        zoom = getattr(env, "camera_zoom", {})
         values: dict[str, Any] = dict(
             camera_names=cameras,
             image_size=tuple(env.image_size),
+            camera_zoom={c: zoom[c] for c in cameras if c in zoom},
             state_dim=len(layout),
             state_layout=layout,
             action_dim=int(env.action_dim),
@@ -249,6 +254,7 @@ class GeoAlignConfig(PresetConfig):
     def __post_init__(self):
         self.camera_names = tuple(self.camera_names)
         self.image_size = tuple(self.image_size)
+        self.camera_zoom = {str(c): float(z) for c, z in dict(self.camera_zoom).items()}
         if self.state_layout is not None:
             self.state_layout = tuple(self.state_layout)
         check(self.variant in VARIANTS, "variant", self.variant, f"one of {VARIANTS}")
@@ -258,6 +264,8 @@ class GeoAlignConfig(PresetConfig):
               f"at least one camera for variant {self.variant!r} (only 'rgb_only' runs state-only, without images)")
         check(len(self.image_size) == 2 and all(int(s) > 0 for s in self.image_size), "image_size",
               self.image_size, "(H, W) with positive sides")
+        check(set(self.camera_zoom) <= set(self.camera_names) and all(z > 0 for z in self.camera_zoom.values()),
+              "camera_zoom", self.camera_zoom, f"positive zoom factors of cameras in camera_names {self.camera_names}")
         check(self.state_dim >= 1, "state_dim", self.state_dim, "at least 1")
         check(self.action_dim >= 1, "action_dim", self.action_dim, "at least 1")
         if self.state_layout is not None:
@@ -320,6 +328,9 @@ class GeoAlignConfig(PresetConfig):
             problems.append(f"cameras: env {tuple(env.camera_names)} vs config.camera_names {self.camera_names}")
         if tuple(env.image_size) != self.image_size:
             problems.append(f"image size: env {tuple(env.image_size)} vs config.image_size {self.image_size}")
+        zoom = dict(getattr(env, "camera_zoom", {}))
+        if zoom != self.camera_zoom:
+            problems.append(f"camera zoom: env {zoom} vs config.camera_zoom {self.camera_zoom}")
         layout = tuple(env.state_layout)
         if len(layout) != self.state_dim:
             problems.append(f"state dim: env {len(layout)} ({layout}) vs config.state_dim {self.state_dim}")

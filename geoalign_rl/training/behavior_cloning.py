@@ -81,8 +81,12 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     if cameras:
         image_shape = schema["/".join((*keys.IMAGE, cameras[0]))]["shape"]  # [3, H, W]
         overrides.setdefault("image_size", (int(image_shape[1]), int(image_shape[2])))
-    # A store collected with the oracle observation (task objects' poses in the state) makes an oracle policy.
-    overrides.setdefault("oracle_state", bool(store.manifest.get("collection", {}).get("collect", {}).get("oracle", False)))
+    # A store collected with the oracle observation (task objects' poses in the state) makes an oracle policy;
+    # one collected with zoomed cameras, a policy evaluated with the same zoom.
+    collected = store.manifest.get("collection", {}).get("collect", {})
+    overrides.setdefault("oracle_state", bool(collected.get("oracle", False)))
+    zoom = collected.get("camera_zoom") or {}
+    overrides.setdefault("camera_zoom", {c: z for c, z in zoom.items() if c in cameras})
     state_dim = schema["/".join(keys.STATE)]["shape"][-1]
     action_dim = schema[keys.ACTION]["shape"][-1]
     return GeoAlignConfig.from_preset(

@@ -59,3 +59,13 @@ def test_doctor_fails_with_a_hint_when_a_required_path_is_broken():
     )
     assert out.returncode == 1, out.stdout + out.stderr
     assert "FAIL" in out.stdout and "fix:" in out.stdout
+
+
+def test_camera_zoom_flag_parses_camera_factor_pairs_and_names_a_bad_one():
+    from geoalign_rl.cli.demos import parse_camera_zoom
+    from geoalign_rl.config import ConfigError
+
+    assert parse_camera_zoom(["cam_high=2", "cam_right_wrist=1.25"]) == {"cam_high": 2.0, "cam_right_wrist": 1.25}
+    for bad in ("cam_high", "cam_high=x", "=2", "cam_high=-1", "cam_high=inf"):
+        with pytest.raises(ConfigError, match=f"--camera-zoom '{bad}' is invalid: expected CAMERA=FACTOR"):
+            parse_camera_zoom([bad])

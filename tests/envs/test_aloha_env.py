@@ -173,6 +173,33 @@ def test_unknown_camera_is_a_clear_error():
         make_env("aloha/transfer_cube", image_size=16, cameras=("cam_nope",))
 
 
+def test_camera_zoom_serves_the_center_crop_of_a_larger_render_and_its_intrinsics():
+    """cam_high zoomed 2x at 32x32 shows what a 64x64 render shows in its central 32x32 window."""
+    zoomed = make_env("aloha/transfer_cube", image_size=32, cameras=("cam_high", "cam_right_wrist"),
+                      camera_zoom={"cam_high": 2}, depth=False)
+    plain = make_env("aloha/transfer_cube", image_size=64, cameras=("cam_high", "cam_right_wrist"), depth=False)
+    a, b = zoomed.reset(seed=3), plain.reset(seed=3)
+    assert zoomed.camera_zoom == {"cam_high": 2.0} and plain.camera_zoom == {}
+    crop = b[keys.image_key("cam_high")][:, 16:48, 16:48].int()
+    differ = (a[keys.image_key("cam_high")].int() - crop).abs().amax(0) > 8
+    assert differ.float().mean() < 0.05  # the same pixels up to rasterization at the edges
+    wrist = torch.nn.functional.avg_pool2d(b[keys.image_key("cam_right_wrist")].float(), 2)
+    assert (a[keys.image_key("cam_right_wrist")].float() - wrist).abs().mean() < 12  # not zoomed
+    # The zoomed camera's focal length in pixels is that of the 64-pixel render: 2x the unzoomed 32-pixel one.
+    f_zoom = a[keys.intrinsic_key("cam_high")][0, 0]
+    assert torch.isclose(f_zoom, b[keys.intrinsic_key("cam_high")][0, 0], rtol=1e-4)
+    assert torch.isclose(a[keys.intrinsic_key("cam_right_wrist")][0, 0] * 2,
+                         b[keys.intrinsic_key("cam_right_wrist")][0, 0], rtol=1e-4)
+    zoomed.close(), plain.close()
+
+
+@pytest.mark.parametrize("zoom, match", [({"cam_left_wrist": 2.0}, "served cameras"),
+                                         ({"cam_high": 0.0}, "positive zoom factor")])
+def test_camera_zoom_of_an_unserved_camera_or_a_bad_factor_is_a_clear_error(zoom, match):
+    with pytest.raises(ConfigError, match=match):
+        make_env("aloha/transfer_cube", image_size=16, cameras=("cam_high",), camera_zoom=zoom)
+
+
 def test_oracle_state_holds_each_objects_pose_and_yaw_harmonics():
     from geoalign_rl.envs.aloha import ORACLE_COORDINATES
     from geoalign_rl.tasks.aloha._suite import quat_yaw

@@ -59,6 +59,20 @@ def test_check_env_names_both_sides():
         cfg.check_env(object())
 
 
+def test_check_env_compares_the_camera_zoom():
+    zoomed = tiny_config(camera_zoom={"cam_a": 2})
+    assert zoomed.camera_zoom == {"cam_a": 2.0} and GeoAlignConfig.from_dict(zoomed.to_dict()) == zoomed
+    with pytest.raises(ConfigError, match=r"camera zoom: env \{\} vs config.camera_zoom \{'cam_a': 2.0\}"):
+        zoomed.check_env(MultiCamToyEnv())
+    env = MultiCamToyEnv()
+    env.camera_zoom = {"cam_a": 2.0}
+    zoomed.check_env(env)
+    with pytest.raises(ConfigError, match="camera zoom: env"):
+        tiny_config().check_env(env)
+    with pytest.raises(ConfigError, match="camera_zoom"):
+        tiny_config(camera_zoom={"cam_z": 2.0})
+
+
 def test_tiny_is_a_preset_and_tiny_config_is_it():
     from geoalign_rl.policy.config import TINY_COMPONENTS
 
