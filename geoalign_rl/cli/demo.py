@@ -147,8 +147,9 @@ def plan(args: argparse.Namespace) -> list[Stage]:
                 "0.999", "--initial-noise", "zeros"), trained=True),
             Stage("control: evaluation", (
                 "--threads", "1", "eval", "--ckpt", str(control / "policy_run" / "policy"), "--task", CONTROL_TASK,
-                "--episodes", "20", "--seed", str(EVAL_SEED), "--out", str(control / "eval"))),  # one env: a
-            # camera-less env's empty camera specs are refused by ParallelEnv
+                "--episodes", "20", "--seed", str(EVAL_SEED), "--ensemble-decay", "0.01", "--out",
+                str(control / "eval"))),  # ACT's temporal ensembling, rung 1's execution (LADDER.md); one env:
+            # a camera-less env's empty camera specs are refused by ParallelEnv
         ]
     return stages
 

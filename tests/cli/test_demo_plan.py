@@ -23,7 +23,9 @@ def test_the_default_loads_the_shipped_policy_and_evaluates_it_on_held_out_seeds
     assert ev[ev.index("--record") + 1] == "1"
     assert " ".join(entry.eval_argv) in " ".join(ev)  # evaluated as its result was measured
     assert [s.name for s in plan_.values() if s.trained] == ["GEP post-training", "control: state-only policy"]
-    assert plan_["control: evaluation"].argv[plan_["control: evaluation"].argv.index("--task") + 1] == CONTROL_TASK
+    control = plan_["control: evaluation"].argv
+    assert control[control.index("--task") + 1] == CONTROL_TASK
+    assert control[control.index("--ensemble-decay") + 1] == "0.01"  # rung 1's execution (benchmarks/LADDER.md)
 
 
 def test_from_scratch_runs_the_commands_that_made_the_shipped_policy(tmp_path):

@@ -103,6 +103,7 @@ def test_a_killed_render_resumes_to_the_same_dataset(tmp_path, monkeypatch):
     assert resumed.meta == reference.meta and not partial.exists()
 
 
+@pytest.mark.slow  # 19 s (SAPIEN scene build); the MuJoCo and library renders cover the writer by default
 def test_render_maniskill(tmp_path):
     cfg = RenderConfig.from_preset("cpu", source="maniskill", tasks=("PickCube-v1",), episodes=1, frames_per_episode=2, width=48, height=48)
     ds = render_dataset(cfg, tmp_path / "ms")

@@ -80,6 +80,7 @@ class _Killed(BaseException):
     """Stands for SIGKILL: no handler of post_train runs for it (no checkpoint on the way out)."""
 
 
+@pytest.mark.slow  # 21 s; test_interrupt_then_resume_gives_the_same_weights covers resuming by default
 def test_kill_between_checkpoints_resumes_to_identical_weights_and_log(tiny_dataset, tmp_path, monkeypatch):
     config = cfg(epochs=2, ckpt_interval=2)  # 2 x 4 steps, a checkpoint every 2
     reference = load_depth_anything_v2(post_train(config, tiny_dataset.path, tmp_path / "ref"))
