@@ -318,13 +318,12 @@ def _chunk_latencies(config: AblationConfig, policy_dir: Path, task: str) -> lis
     import torch
     from tensordict import TensorDict
 
-    from geoalign_rl.evaluation_job import policy_env_options
     from geoalign_rl.tasks import make_env
     from geoalign_rl.policy.checkpoint import load_policy
 
     actor = load_policy(policy_dir)
     actor.eval()
-    env = make_env(task, **policy_env_options(actor.config))
+    env = make_env(task, **actor.config.env_options())
     latencies: list[float] = []
     try:
         with torch.inference_mode():

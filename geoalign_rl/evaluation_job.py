@@ -56,7 +56,7 @@ from typing import Any
 
 from geoalign_rl.config import check
 
-__all__ = ["EvaluationJob", "run_evaluation", "evaluation_lock", "write_report", "policy_env_options"]
+__all__ = ["EvaluationJob", "run_evaluation", "evaluation_lock", "write_report"]
 
 
 def _is_count(value: Any, low: int) -> bool:
@@ -159,17 +159,6 @@ def run_evaluation(job: EvaluationJob, *, report: bool = True) -> str | None:
         return write_report(job.out) if report else None
 
 
-def policy_env_options(config: Any) -> dict[str, Any]:
-    """The :func:`~geoalign_rl.tasks.make_env` options that give a policy of ``config`` (a
-    ``GeoAlignConfig``) its observations: its cameras, image size and zoom, oracle state if it reads it."""
-    options: dict[str, Any] = {"cameras": tuple(config.camera_names), "image_size": tuple(config.image_size)}
-    if config.camera_zoom:
-        options["camera_zoom"] = dict(config.camera_zoom)
-    if config.oracle_state:
-        options["oracle"] = True
-    return options
-
-
 def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:
     """The job's policy: ``(policy, config, fields, provenance, env_options)``.
 
@@ -199,7 +188,7 @@ def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any],
                   "initial_noise": config.initial_noise, "ensemble_decay": config.ensemble_decay}
         provenance.update(checkpoint=weights_digest(job.checkpoint), replan_every=policy.replan_every,
                           initial_noise=config.initial_noise, ensemble_decay=config.ensemble_decay)
-        options = policy_env_options(config)
+        options = config.env_options()
     if job.finetuned is not None:
         from geoalign_rl.finetune.dsrl import load_finetuned_policy
 
@@ -209,7 +198,7 @@ def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any],
         fields = {"variant": job.label or f"{config.variant}+dsrl", "checkpoint": str(job.finetuned.resolve())}
         digests = [weights_digest(job.finetuned / part) for part in ("base_policy", "latent_policy")]
         provenance.update(checkpoint="+".join(digests), replan_every=policy.replan_every)
-        options = policy_env_options(config)
+        options = config.env_options()
     provenance["variant"] = fields["variant"]
     if job.max_steps:
         options["max_episode_steps"] = job.max_steps

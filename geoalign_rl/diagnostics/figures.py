@@ -272,7 +272,7 @@ def rollout_inputs(actor, task: str, *, seed: int = 0, steps: int = 0) -> dict[s
     cfg = actor.config
     if keys.GEP_STAGE not in actor.module:
         raise ValueError(f"variant {cfg.variant!r} has no GEP branch: no depth or attention figures")
-    env = make_env(task, cameras=tuple(cfg.camera_names), image_size=tuple(cfg.image_size), depth=True)
+    env = make_env(task, **cfg.env_options(), depth=True)
     try:
         cfg.check_env(env)
         td = env.reset(TensorDict({keys.SEED: torch.tensor([int(seed)])}, []))

@@ -171,7 +171,7 @@ class DSRLTrainer:
         self.task = task
         self.base = FrozenBase(load_policy(base_copy))
         cfg = self.base.config
-        overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size), **(env_overrides or {})}
+        overrides = {**cfg.env_options(), **(env_overrides or {})}  # its cameras, zoom, oracle state
         if env_factory is None:
             from functools import partial
 

@@ -313,6 +313,21 @@ class GeoAlignConfig(PresetConfig):
         return dataclasses.replace(self.gep, checkpoint=ckpt, frozen=(v != "unfrozen_encoder"))
 
     # -- environment ---------------------------------------------------------------------------
+    def env_options(self) -> dict[str, Any]:
+        """The ``make_env`` options that give this policy its observations: its cameras, image size and
+        zoom, and the oracle state if it reads it.
+
+        Example:
+            >>> GeoAlignConfig.from_preset("cpu", camera_zoom={"cam_high": 2}).env_options()
+            {'cameras': ('cam_high', 'cam_right_wrist'), 'image_size': (112, 112), 'camera_zoom': {'cam_high': 2.0}}
+        """
+        options: dict[str, Any] = {"cameras": tuple(self.camera_names), "image_size": tuple(self.image_size)}
+        if self.camera_zoom:
+            options["camera_zoom"] = dict(self.camera_zoom)
+        if self.oracle_state:
+            options["oracle"] = True
+        return options
+
     def check_env(self, env: Any) -> None:
         """Raises :class:`ConfigError` naming both sides when ``env`` does not match this config.
 

@@ -86,7 +86,6 @@ def test_policy_config_follows_the_store(tmp_path, aloha_shaped_store):
 
 def test_a_store_of_zoomed_cameras_makes_a_policy_evaluated_with_that_zoom(tmp_path):
     from geoalign_rl.demos import DemoStore
-    from geoalign_rl.evaluation_job import policy_env_options
     from geoalign_rl.training.behavior_cloning import policy_config_for_store
     from tests.conftest import write_aloha_shaped_store
 
@@ -96,8 +95,8 @@ def test_a_store_of_zoomed_cameras_makes_a_policy_evaluated_with_that_zoom(tmp_p
     store.manifest["collection"] = {"collect": {"camera_zoom": {"cam_high": 2.0, "cam_left_wrist": 3.0}}}
     cfg = policy_config_for_store(store, "cpu", "rgb_only")
     assert cfg.camera_zoom == {"cam_high": 2.0}  # only the policy's cameras
-    assert policy_env_options(cfg)["camera_zoom"] == {"cam_high": 2.0}
-    assert "camera_zoom" not in policy_env_options(cfg.replace(camera_zoom={}))
+    assert cfg.env_options()["camera_zoom"] == {"cam_high": 2.0}
+    assert "camera_zoom" not in cfg.replace(camera_zoom={}).env_options()
 
 
 def test_held_out_episodes_are_not_trained_on_and_their_action_error_is_logged(store, tmp_path):
