@@ -45,14 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     actor = load_policy(args.ckpt)
     actor.eval()
     cfg = actor.config
-    overrides = {"cameras": tuple(cfg.camera_names), "image_size": tuple(cfg.image_size)}
-    if cfg.oracle_state:
-        overrides["oracle"] = True
     settings = [(r, n, None) for r, n in itertools.product(args.replan, args.noise)]
     settings += [(1, n, k) for k, n in itertools.product(args.ensemble, args.noise)]
     print(f"| replan every | initial noise | ensemble decay | success ({args.episodes} episodes, seeds {args.seed}+) | wall s |")
     print("| ---: | --- | ---: | --- | ---: |")
-    env = make_env(args.task, **overrides)
+    env = make_env(args.task, **cfg.env_options())  # its cameras, zoom and oracle state
+    cfg.check_env(env)
     try:
         for replan, noise, decay in settings:
             actor.set_inference(initial_noise=noise)

@@ -284,7 +284,7 @@ class LiberoEnv(EnvBase):
         config: a :class:`LiberoConfig`; or its fields as keyword arguments.
 
     Attributes:
-        camera_names, image_size, state_layout, action_dim, action_layout, instruction, max_episode_steps,
+        camera_names, image_size, camera_zoom (none), state_layout, action_dim, action_layout, instruction, max_episode_steps,
         suite, task_name, num_init_states, last_info.
     """
 

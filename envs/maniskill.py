@@ -144,7 +144,7 @@ class ManiSkillWrapper(_EnvWrapper):
         camera_params: serve intrinsics and extrinsics.
 
     Attributes:
-        camera_names, image_size, state_layout, action_dim, action_layout, instruction, max_episode_steps.
+        camera_names, image_size, camera_zoom (none), state_layout, action_dim, action_layout, instruction, max_episode_steps.
     """
 
     camera_zoom: ClassVar[Mapping[str, float]] = MappingProxyType({})  # cameras served as ManiSkill renders them

@@ -22,6 +22,14 @@ def test_every_shipped_policy_matches_its_digests_and_loads(name):
     train = entry.train_argv
     assert train[train.index("--variant") + 1] == entry.variant
     assert entry.collect_argv[entry.collect_argv.index("--task") + 1] == entry.task
+    # The observations its demonstrations were recorded with are the ones its config asks evaluation for.
+    from geoalign_rl.cli import build_parser
+    from geoalign_rl.cli.demos import parse_camera_zoom
+
+    collect = build_parser().parse_args([*entry.collect_argv, "--out", "unused"])
+    assert tuple(collect.cameras) == actor.config.camera_names
+    assert (collect.image_size, collect.image_size) == actor.config.image_size
+    assert parse_camera_zoom(collect.camera_zoom or []) == actor.config.camera_zoom
 
 
 def test_a_changed_or_missing_file_is_refused(tmp_path, monkeypatch):

@@ -44,6 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--noise-correlation", type=float, default=0.9, metavar="RHO",
                    help="step-to-step correlation of that noise, in [0, 1) (default 0.9)")
     _add_env_flags(c)
+    c.add_argument("--camera-zoom", nargs="+", metavar="CAM=FACTOR",
+                   help="aloha/ tasks: render these cameras with a field of view narrowed by FACTOR (cam_high=2: the "
+                        "central half of its view, as a 2x render center-cropped); a policy trained on the store is "
+                        "evaluated with the same zoom")
     c.set_defaults(func=run_collect)
 
     i = actions.add_parser("import", help="import ManiSkill trajectories or LIBERO demo files into a store",
@@ -81,9 +85,6 @@ def _add_env_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cameras", nargs="+", help="cameras to record (default: the task's)")
     p.add_argument("--no-images", action="store_true", help="record no camera at all (state-only demonstrations)")
     p.add_argument("--image-size", type=positive_int, help="square image size (default: the env preset's)")
-    p.add_argument("--camera-zoom", nargs="+", metavar="CAM=FACTOR",
-                   help="ALOHA: render these cameras zoomed in (e.g. cam_high=2: the central half of its view, "
-                        "as a 2x render center-cropped); the policy trained on them is evaluated with the same zoom")
     p.add_argument("--no-depth", action="store_true", help="do not record depth")
     p.add_argument("--oracle", action="store_true",
                    help="ALOHA tasks: append the task objects' poses to the state (privileged, for state-only policies)")
@@ -126,9 +127,9 @@ def parse_camera_zoom(items: list[str]) -> dict[str, float]:
             value = float(factor)
         except ValueError:
             value = float("nan")
-        if not name or not value > 0 or value == float("inf"):
+        if not name or not value > 0 or value == float("inf") or name in out:
             raise ConfigError(f"--camera-zoom {item!r} is invalid: expected CAMERA=FACTOR with a positive factor, "
-                              "e.g. cam_high=2")
+                              "once per camera, e.g. cam_high=2")
         out[name] = value
     return out
 

@@ -44,7 +44,7 @@ from typing import Any, Callable, ClassVar
 
 import torch
 
-from geoalign_rl.config import PresetConfig, check
+from geoalign_rl.config import ConfigError, PresetConfig, check
 from geoalign_rl.demos.store import DemoWriter
 from geoalign_rl.progress import get_logger
 
@@ -123,6 +123,8 @@ class CollectConfig(PresetConfig):
         check(self.seed >= 0, "seed", self.seed, "a non-negative seed")
         check(not self.oracle or self.task.startswith("aloha/"), "oracle", self.oracle,
               f"False for {self.task!r}: the oracle observation exists for aloha/ tasks only")
+        check(not self.camera_zoom or self.task.startswith("aloha/"), "camera_zoom", self.camera_zoom,
+              f"None for {self.task!r}: camera zoom exists for the MuJoCo (aloha/) tasks only")
         check(isinstance(self.action_noise, (int, float)) and math.isfinite(self.action_noise) and self.action_noise >= 0,
               "action_noise", self.action_noise, "a finite std >= 0 (radians)")
         check(0 <= self.noise_correlation < 1, "noise_correlation", self.noise_correlation, "a number in [0, 1)")
@@ -169,6 +171,13 @@ def collect(config: CollectConfig, out: str | os.PathLike) -> CollectReport:
 
     spec = get_task(config.task)  # a clear KeyError for an unknown task
     out = Path(out)
+    if (out / "manifest.json").exists():  # topping up: the zoom is in no schema, so check it here
+        with DemoWriter(out) as writer:
+            recorded = writer.manifest.get("collection", {}).get("collect", {})
+            if writer.num_episodes and (recorded.get("camera_zoom") or None) != (config.camera_zoom or None):
+                raise ConfigError(f"camera_zoom={config.camera_zoom!r} is invalid for {out}: expected the zoom its "
+                                  f"{writer.num_episodes} episodes were recorded with, "
+                                  f"{recorded.get('camera_zoom') or None!r} (or another --out)")
     with DemoWriter(out, metadata={"collect": config.to_dict()}) as writer:
         before = _successes(writer, config.task)
     seed = config.seed

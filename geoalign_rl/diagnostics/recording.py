@@ -27,8 +27,8 @@ entity                                what
 The recording is written to a temporary file and moved into place when the episode ends. Open it
 with ``rerun FILE.rrd``; check it with ``rerun rrd verify FILE.rrd``. Usage::
 
-    env = make_env("aloha/plate_top", depth=True, cameras=cfg.camera_names, image_size=cfg.image_size)
     actor = load_policy("runs/policy/policy", keep_intermediates=True)
+    env = make_env("aloha/plate_top", depth=True, **actor.config.env_options())  # its cameras, zoom, oracle state
     record_episode(env, actor, "runs/rec/plate_top_seed0.rrd", seed=0)
 """
 

@@ -44,6 +44,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -180,6 +181,21 @@ class GeoAlignConfig(PresetConfig):
         """:meth:`PresetConfig.from_dict`, dropping the :attr:`RETIRED_FIELDS` of configs saved before."""
         return super().from_dict(cls.without_retired(values))
 
+    # Fields added since runs were first saved, with the value that is what older code did (no zoom):
+    # a run.json saved before a field existed resumes with it (see upgraded()).
+    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}}
+
+    @classmethod
+    def upgraded(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """``values`` (a :meth:`to_dict`, possibly of an older version) without the :attr:`RETIRED_FIELDS`
+        and with the :attr:`ADDED_FIELDS` it lacks, so a run saved by older code compares equal.
+
+        Example:
+            >>> GeoAlignConfig.upgraded({"horizon": 16, "lr": 1e-4})
+            {'horizon': 16, 'camera_zoom': {}}
+        """
+        return {**cls.without_retired(values), **{k: v for k, v in cls.ADDED_FIELDS.items() if k not in values}}
+
     @classmethod
     def without_retired(cls, values: Mapping[str, Any]) -> dict[str, Any]:
         """``values`` (a :meth:`to_dict`, possibly of an older version) without the :attr:`RETIRED_FIELDS`.
@@ -245,7 +261,7 @@ class GeoAlignConfig(PresetConfig):
         if isinstance(given, Mapping) and "relative_action_dims" in given:
             values["processor"] = {}  # the given action representation replaces the env's
         for name, value in overrides.items():
-            if isinstance(value, Mapping) and isinstance(values.get(name), dict):
+            if isinstance(value, Mapping) and isinstance(values.get(name), dict) and name != "camera_zoom":
                 values[name] = {**values[name], **value}
             else:
                 values[name] = value
@@ -254,7 +270,11 @@ class GeoAlignConfig(PresetConfig):
     def __post_init__(self):
         self.camera_names = tuple(self.camera_names)
         self.image_size = tuple(self.image_size)
-        self.camera_zoom = {str(c): float(z) for c, z in dict(self.camera_zoom).items()}
+        check(isinstance(self.camera_zoom, Mapping) and all(
+            isinstance(z, (int, float)) and not isinstance(z, bool) and math.isfinite(z) and z > 0
+            for z in self.camera_zoom.values()), "camera_zoom", self.camera_zoom,
+            "a mapping of camera name to a finite positive zoom factor, e.g. {'cam_high': 2.0}")
+        self.camera_zoom = {str(c): float(z) for c, z in self.camera_zoom.items()}
         if self.state_layout is not None:
             self.state_layout = tuple(self.state_layout)
         check(self.variant in VARIANTS, "variant", self.variant, f"one of {VARIANTS}")
@@ -264,8 +284,8 @@ class GeoAlignConfig(PresetConfig):
               f"at least one camera for variant {self.variant!r} (only 'rgb_only' runs state-only, without images)")
         check(len(self.image_size) == 2 and all(int(s) > 0 for s in self.image_size), "image_size",
               self.image_size, "(H, W) with positive sides")
-        check(set(self.camera_zoom) <= set(self.camera_names) and all(z > 0 for z in self.camera_zoom.values()),
-              "camera_zoom", self.camera_zoom, f"positive zoom factors of cameras in camera_names {self.camera_names}")
+        check(set(self.camera_zoom) <= set(self.camera_names), "camera_zoom", self.camera_zoom,
+              f"zoom factors of cameras in camera_names {self.camera_names}")
         check(self.state_dim >= 1, "state_dim", self.state_dim, "at least 1")
         check(self.action_dim >= 1, "action_dim", self.action_dim, "at least 1")
         if self.state_layout is not None:

@@ -85,8 +85,7 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     # one collected with zoomed cameras, a policy evaluated with the same zoom.
     collected = store.manifest.get("collection", {}).get("collect", {})
     overrides.setdefault("oracle_state", bool(collected.get("oracle", False)))
-    zoom = collected.get("camera_zoom") or {}
-    overrides.setdefault("camera_zoom", {c: z for c, z in zoom.items() if c in cameras})
+    overrides.setdefault("camera_zoom", _store_camera_zoom(store, cameras))
     state_dim = schema["/".join(keys.STATE)]["shape"][-1]
     action_dim = schema[keys.ACTION]["shape"][-1]
     return GeoAlignConfig.from_preset(
@@ -261,6 +260,12 @@ def export_run_policy(run_dir: str | os.PathLike, out: str | os.PathLike) -> tup
     return save_policy(final.actor_network, out), int(state["step"])
 
 
+def _store_camera_zoom(store: DemoStore, cameras: tuple[str, ...]) -> dict[str, float]:
+    """The zoom its collection recorded for ``cameras`` (``demos collect --camera-zoom``; ``{}``: none)."""
+    zoom = store.manifest.get("collection", {}).get("collect", {}).get("camera_zoom") or {}
+    return {c: float(z) for c, z in zoom.items() if c in cameras}
+
+
 def _check_store(config, store) -> None:
     """Raises :class:`ConfigError` naming both sides when a resolved policy config does not fit ``store``."""
     schema = store.schema
@@ -277,6 +282,9 @@ def _check_store(config, store) -> None:
         problems.append(f"state dim: store {state_dim} vs config.state_dim {config.state_dim}")
     if action_dim != config.action_dim:
         problems.append(f"action dim: store {action_dim} vs config.action_dim {config.action_dim}")
+    zoom = _store_camera_zoom(store, config.camera_names)
+    if zoom != config.camera_zoom:
+        problems.append(f"camera zoom: store {zoom} vs config.camera_zoom {config.camera_zoom}")
     if problems:
         raise ConfigError(f"the policy config does not fit the demonstrations in {store.root}: " + "; ".join(problems)
                           + " (policy_config_for_store fits one to them)")
@@ -284,7 +292,8 @@ def _check_store(config, store) -> None:
 
 def _drop_retired_policy_fields(run_dir: Path) -> None:
     """Rewrites a ``run.json`` started by older code without the policy fields that no longer exist
-    (``GeoAlignConfig.RETIRED_FIELDS``: optimizer settings the run never read), so the run resumes."""
+    (``GeoAlignConfig.RETIRED_FIELDS``: optimizer settings the run never read) and with the fields added
+    since at the value older code behaved as (``GeoAlignConfig.ADDED_FIELDS``), so the run resumes."""
     from geoalign_rl.atomic import atomic_write_text
     from geoalign_rl.policy.config import GeoAlignConfig
 
@@ -294,11 +303,12 @@ def _drop_retired_policy_fields(run_dir: Path) -> None:
     except (FileNotFoundError, json.JSONDecodeError):
         return  # nothing to migrate (an unreadable file is refused by the pin)
     policy = saved.get("policy") if isinstance(saved, dict) else None
-    if not isinstance(policy, dict) or not set(policy) & set(GeoAlignConfig.RETIRED_FIELDS):
+    if not isinstance(policy, dict) or GeoAlignConfig.upgraded(policy) == policy:
         return
-    saved["policy"] = GeoAlignConfig.without_retired(policy)
-    log.info("%s: dropping the policy's retired fields %s (TrainConfig owns them)", path,
-             sorted(set(policy) & set(GeoAlignConfig.RETIRED_FIELDS)))
+    saved["policy"] = GeoAlignConfig.upgraded(policy)
+    log.info("%s: dropping the policy's retired fields %s (TrainConfig owns them), adding %s at their old behaviour",
+             path, sorted(set(policy) & set(GeoAlignConfig.RETIRED_FIELDS)),
+             sorted(set(GeoAlignConfig.ADDED_FIELDS) - set(policy)))
     atomic_write_text(path, json.dumps(saved, indent=2))
 
 

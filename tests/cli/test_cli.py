@@ -69,3 +69,5 @@ def test_camera_zoom_flag_parses_camera_factor_pairs_and_names_a_bad_one():
     for bad in ("cam_high", "cam_high=x", "=2", "cam_high=-1", "cam_high=inf"):
         with pytest.raises(ConfigError, match=f"--camera-zoom '{bad}' is invalid: expected CAMERA=FACTOR"):
             parse_camera_zoom([bad])
+    with pytest.raises(ConfigError, match="--camera-zoom 'cam_high=3' is invalid: .* once per camera"):
+        parse_camera_zoom(["cam_high=2", "cam_high=3"])

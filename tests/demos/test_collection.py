@@ -181,3 +181,21 @@ def test_noise_injection_perturbs_what_runs_and_keeps_the_experts_action(toy_tas
         CollectConfig(task="maniskill/PickCube-v1", num=1, action_noise=0.1)
     report = collect(CollectConfig(task=toy_task, num=1, depth=False, action_noise=0.05), tmp_path)
     assert report.episodes == 1
+
+
+def test_camera_zoom_is_for_aloha_tasks_and_a_top_up_keeps_the_stores_zoom(tmp_path):
+    from geoalign_rl.demos import DemoWriter
+    from tests.conftest import write_aloha_shaped_store
+
+    with pytest.raises(ConfigError, match="camera zoom exists for the MuJoCo"):
+        CollectConfig(task="maniskill/PickCube-v1", num=1, camera_zoom={"base_camera": 2.0})
+    root = write_aloha_shaped_store(tmp_path / "zoomed", task="aloha/transfer_cube")
+    with DemoWriter(root, metadata={"collect": {"camera_zoom": {"cam_high": 2.0}}}):
+        pass
+    # refused before any env is built or the manifest is touched: the episodes were recorded zoomed
+    before = (root / "manifest.json").read_text()
+    with pytest.raises(ConfigError, match=r"camera_zoom=None is invalid .* recorded with, \{'cam_high': 2.0\}"):
+        collect(CollectConfig(task="aloha/transfer_cube", num=5), root)
+    with pytest.raises(ConfigError, match="camera_zoom=\\{'cam_high': 3.0\\} is invalid"):
+        collect(CollectConfig(task="aloha/transfer_cube", num=5, camera_zoom={"cam_high": 3.0}), root)
+    assert (root / "manifest.json").read_text() == before

@@ -178,19 +178,23 @@ def test_camera_zoom_serves_the_center_crop_of_a_larger_render_and_its_intrinsic
     zoomed = make_env("aloha/transfer_cube", image_size=32, cameras=("cam_high", "cam_right_wrist"),
                       camera_zoom={"cam_high": 2}, depth=False)
     plain = make_env("aloha/transfer_cube", image_size=64, cameras=("cam_high", "cam_right_wrist"), depth=False)
-    a, b = zoomed.reset(seed=3), plain.reset(seed=3)
-    assert zoomed.camera_zoom == {"cam_high": 2.0} and plain.camera_zoom == {}
-    crop = b[keys.image_key("cam_high")][:, 16:48, 16:48].int()
-    differ = (a[keys.image_key("cam_high")].int() - crop).abs().amax(0) > 8
-    assert differ.float().mean() < 0.05  # the same pixels up to rasterization at the edges
-    wrist = torch.nn.functional.avg_pool2d(b[keys.image_key("cam_right_wrist")].float(), 2)
-    assert (a[keys.image_key("cam_right_wrist")].float() - wrist).abs().mean() < 12  # not zoomed
-    # The zoomed camera's focal length in pixels is that of the 64-pixel render: 2x the unzoomed 32-pixel one.
-    f_zoom = a[keys.intrinsic_key("cam_high")][0, 0]
-    assert torch.isclose(f_zoom, b[keys.intrinsic_key("cam_high")][0, 0], rtol=1e-4)
-    assert torch.isclose(a[keys.intrinsic_key("cam_right_wrist")][0, 0] * 2,
-                         b[keys.intrinsic_key("cam_right_wrist")][0, 0], rtol=1e-4)
-    zoomed.close(), plain.close()
+    try:
+        seed = zoomed.reset().empty().set(keys.SEED, torch.tensor([3]))
+        a, b = zoomed.reset(seed.clone()), plain.reset(seed.clone())
+        np.testing.assert_array_equal(zoomed.physics.body_pos("box"), plain.physics.body_pos("box"))  # one scene
+        assert zoomed.camera_zoom == {"cam_high": 2.0} and plain.camera_zoom == {}
+        crop = b[keys.image_key("cam_high")][:, 16:48, 16:48].int()
+        differ = (a[keys.image_key("cam_high")].int() - crop).abs().amax(0) > 8
+        assert differ.float().mean() < 0.05  # the same pixels up to rasterization at the edges
+        wrist = torch.nn.functional.avg_pool2d(b[keys.image_key("cam_right_wrist")].float(), 2)
+        assert (a[keys.image_key("cam_right_wrist")].float() - wrist).abs().mean() < 12  # not zoomed
+        # The zoomed camera's focal length in pixels is that of the 64-pixel render: 2x the unzoomed 32-pixel one.
+        f_zoom = a[keys.intrinsic_key("cam_high")][0, 0]
+        assert torch.isclose(f_zoom, b[keys.intrinsic_key("cam_high")][0, 0], rtol=1e-4)
+        assert torch.isclose(a[keys.intrinsic_key("cam_right_wrist")][0, 0] * 2,
+                             b[keys.intrinsic_key("cam_right_wrist")][0, 0], rtol=1e-4)
+    finally:
+        zoomed.close(), plain.close()
 
 
 @pytest.mark.parametrize("zoom, match", [({"cam_left_wrist": 2.0}, "served cameras"),

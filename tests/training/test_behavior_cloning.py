@@ -85,15 +85,15 @@ def test_policy_config_follows_the_store(tmp_path, aloha_shaped_store):
 
 
 def test_a_store_of_zoomed_cameras_makes_a_policy_evaluated_with_that_zoom(tmp_path):
-    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.demos import DemoStore, DemoWriter
     from geoalign_rl.training.behavior_cloning import policy_config_for_store
     from tests.conftest import write_aloha_shaped_store
 
     root = write_aloha_shaped_store(tmp_path / "zoomed")
-    store = DemoStore(root)
-    assert policy_config_for_store(store, "cpu", "rgb_only").camera_zoom == {}  # none recorded, none assumed
-    store.manifest["collection"] = {"collect": {"camera_zoom": {"cam_high": 2.0, "cam_left_wrist": 3.0}}}
-    cfg = policy_config_for_store(store, "cpu", "rgb_only")
+    assert policy_config_for_store(DemoStore(root), "cpu", "rgb_only").camera_zoom == {}  # none recorded, none assumed
+    with DemoWriter(root, metadata={"collect": {"camera_zoom": {"cam_high": 2.0, "cam_left_wrist": 3.0}}}):
+        pass
+    cfg = policy_config_for_store(DemoStore(root), "cpu", "rgb_only")
     assert cfg.camera_zoom == {"cam_high": 2.0}  # only the policy's cameras
     assert cfg.env_options()["camera_zoom"] == {"cam_high": 2.0}
     assert "camera_zoom" not in cfg.replace(camera_zoom={}).env_options()

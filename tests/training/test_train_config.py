@@ -66,6 +66,7 @@ def test_a_run_started_before_the_optimizer_fields_moved_resumes(aloha_shaped_st
                  show_progress=False)
     pinned = json.loads((run / "run.json").read_text())
     pinned["policy"].update(lr=1e-4, weight_decay=1e-5, gep_lr=5e-6)  # what the code before pinned
+    del pinned["policy"]["camera_zoom"]  # older code had no zoom (GeoAlignConfig.ADDED_FIELDS)
     (run / "run.json").write_text(json.dumps(pinned, indent=2))
     train_policy(aloha_shaped_store, run, policy_config=policy, train_config=_train(),
                  show_progress=False)  # resumes (nothing left to train) instead of refusing other settings
@@ -73,3 +74,17 @@ def test_a_run_started_before_the_optimizer_fields_moved_resumes(aloha_shaped_st
     with pytest.raises(ConfigError, match="other settings"):  # other settings are still refused
         train_policy(aloha_shaped_store, run, policy_config=policy.replace(horizon=3),
                      train_config=_train(), show_progress=False)
+
+
+def test_a_policy_config_without_the_stores_camera_zoom_is_refused(tmp_path):
+    from geoalign_rl.demos import DemoWriter
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "zoomed")
+    with DemoWriter(root, metadata={"collect": {"camera_zoom": {"cam_high": 2.0}}}):
+        pass
+    policy = policy_config_for_store(root, "tiny", "rgb_only")
+    assert policy.camera_zoom == {"cam_high": 2.0}
+    with pytest.raises(ConfigError, match=r"camera zoom: store \{'cam_high': 2.0\} vs config.camera_zoom \{\}"):
+        train_policy(root, tmp_path / "run", policy_config=policy.replace(camera_zoom={}), train_config=_train(),
+                     show_progress=False)
