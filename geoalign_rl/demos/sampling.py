@@ -45,6 +45,9 @@ from geoalign_rl.demos.store import DemoStore, DemoStoreError
 
 __all__ = ["ActionChunkSampler"]
 
+# Most elements of the [b, H, H, action_dim] window tensor that one pass of the chunk transform builds.
+_WINDOW_ELEMENTS = 1 << 24
+
 
 class ActionChunkSampler:
     """Samples ``[B]`` batches of observation + action chunk + pad mask from a :class:`DemoStore`.
@@ -139,25 +142,34 @@ class ActionChunkSampler:
     def sample_at(self, rows: torch.Tensor) -> TensorDict:
         """The batch for the given frame ``rows`` of the store (``[B]`` int64)."""
         rows = torch.as_tensor(rows, dtype=torch.int64)
-        last = self._last[rows]  # [B] last row of each sampled frame's episode
-        window = torch.minimum(rows[:, None] + torch.arange(self.horizon), last[:, None])  # [B, H]
-        windows = TensorDict(
-            {
-                keys.ACTION: self._actions[window],  # [B, H, action_dim]
-                ("next", keys.DONE): (window == last[:, None]).unsqueeze(-1),  # [B, H, 1] episode end
-            },
-            batch_size=window.shape,
-        )
-        windows = self._chunk(windows)  # chunks for every step of each window; the first is ours
+        # The transform builds the chunk of every step of a window ([b, H, H, action_dim]) and only the
+        # first is kept, so rows go through it in pieces of bounded size (all 36k frames of a store at
+        # H = 100 would otherwise take 20 GB).
+        piece = max(1, _WINDOW_ELEMENTS // (self.horizon * self.horizon * self._actions.shape[-1]))
+        chunks, pads = zip(*(self._first_chunks(part) for part in rows.split(piece)))
         # Only the sampled frames' observations are read from the memory map (one copy).
         frames = self.store.frames.select(*self.obs_keys, keys.EPISODE, keys.STEP)[rows]
         batch = frames.apply(lambda x: x.as_subclass(torch.Tensor))
         batch.set(keys.ACTION, self._actions[rows])  # [B, action_dim]
-        batch.set(keys.ACTION_CHUNK, windows[keys.ACTION_CHUNK][:, 0])  # [B, H, action_dim]
-        batch.set(keys.ACTION_IS_PAD, windows[keys.ACTION_IS_PAD][:, 0])  # [B, H]
+        batch.set(keys.ACTION_CHUNK, torch.cat(chunks))  # [B, H, action_dim]
+        batch.set(keys.ACTION_IS_PAD, torch.cat(pads))  # [B, H]
         episode = batch[keys.EPISODE].tolist()
         batch.set(keys.INSTRUCTION, NonTensorStack(*[self._instruction[e] for e in episode], batch_size=[len(episode)]))
         return batch
+
+    def _first_chunks(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chunk ``[b, H, action_dim]`` and its padding mask ``[b, H]`` starting at each of ``rows``."""
+        last = self._last[rows]  # [b] last row of each sampled frame's episode
+        window = torch.minimum(rows[:, None] + torch.arange(self.horizon), last[:, None])  # [b, H]
+        windows = TensorDict(
+            {
+                keys.ACTION: self._actions[window],  # [b, H, action_dim]
+                ("next", keys.DONE): (window == last[:, None]).unsqueeze(-1),  # [b, H, 1] episode end
+            },
+            batch_size=window.shape,
+        )
+        windows = self._chunk(windows)  # chunks for every step of each window; the first is ours
+        return windows[keys.ACTION_CHUNK][:, 0], windows[keys.ACTION_IS_PAD][:, 0]
 
     def __iter__(self) -> Iterator[TensorDict]:
         while True:

@@ -43,6 +43,24 @@ def test_chunks_are_the_next_16_actions_padded_at_episode_ends(store):
         assert torch.equal(batch[keys.STATE][row], torch.tensor([float(t), -float(t)]))
 
 
+def test_long_horizons_are_chunked_in_pieces_with_the_same_result(store, monkeypatch):
+    # The chunk transform builds [b, H, H, A]: rows go through it in pieces (all frames of a real store
+    # at H = 100 took 20 GB in one pass). Pieces of one row give the same batch as one pass.
+    from geoalign_rl.demos import sampling
+
+    rows = torch.arange(store.num_frames)
+    one_pass = ActionChunkSampler(store, horizon=12, obs_keys=[keys.STATE]).sample_at(rows)
+    monkeypatch.setattr(sampling, "_WINDOW_ELEMENTS", 1)
+    calls = []
+    sampler = ActionChunkSampler(store, horizon=12, obs_keys=[keys.STATE])
+    real = sampler._chunk.forward
+    monkeypatch.setattr(sampler._chunk, "forward", lambda td: calls.append(td.batch_size[0]) or real(td))
+    pieces = sampler.sample_at(rows)
+    assert calls == [1] * store.num_frames  # one row per pass
+    for key in (keys.ACTION_CHUNK, keys.ACTION_IS_PAD, keys.STATE):
+        assert torch.equal(pieces[key], one_pass[key])
+
+
 def test_sampling_is_uniform_over_frames_and_reproducible(store):
     a = ActionChunkSampler(store, batch_size=4000, seed=1, obs_keys=[keys.STATE]).sample()
     b = ActionChunkSampler(store, batch_size=4000, seed=1, obs_keys=[keys.STATE]).sample()
