@@ -4,6 +4,7 @@ Subcommands::
 
     geoalign policy info [--preset cpu|paper] [--variant geoalign] [--ckpt DIR]   # parameter counts per stage
     geoalign policy export RUN --out DIR   # the policy of a training run's last checkpoint (also mid-run)
+    geoalign policy reliance DIR --demos STORE   # does an image policy read its images or copy its state?
 
 The policy is built on the meta device, so ``--preset paper`` (about 1.2 B parameters) allocates
 no memory.
@@ -38,6 +39,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run", type=Path, help="a `geoalign train --out` run directory")
     add_common(p, "out", out={"required": True, "help": "policy checkpoint directory to write"})
     p.set_defaults(func=_export)
+    p = psub.add_parser("reliance", help="open loop on held-out demonstrations: does an image policy's chunk follow "
+                        "its images or its joint state (geoalign_rl.diagnostics.state_reliance)")
+    p.add_argument("policy", type=Path, help="policy checkpoint directory (geoalign train's policy/)")
+    p.add_argument("--demos", type=Path, required=True, help="the demonstration store it was trained on")
+    p.add_argument("--held-out", type=int, default=10, metavar="K",
+                   help="pair the last K successful demonstrations of each task, the ones `geoalign train "
+                        "--val-episodes K` held out (default 10)")
+    p.add_argument("--times", type=int, nargs="+", default=None, metavar="T",
+                   help="episode steps to compare at (default 0 10 20 40 80)")
+    p.set_defaults(func=_reliance)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -74,4 +85,28 @@ def _export(args: argparse.Namespace) -> int:
     except FileNotFoundError as err:
         raise SystemExit(f"geoalign policy export: {err}") from None
     print(f"wrote the policy of {args.run} at step {step} to {out}")
+    return 0
+
+
+def _reliance(args: argparse.Namespace) -> int:
+    from geoalign_rl.demos.store import DemoStore, DemoStoreError
+    from geoalign_rl.diagnostics.state_reliance import DEFAULT_TIMES, format_reliance, state_reliance
+    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.training.behavior_cloning import split_episodes
+
+    if args.held_out < 2:
+        raise SystemExit(f"geoalign policy reliance: --held-out {args.held_out} is invalid: expected at least 2 episodes")
+    try:
+        store = DemoStore(args.demos)
+    except (FileNotFoundError, DemoStoreError) as err:
+        raise SystemExit(f"geoalign policy reliance: --demos {args.demos}: {err}") from None
+    actor = load_policy(args.policy)
+    _, held_out = split_episodes(store, args.held_out)
+    try:
+        rows = state_reliance(actor, store, held_out, args.times or DEFAULT_TIMES)
+    except ValueError as err:
+        raise SystemExit(f"geoalign policy reliance: {err}") from None
+    print(f"{args.policy} on {len(held_out)} held-out demonstrations of {args.demos} (pairs i, i+1; "
+          "to_images / to_state: the prediction from images of i with the state of i+1, against each one's chunk)")
+    print(format_reliance(rows))
     return 0

@@ -169,7 +169,8 @@ class ActionChunkSampler:
             batch_size=window.shape,
         )
         windows = self._chunk(windows)  # chunks for every step of each window; the first is ours
-        return windows[keys.ACTION_CHUNK][:, 0], windows[keys.ACTION_IS_PAD][:, 0]
+        # copies: a view would keep each piece's whole [b, H, H, action_dim] storage alive
+        return windows[keys.ACTION_CHUNK][:, 0].clone(), windows[keys.ACTION_IS_PAD][:, 0].clone()
 
     def __iter__(self) -> Iterator[TensorDict]:
         while True:

@@ -59,6 +59,10 @@ def test_long_horizons_are_chunked_in_pieces_with_the_same_result(store, monkeyp
     assert calls == [1] * store.num_frames  # one row per pass
     for key in (keys.ACTION_CHUNK, keys.ACTION_IS_PAD, keys.STATE):
         assert torch.equal(pieces[key], one_pass[key])
+    # a piece keeps only its chunks, not the transform's [b, H, H, A] windows (views of them held 10 GB)
+    chunk, pad = sampler._first_chunks(rows[:3])
+    for x in (chunk, pad):
+        assert x.untyped_storage().nbytes() == x.numel() * x.element_size()
 
 
 def test_sampling_is_uniform_over_frames_and_reproducible(store):

@@ -1,0 +1,132 @@
+"""Does an image policy read its images, or copy its proprioceptive state? An open-loop check on demos.
+
+A behavior-cloned policy can reach a low open-loop action error without ever locating the object:
+in a scripted demonstration the arm's joint state at step ``t`` already says where the arm is heading
+(it is part-way along the path to the object), so "continue the path the state is on" predicts the
+next chunk well on demonstrations, and fails in closed loop, where nothing corrects a first move
+toward the wrong place (the *copycat* problem of behavior cloning with proprioception, Wen et al.,
+NeurIPS 2020). :func:`state_reliance` measures it without a simulator. Held-out demonstrations are
+paired (``i`` with the next one, ``j``: another object pose); at the same episode time ``t`` the
+policy sees the images of ``i`` with the joint state of ``j``, and the table says which episode's
+demonstrated chunk its prediction lands on:
+
+==============  =================================================================================
+column          meaning (mean ``|.|`` over the unpadded chunk steps and action dims, action units)
+==============  =================================================================================
+``own_error``   prediction from episode ``i``'s own observation vs ``i``'s chunk: the open-loop error
+``spread``      ``i``'s chunk vs ``j``'s: how much the two object poses change the chunk
+``to_images``   prediction from (images ``i``, state ``j``) vs ``i``'s chunk
+``to_state``    the same prediction vs ``j``'s chunk
+==============  =================================================================================
+
+``own_error / spread`` at ``t = 0`` (every episode starts from the same joint state) is how much the
+images tell the policy: near 1, the first chunk is as far from its own demonstration as from another
+pose's, i.e. the images are not read. Later, ``to_state`` far below ``to_images`` means the chunk
+follows the state's episode: the policy copies its state.
+
+Measured (2026-12-17, AMD EPYC): the transfer_cube pixel policy of ``benchmarks/LADDER.md`` rung 2
+(horizon 16, 12,000 steps, 12% closed loop) has ``own_error / spread = 0.0140 / 0.0153`` at
+``t = 0`` and, from ``t = 20`` on, ``to_state`` 0.004-0.010 against ``to_images`` 0.05-0.07.
+
+Example:
+    >>> import torch
+    >>> from geoalign_rl.diagnostics.state_reliance import RelianceRow, format_reliance
+    >>> print(format_reliance([RelianceRow(t=0, pairs=9, own_error=0.014, spread=0.015, to_images=0.014, to_state=0.018)]))
+    |  t | pairs | own_error | spread | own/spread | to_images | to_state |
+    | ---: | ---: | ---: | ---: | ---: | ---: | ---: |
+    |  0 | 9 | 0.0140 | 0.0150 | 0.93 | 0.0140 | 0.0180 |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+
+from geoalign_rl import keys
+from geoalign_rl.demos.sampling import ActionChunkSampler
+
+__all__ = ["RelianceRow", "state_reliance", "format_reliance"]
+
+DEFAULT_TIMES = (0, 10, 20, 40, 80)
+
+
+@dataclasses.dataclass(frozen=True)
+class RelianceRow:
+    """The means over the pairs of episodes long enough for time ``t`` (columns: module docstring)."""
+
+    t: int
+    pairs: int
+    own_error: float
+    spread: float
+    to_images: float
+    to_state: float
+
+
+@torch.no_grad()
+def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] = DEFAULT_TIMES) -> list[RelianceRow]:
+    """The table of the module docstring for the episode indices ``episodes`` of ``store``.
+
+    ``actor`` is a GeoAlign actor with cameras (its chunk is sampled as at evaluation: deterministic
+    exploration, the config's initial noise); episode ``episodes[k]`` is paired with
+    ``episodes[k + 1]`` (the last with the first).
+
+    Raises:
+        ValueError: the actor has no cameras, fewer than 2 episodes are given, or a time is negative.
+    """
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    config = actor.config
+    if not config.camera_names:
+        raise ValueError("state_reliance needs an image policy: this actor has no cameras (a state-only policy)")
+    episodes = [int(e) for e in episodes]
+    if len(episodes) < 2:
+        raise ValueError(f"episodes={episodes}: expected at least 2 episodes to pair")
+    times = sorted({int(t) for t in times})
+    if not times or times[0] < 0:
+        raise ValueError(f"times={times}: expected non-negative episode steps")
+    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
+    lengths = {e.index: e.length for e in store.episodes}
+
+    def frames(episode: int, ts: list[int]) -> TensorDictBase:
+        sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=[episode])
+        return sampler.sample_at(sampler.rows[torch.tensor(ts)])
+
+    def predict(batch: TensorDictBase) -> torch.Tensor:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return actor(batch.exclude(keys.ACTION_CHUNK)).get(keys.ACTION_CHUNK)  # [T, H, A]
+
+    sums = {t: torch.zeros(4, dtype=torch.float64) for t in times}
+    counts = dict.fromkeys(times, 0)
+    for i, j in zip(episodes, episodes[1:] + episodes[:1]):
+        ts = [t for t in times if t < min(lengths[i], lengths[j])]
+        if not ts:
+            continue
+        bi, bj = frames(i, ts), frames(j, ts)
+        mixed = bi.clone()
+        mixed.set(keys.STATE, bj.get(keys.STATE))  # the images of i, the joint state of j
+        own, cross = predict(bi), predict(mixed)
+        ai, aj = bi.get(keys.ACTION_CHUNK), bj.get(keys.ACTION_CHUNK)  # [T, H, A]
+        valid = (~bi.get(keys.ACTION_IS_PAD) & ~bj.get(keys.ACTION_IS_PAD)).unsqueeze(-1).expand_as(ai)  # [T, H, A]
+
+        def mean_abs(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:  # [T]
+            return ((x - y).abs() * valid).sum((-1, -2)) / valid.sum((-1, -2)).clamp_min(1)
+
+        values = torch.stack([mean_abs(own, ai), mean_abs(ai, aj), mean_abs(cross, ai), mean_abs(cross, aj)], -1)
+        for k, t in enumerate(ts):
+            sums[t] += values[k].double()
+            counts[t] += 1
+    return [RelianceRow(t, counts[t], *(float(v) / counts[t] for v in sums[t])) for t in times if counts[t]]
+
+
+def format_reliance(rows: Sequence[RelianceRow]) -> str:
+    """The rows as a markdown table, with the ratio ``own_error / spread``."""
+    lines = ["|  t | pairs | own_error | spread | own/spread | to_images | to_state |",
+             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        ratio = r.own_error / r.spread if r.spread > 0 else float("nan")
+        lines.append(f"| {r.t:2d} | {r.pairs} | {r.own_error:.4f} | {r.spread:.4f} | {ratio:.2f} | "
+                     f"{r.to_images:.4f} | {r.to_state:.4f} |")
+    return "\n".join(lines)
