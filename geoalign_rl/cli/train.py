@@ -44,6 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--absolute-actions", action="store_true",
                    help="predict absolute joint targets on every action dim (default for ALOHA: the paper's relative "
                    "arm-joint deltas and absolute grippers)")
+    p.add_argument("--state-dropout", type=float, metavar="P",
+                   help="probability of replacing the head's state token by a learned mask token in training, so the "
+                   "policy cannot lean on its joint state alone (GR00T N1.6; paper preset 0.8, cpu preset 0)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
@@ -79,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
                                           ("initial_noise", args.initial_noise)) if v is not None}
     if args.absolute_actions:
         policy_overrides["processor"] = {"relative_action_dims": ()}
+    if args.state_dropout is not None:
+        policy_overrides["head"] = {"state_dropout": args.state_dropout}  # merged into the preset's head
     # --preset names a preset of both configs (GeoAlignConfig and TrainConfig have the same preset names).
     policy_config = policy_config_for_store(args.demos, args.preset, args.variant, **policy_overrides)
     ctx = init_distributed(args.device) if launched_by_torchrun() or args.device != "auto" else None

@@ -71,3 +71,26 @@ def test_camera_zoom_flag_parses_camera_factor_pairs_and_names_a_bad_one():
             parse_camera_zoom([bad])
     with pytest.raises(ConfigError, match="--camera-zoom 'cam_high=3' is invalid: .* once per camera"):
         parse_camera_zoom(["cam_high=2", "cam_high=3"])
+
+
+def test_state_dropout_flag_reaches_the_head_config_and_a_bad_value_is_named(tmp_path, monkeypatch, capsys):
+    from geoalign_rl.policy.config import GeoAlignConfig
+
+    seen = {}
+
+    def fake_config_for_store(store, preset, variant, **overrides):
+        seen["overrides"] = overrides
+        return GeoAlignConfig.from_preset(preset, variant=variant, **overrides)
+
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.policy_config_for_store", fake_config_for_store)
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.train_policy",
+                        lambda demos, out, *, policy_config, **kw: seen.setdefault("config", policy_config) and out)
+    argv = ["train", "--demos", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--preset", "tiny",
+            "--variant", "rgb_only"]
+    assert main([*argv, "--state-dropout", "0.8"]) == 0
+    assert seen["config"].head.state_dropout == 0.8
+    assert seen["config"].head.depth == GeoAlignConfig.from_preset("tiny").head.depth  # merged, not replaced
+    seen.clear()
+    assert main(argv) == 0 and "head" not in seen["overrides"]
+    assert main([*argv, "--state-dropout", "1.0"]) == 2
+    assert "error: FlowHeadConfig.state_dropout=1.0 is invalid: expected a probability in [0, 1)" in capsys.readouterr().err
