@@ -89,24 +89,39 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _reliance(args: argparse.Namespace) -> int:
+    from collections import Counter
+
     from geoalign_rl.demos.store import DemoStore, DemoStoreError
     from geoalign_rl.diagnostics.state_reliance import DEFAULT_TIMES, format_reliance, state_reliance
     from geoalign_rl.policy.checkpoint import load_policy
     from geoalign_rl.training.behavior_cloning import split_episodes
 
+    def fail(message: str) -> SystemExit:
+        return SystemExit(f"geoalign policy reliance: {message}")
+
     if args.held_out < 2:
-        raise SystemExit(f"geoalign policy reliance: --held-out {args.held_out} is invalid: expected at least 2 episodes")
+        raise fail(f"--held-out {args.held_out} is invalid: expected at least 2 episodes")
     try:
         store = DemoStore(args.demos)
     except (FileNotFoundError, DemoStoreError) as err:
-        raise SystemExit(f"geoalign policy reliance: --demos {args.demos}: {err}") from None
-    actor = load_policy(args.policy)
+        raise fail(f"--demos {args.demos}: {err}") from None
+    successes = Counter(e.task for e in store.episodes if e.success)
+    for task, n in sorted(successes.items()):
+        if n <= args.held_out:
+            raise fail(f"--held-out {args.held_out} is invalid: task {task!r} has only {n} successful "
+                       "demonstrations (the training kept at least one)")
+    try:
+        actor = load_policy(args.policy)
+    except FileNotFoundError as err:
+        raise fail(f"no policy checkpoint at {args.policy}: {err}") from None
     _, held_out = split_episodes(store, args.held_out)
     try:
         rows = state_reliance(actor, store, held_out, args.times or DEFAULT_TIMES)
+    except KeyError as err:  # the store lacks one of the policy's cameras
+        raise fail(f"the policy does not match --demos {args.demos}: {err.args[0]}") from None
     except ValueError as err:
-        raise SystemExit(f"geoalign policy reliance: {err}") from None
-    print(f"{args.policy} on {len(held_out)} held-out demonstrations of {args.demos} (pairs i, i+1; "
+        raise fail(str(err)) from None
+    print(f"{args.policy} on {len(held_out)} held-out demonstrations of {args.demos} (pairs i, i+1 of a task; "
           "to_images / to_state: the prediction from images of i with the state of i+1, against each one's chunk)")
     print(format_reliance(rows))
     return 0

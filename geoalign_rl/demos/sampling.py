@@ -143,8 +143,8 @@ class ActionChunkSampler:
         """The batch for the given frame ``rows`` of the store (``[B]`` int64)."""
         rows = torch.as_tensor(rows, dtype=torch.int64)
         # The transform builds the chunk of every step of a window ([b, H, H, action_dim]) and only the
-        # first is kept, so rows go through it in pieces of bounded size (all 36k frames of a store at
-        # H = 100 would otherwise take 20 GB).
+        # first is kept, so rows go through it in pieces of bounded size (the 17k frames of a transfer_cube
+        # store at H = 100 took 10 GB in one pass).
         piece = max(1, _WINDOW_ELEMENTS // (self.horizon * self.horizon * self._actions.shape[-1]))
         chunks, pads = zip(*(self._first_chunks(part) for part in rows.split(piece)))
         # Only the sampled frames' observations are read from the memory map (one copy).

@@ -29,7 +29,6 @@ Measured (2026-12-17, AMD EPYC): the transfer_cube pixel policy of ``benchmarks/
 ``t = 0`` and, from ``t = 20`` on, ``to_state`` 0.004-0.010 against ``to_images`` 0.05-0.07.
 
 Example:
-    >>> import torch
     >>> from geoalign_rl.diagnostics.state_reliance import RelianceRow, format_reliance
     >>> print(format_reliance([RelianceRow(t=0, pairs=9, own_error=0.014, spread=0.015, to_images=0.014, to_state=0.018)]))
     |  t | pairs | own_error | spread | own/spread | to_images | to_state |
@@ -69,55 +68,76 @@ class RelianceRow:
 def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] = DEFAULT_TIMES) -> list[RelianceRow]:
     """The table of the module docstring for the episode indices ``episodes`` of ``store``.
 
-    ``actor`` is a GeoAlign actor with cameras (its chunk is sampled as at evaluation: deterministic
-    exploration, the config's initial noise); episode ``episodes[k]`` is paired with
-    ``episodes[k + 1]`` (the last with the first).
+    ``actor`` is a GeoAlign actor with cameras. Episodes are paired within each task, each with the
+    next one of the same task (the last with the first; two episodes make the pairs ``(a, b)`` and
+    ``(b, a)``). Both predictions of a pair start the flow from the same initial noise (zeros, or one
+    seeded Gaussian draw, as the config's ``initial_noise`` says). The actor decodes the mixed
+    prediction's relative action dims against the state it was handed, ``j``'s (``to_state``); for
+    ``to_images`` the same network output is decoded against ``i``'s state (the processor's
+    ``encode_actions`` then ``decode_actions``), so a relative policy is not counted as following the
+    state only because its output is added to it. ``own_error`` and
+    ``to_images`` use ``i``'s unpadded steps, ``to_state`` ``j``'s, ``spread`` the steps both have.
 
     Raises:
-        ValueError: the actor has no cameras, fewer than 2 episodes are given, or a time is negative.
+        ValueError: the actor has no cameras, a task has fewer than 2 of ``episodes``, a time is
+            negative, or no pair is long enough for any of ``times``.
     """
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     config = actor.config
     if not config.camera_names:
         raise ValueError("state_reliance needs an image policy: this actor has no cameras (a state-only policy)")
-    episodes = [int(e) for e in episodes]
-    if len(episodes) < 2:
-        raise ValueError(f"episodes={episodes}: expected at least 2 episodes to pair")
     times = sorted({int(t) for t in times})
     if not times or times[0] < 0:
         raise ValueError(f"times={times}: expected non-negative episode steps")
+    info = {e.index: e for e in store.episodes}
+    by_task: dict[str, list[int]] = {}
+    for e in episodes:
+        by_task.setdefault(info[int(e)].task, []).append(int(e))
+    for task, group in by_task.items():
+        if len(group) < 2:
+            raise ValueError(f"episodes {group} of task {task!r}: expected at least 2 episodes of each task to pair")
     obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
-    lengths = {e.index: e.length for e in store.episodes}
+    sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=list(info))
+    noise_generator = torch.Generator().manual_seed(0)
 
-    def frames(episode: int, ts: list[int]) -> TensorDictBase:
-        sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=[episode])
-        return sampler.sample_at(sampler.rows[torch.tensor(ts)])
-
-    def predict(batch: TensorDictBase) -> torch.Tensor:
+    def predict(batch: TensorDictBase, noise: torch.Tensor) -> torch.Tensor:  # absolute chunk [T, H, A]
+        batch = batch.exclude(keys.ACTION_CHUNK)
+        batch.set(keys.FLOW_NOISE, noise)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            return actor(batch.exclude(keys.ACTION_CHUNK)).get(keys.ACTION_CHUNK)  # [T, H, A]
+            return actor(batch).get(keys.ACTION_CHUNK)
+
+    def mean_abs(x: torch.Tensor, y: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:  # [T]
+        valid = valid.unsqueeze(-1).expand_as(x)  # [T, H, A]
+        return ((x - y).abs() * valid).sum((-1, -2)) / valid.sum((-1, -2)).clamp_min(1)
 
     sums = {t: torch.zeros(4, dtype=torch.float64) for t in times}
     counts = dict.fromkeys(times, 0)
-    for i, j in zip(episodes, episodes[1:] + episodes[:1]):
-        ts = [t for t in times if t < min(lengths[i], lengths[j])]
-        if not ts:
-            continue
-        bi, bj = frames(i, ts), frames(j, ts)
-        mixed = bi.clone()
-        mixed.set(keys.STATE, bj.get(keys.STATE))  # the images of i, the joint state of j
-        own, cross = predict(bi), predict(mixed)
-        ai, aj = bi.get(keys.ACTION_CHUNK), bj.get(keys.ACTION_CHUNK)  # [T, H, A]
-        valid = (~bi.get(keys.ACTION_IS_PAD) & ~bj.get(keys.ACTION_IS_PAD)).unsqueeze(-1).expand_as(ai)  # [T, H, A]
-
-        def mean_abs(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:  # [T]
-            return ((x - y).abs() * valid).sum((-1, -2)) / valid.sum((-1, -2)).clamp_min(1)
-
-        values = torch.stack([mean_abs(own, ai), mean_abs(ai, aj), mean_abs(cross, ai), mean_abs(cross, aj)], -1)
-        for k, t in enumerate(ts):
-            sums[t] += values[k].double()
-            counts[t] += 1
+    processor = actor.processor
+    for group in by_task.values():
+        for i, j in zip(group, group[1:] + group[:1]):
+            ts = torch.tensor([t for t in times if t < min(info[i].length, info[j].length)], dtype=torch.int64)
+            if not ts.numel():
+                continue
+            bi, bj = sampler.sample_at(info[i].start + ts), sampler.sample_at(info[j].start + ts)
+            mixed = bi.clone()
+            mixed.set(keys.STATE, bj.get(keys.STATE))  # the images of i, the joint state of j
+            shape = (ts.numel(), config.horizon, config.action_dim)
+            noise = (torch.zeros(shape) if config.initial_noise == "zeros"
+                     else torch.randn(shape, generator=noise_generator))  # [T, H, A], the same for both
+            s_i, s_j = bi.get(keys.STATE), bj.get(keys.STATE)
+            own, cross = predict(bi, noise), predict(mixed, noise)  # cross: decoded against s_j
+            cross_on_i = processor.decode_actions(processor.encode_actions(cross, s_j), s_i)  # the same output on s_i
+            ai, aj = bi.get(keys.ACTION_CHUNK), bj.get(keys.ACTION_CHUNK)  # [T, H, A]
+            pad_i, pad_j = bi.get(keys.ACTION_IS_PAD), bj.get(keys.ACTION_IS_PAD)  # [T, H]
+            values = torch.stack([mean_abs(own, ai, ~pad_i), mean_abs(ai, aj, ~pad_i & ~pad_j),
+                                  mean_abs(cross_on_i, ai, ~pad_i), mean_abs(cross, aj, ~pad_j)], -1)
+            for k, t in enumerate(ts.tolist()):
+                sums[t] += values[k].double()
+                counts[t] += 1
+    if not any(counts.values()):
+        raise ValueError(f"times={times}: no pair of episodes is that long (shortest episode: "
+                         f"{min(info[e].length for g in by_task.values() for e in g)} steps)")
     return [RelianceRow(t, counts[t], *(float(v) / counts[t] for v in sums[t])) for t in times if counts[t]]
 
 

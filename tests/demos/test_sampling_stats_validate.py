@@ -45,7 +45,7 @@ def test_chunks_are_the_next_16_actions_padded_at_episode_ends(store):
 
 def test_long_horizons_are_chunked_in_pieces_with_the_same_result(store, monkeypatch):
     # The chunk transform builds [b, H, H, A]: rows go through it in pieces (all frames of a real store
-    # at H = 100 took 20 GB in one pass). Pieces of one row give the same batch as one pass.
+    # at H = 100 took 10 GB in one pass). Pieces of one row give the same batch as one pass.
     from geoalign_rl.demos import sampling
 
     rows = torch.arange(store.num_frames)
@@ -59,7 +59,7 @@ def test_long_horizons_are_chunked_in_pieces_with_the_same_result(store, monkeyp
     assert calls == [1] * store.num_frames  # one row per pass
     for key in (keys.ACTION_CHUNK, keys.ACTION_IS_PAD, keys.STATE):
         assert torch.equal(pieces[key], one_pass[key])
-    # a piece keeps only its chunks, not the transform's [b, H, H, A] windows (views of them held 10 GB)
+    # a piece keeps only its chunks, not the transform's [b, H, H, A] windows (views kept them all alive)
     chunk, pad = sampler._first_chunks(rows[:3])
     for x in (chunk, pad):
         assert x.untyped_storage().nbytes() == x.numel() * x.element_size()
