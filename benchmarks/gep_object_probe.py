@@ -9,7 +9,12 @@ moves), for each feature set:
 
 * ``gep:<cache>``: the cache's cam_high GEP grid, flattened (96 x 16 x 16 at 112x112 input);
 * ``pixels``: the cam_high RGB image average-pooled to the same 16x16 grid (768 values), a baseline
-  that knows nothing about geometry.
+  that knows nothing about geometry;
+* ``policy:<dir>`` (``--policy DIR``, repeatable): a trained policy's semantic tokens of frame 0
+  (every view and the instruction tokens, flattened), the context its action head cross-attends to.
+  With ``--demos`` (the store the policy was trained on, no ablation run needed) this asks whether
+  an image policy's context says where the object is (see ``geoalign policy reliance`` for whether
+  its head then uses it).
 
 Targets are centred per task (so the probe must localise the object inside a task's randomisation
 range, not recognise the task), features are standardised, all with training-fold statistics only.
@@ -22,6 +27,7 @@ Run (reads the run's caches and demo store; single-threaded, 10-20 s here)::
 
     .venv/bin/python benchmarks/gep_object_probe.py --run /work/runs/ablation_cpu2 \
         --out benchmarks/gep_object_probe_aloha_cpu.md
+    .venv/bin/python benchmarks/gep_object_probe.py --demos R/demos/transfer_cube --policy R/train/transfer_cube_12k/policy
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from geoalign_rl.tasks import make_env
 
 #: the body whose distance to the nearest gripper the task's staged reward measures before the grasp
 TARGET_BODY = {
+    "aloha/transfer_cube": "box",
     "aloha/clear_tape": "tape",
     "aloha/tape_roll_insertion": "small_roll",
     "aloha/transparent_bottle": "ice_cube",
@@ -116,10 +123,30 @@ def ridge_repeated(X: np.ndarray, Y: np.ndarray, tasks: np.ndarray, folds: list[
             "baseline_rmse_cm": np.mean([r["baseline_rmse_cm"] for r in runs])}
 
 
+def policy_tokens(policy_dir: Path, store: DemoStore, rows: np.ndarray) -> np.ndarray:
+    """[E, L * d_v] the policy's semantic tokens of the store rows ``rows`` (flattened)."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from geoalign_rl.demos.sampling import ActionChunkSampler
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    actor = load_policy(policy_dir, keep_intermediates=True)
+    obs = [keys.image_key(c) for c in actor.config.camera_names] + [keys.STATE]
+    sampler = ActionChunkSampler(store, horizon=actor.config.horizon, obs_keys=obs)
+    batch = sampler.sample_at(torch.as_tensor(rows)).exclude(keys.ACTION_CHUNK)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        return actor(batch).get(keys.VLM_TOKENS).flatten(1).numpy()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--run", type=Path, required=True, help="an ablation run directory (demos/, cache/<name>/)")
-    ap.add_argument("--caches", default="base,post_trained", help="comma-separated cache names under RUN/cache")
+    where = ap.add_mutually_exclusive_group(required=True)
+    where.add_argument("--run", type=Path, help="an ablation run directory (demos/, cache/<name>/)")
+    where.add_argument("--demos", type=Path, help="a demonstration store (no GEP caches: pixels and --policy rows)")
+    ap.add_argument("--caches", default="base,post_trained",
+                    help="comma-separated cache names under RUN/cache (with --run)")
+    ap.add_argument("--policy", type=Path, action="append", default=[],
+                    help="a policy checkpoint whose semantic tokens of frame 0 are probed (repeatable)")
     ap.add_argument("--camera", default="cam_high")
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=10, help="fold assignments (seeds 0..repeats-1)")
@@ -127,7 +154,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
 
-    store = DemoStore(args.run / "demos")
+    store = DemoStore(args.run / "demos" if args.run is not None else args.demos)
     episodes = store.episodes
     starts = np.array([ep.start for ep in episodes])
     tasks = np.array([ep.task for ep in episodes])
@@ -135,7 +162,7 @@ def main() -> None:
     folds = [grouped_folds(tasks, args.folds, seed) for seed in range(args.repeats)]
 
     sets: dict[str, np.ndarray] = {}
-    for name in [c for c in args.caches.split(",") if c]:
+    for name in [c for c in args.caches.split(",") if c] if args.run is not None else []:
         meta = json.loads((args.run / "cache" / name / "meta.json").read_text())
         if args.camera not in meta["cameras"]:
             raise ValueError(f"camera {args.camera!r} is not in cache {name!r}: it holds {meta['cameras']}")
@@ -146,9 +173,12 @@ def main() -> None:
     grid = feats.shape[-1] if sets else 16
     pooled = torch.nn.functional.adaptive_avg_pool2d(images, grid)  # [E, 3, g, g]
     sets["pixels"] = pooled.reshape(len(starts), -1).numpy()
+    for policy_dir in args.policy:
+        sets[f"policy:{policy_dir}"] = policy_tokens(policy_dir, store, starts)
 
     lines = [
-        f"Linear probe of the object position from frame 0 ({args.camera}), run `{args.run}`: "
+        f"Linear probe of the object position from frame 0 ({args.camera}), "
+        f"{f'run `{args.run}`' if args.run is not None else f'store `{args.demos}`'}: "
         f"{len(episodes)} episodes of {len(np.unique(tasks))} tasks, {args.folds}-fold CV grouped by episode "
         f"and stratified by task, {args.repeats} fold assignments (mean ± std over them); "
         f"machine {platform.machine()}, torch {torch.__version__}.",

@@ -51,3 +51,33 @@ def test_object_positions_follow_the_seed(probe):
     assert not np.allclose(pos[0], pos[2])
     with pytest.raises(ValueError, match="no probe target"):
         probe.object_positions([SimpleNamespace(task="maniskill/PushCube-v1", seed=0)])
+
+
+def test_policy_tokens_are_the_actors_semantic_tokens_of_the_rows(probe, tmp_path):
+    import torch
+    from tensordict import TensorDict
+
+    from geoalign_rl import keys
+    from geoalign_rl.demos import DemoStore, DemoWriter
+    from geoalign_rl.policy.actor import make_policy, tiny_config
+    from geoalign_rl.policy.checkpoint import save_policy
+
+    config = tiny_config(camera_names=("cam",), state_dim=2, action_dim=3, variant="rgb_only", gep={"num_views": 1})
+    with DemoWriter(tmp_path / "demos") as w:
+        for e in range(3):
+            t = torch.arange(5, dtype=torch.float32)
+            w.add_episode(TensorDict({
+                keys.image_key("cam"): torch.randint(0, 256, (5, 3, 28, 28), dtype=torch.uint8),
+                keys.STATE: torch.stack([t, -t], -1), keys.ACTION: torch.zeros(5, 3),
+                ("next", keys.DONE): t.eq(4).unsqueeze(-1), ("next", keys.SUCCESS): t.eq(4).unsqueeze(-1),
+            }, batch_size=[5]), task="toy/task", seed=e, success=True, instruction="reach")
+    store = DemoStore(tmp_path / "demos")
+    torch.manual_seed(0)
+    actor = make_policy(config)
+    save_policy(actor, tmp_path / "policy")
+    starts = np.array([ep.start for ep in store.episodes])
+    feats = probe.policy_tokens(tmp_path / "policy", store, starts)
+    assert feats.shape[0] == 3 and feats.shape[1] % config.d_v == 0
+    assert not np.allclose(feats[0], feats[1])  # each episode's own frame 0 (different images)
+    again = probe.policy_tokens(tmp_path / "policy", store, starts[[2, 0]])  # row i's tokens, whatever the batch
+    assert np.allclose(again, feats[[2, 0]], atol=1e-5)
