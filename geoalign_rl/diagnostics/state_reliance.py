@@ -25,7 +25,7 @@ pose's, i.e. the images are not read. Later, ``to_state`` far below ``to_images`
 follows the state's episode: the policy copies its state.
 
 Measured (2026-12-17, AMD EPYC): the transfer_cube pixel policy of ``benchmarks/LADDER.md`` rung 2
-(horizon 16, 12,000 steps, 12% closed loop) has ``own_error / spread = 0.0140 / 0.0153`` at
+(horizon 16, 12,000 steps, absolute targets, zero initial noise, 12% closed loop) has ``own_error / spread = 0.0140 / 0.0153`` at
 ``t = 0`` and, from ``t = 20`` on, ``to_state`` 0.004-0.010 against ``to_images`` 0.05-0.07.
 
 Example:
