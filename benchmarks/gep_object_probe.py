@@ -27,7 +27,8 @@ Run (reads the run's caches and demo store; single-threaded, 10-20 s here)::
 
     .venv/bin/python benchmarks/gep_object_probe.py --run /work/runs/ablation_cpu2 \
         --out benchmarks/gep_object_probe_aloha_cpu.md
-    .venv/bin/python benchmarks/gep_object_probe.py --demos R/demos/transfer_cube --policy R/train/transfer_cube_12k/policy
+    .venv/bin/python benchmarks/gep_object_probe.py --demos R/demos/transfer_cube \
+        --policy R/train/transfer_cube_12k/policy
 """
 
 from __future__ import annotations

@@ -25,12 +25,14 @@ pose's, i.e. the images are not read. Later, ``to_state`` far below ``to_images`
 follows the state's episode: the policy copies its state.
 
 Measured (2026-12-17, AMD EPYC): the transfer_cube pixel policy of ``benchmarks/LADDER.md`` rung 2
-(horizon 16, 12,000 steps, absolute targets, zero initial noise, 12% closed loop) has ``own_error / spread = 0.0140 / 0.0153`` at
-``t = 0`` and, from ``t = 20`` on, ``to_state`` 0.004-0.010 against ``to_images`` 0.05-0.07.
+(horizon 16, 12,000 steps, absolute targets, zero initial noise, 12% closed loop) has
+``own_error / spread = 0.0140 / 0.0153`` at ``t = 0`` and, from ``t = 20`` on, ``to_state`` 0.004-0.010
+against ``to_images`` 0.05-0.07.
 
 Example:
     >>> from geoalign_rl.diagnostics.state_reliance import RelianceRow, format_reliance
-    >>> print(format_reliance([RelianceRow(t=0, pairs=9, own_error=0.014, spread=0.015, to_images=0.014, to_state=0.018)]))
+    >>> row = RelianceRow(t=0, pairs=9, own_error=0.014, spread=0.015, to_images=0.014, to_state=0.018)
+    >>> print(format_reliance([row]))
     |  t | pairs | own_error | spread | own/spread | to_images | to_state |
     | ---: | ---: | ---: | ---: | ---: | ---: | ---: |
     |  0 | 9 | 0.0140 | 0.0150 | 0.93 | 0.0140 | 0.0180 |
