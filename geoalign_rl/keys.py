@@ -30,7 +30,7 @@ Example:
     >>> ACTION_CHUNK
     ('vla_action', 'chunk')
     >>> STAGES
-    ('preprocess', 'gep', 'aligner', 'semantic', 'head', 'postprocess')
+    ('preprocess', 'gep', 'aligner', 'semantic', 'pose', 'head', 'postprocess')
 """
 
 from __future__ import annotations
@@ -76,6 +76,9 @@ __all__ = [
     "FLOW_NOISE",
     "STATE_NORMALIZED",
     "ACTION_CHUNK_NORMALIZED",
+    "OBJECT_POSE",
+    "OBJECT_POSE_NORMALIZED",
+    "HEAD_STATE",
     "LATENT_OBSERVATION",
     "LATENT_ACTION",
     "EPISODE_RETURN",
@@ -87,6 +90,7 @@ __all__ = [
     "GEP_STAGE",
     "ALIGNER_STAGE",
     "SEMANTIC_STAGE",
+    "POSE_STAGE",
     "HEAD_STAGE",
     "POSTPROCESS_STAGE",
     "STAGES",
@@ -135,6 +139,11 @@ INSTRUCTION_EMBEDDING = (POLICY, "instruction_embedding")  # [d_text] cached sen
 FLOW_NOISE = (POLICY, "flow_noise")  # [H, action_dim] initial noise of the flow sampler
 STATE_NORMALIZED = (POLICY, "state_normalized")  # [state_dim] state after the preprocessor
 ACTION_CHUNK_NORMALIZED = (POLICY, "action_chunk_normalized")  # [H, action_dim] head output before the postprocessor
+# The object-pose readout (GeoAlignConfig.object_pose_dim > 0): its training target, its prediction, and the
+# head's state input it makes (the normalized state, then the predicted poses).
+OBJECT_POSE = ("privileged", "object_pose")  # float32 [pose_dim]: a demonstration's task-object poses (training only)
+OBJECT_POSE_NORMALIZED = (POLICY, "object_pose_normalized")  # [pose_dim] the readout's prediction, normalized
+HEAD_STATE = (POLICY, "head_state")  # [state_dim + pose_dim] STATE_NORMALIZED, then the detached prediction
 
 # -- RL fine-tuning in the flow's noise space (geoalign_rl.finetune) ----------------------------
 LATENT_OBSERVATION = "latent_observation"  # float32 [D]: the noise policy's input, pooled frozen-policy features
@@ -152,9 +161,10 @@ PREPROCESS_STAGE = "preprocess"  # StateNormalizer: STATE -> STATE_NORMALIZED
 GEP_STAGE = "gep"  # GEPEncoder: camera images (or cached GEP_FEATURES) -> GEP_FEATURES, GEO_GRID; not in rgb_only
 ALIGNER_STAGE = "aligner"  # StateQueryAligner: GEO_GRID, STATE_NORMALIZED -> GEO_TOKENS, GEO_ATTENTION; not in rgb_only
 SEMANTIC_STAGE = "semantic"  # SemanticEncoder: INSTRUCTION, camera images -> VLM_TOKENS, VLM_MASK
+POSE_STAGE = "pose"  # ObjectPoseReadout: VLM_TOKENS, VLM_MASK, STATE_NORMALIZED -> OBJECT_POSE_NORMALIZED, HEAD_STATE; optional
 HEAD_STAGE = "head"  # FlowMatchingHead: -> ACTION_CHUNK_NORMALIZED
 POSTPROCESS_STAGE = "postprocess"  # ActionCodec: ACTION_CHUNK_NORMALIZED, STATE -> ACTION_CHUNK
-STAGES = (PREPROCESS_STAGE, GEP_STAGE, ALIGNER_STAGE, SEMANTIC_STAGE, HEAD_STAGE, POSTPROCESS_STAGE)
+STAGES = (PREPROCESS_STAGE, GEP_STAGE, ALIGNER_STAGE, SEMANTIC_STAGE, POSE_STAGE, HEAD_STAGE, POSTPROCESS_STAGE)
 
 # -- Optimizer parameter groups (GeoAlignActor.parameter_groups; rates from TrainConfig) ---------
 POLICY_PARAMS = "policy"  # every trainable parameter but the GEP backbone's: at TrainConfig.lr

@@ -47,6 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--state-dropout", type=float, metavar="P",
                    help="probability of replacing the head's state token by a learned mask token in training, so the "
                    "policy cannot lean on its joint state alone (GR00T N1.6; paper preset 0.8, cpu preset 0)")
+    p.add_argument("--object-pose-readout", action="store_true",
+                   help="an ALOHA store collected with cameras and --oracle: read the joint state only and predict the "
+                   "objects' poses from the images (an auxiliary loss), feeding the prediction to the action head as "
+                   "the oracle policy is fed the true poses; the policy needs no privileged input at evaluation")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
@@ -85,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
     if args.state_dropout is not None:
         policy_overrides["head"] = {"state_dropout": args.state_dropout}  # merged into the preset's head
     # --preset names a preset of both configs (GeoAlignConfig and TrainConfig have the same preset names).
-    policy_config = policy_config_for_store(args.demos, args.preset, args.variant, **policy_overrides)
+    policy_config = policy_config_for_store(args.demos, args.preset, args.variant,
+                                            object_pose_readout=args.object_pose_readout, **policy_overrides)
     ctx = init_distributed(args.device) if launched_by_torchrun() or args.device != "auto" else None
     try:
         policy_dir = train_policy(args.demos, args.out, policy_config=policy_config, train_config=train_config,

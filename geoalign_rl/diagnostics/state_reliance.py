@@ -48,6 +48,7 @@ from tensordict import TensorDictBase
 
 from geoalign_rl import keys
 from geoalign_rl.demos.sampling import ActionChunkSampler
+from geoalign_rl.training.behavior_cloning import split_object_pose
 
 __all__ = ["RelianceRow", "state_reliance", "format_reliance"]
 
@@ -121,7 +122,9 @@ def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] =
             ts = torch.tensor([t for t in times if t < min(info[i].length, info[j].length)], dtype=torch.int64)
             if not ts.numel():
                 continue
-            bi, bj = sampler.sample_at(info[i].start + ts), sampler.sample_at(info[j].start + ts)
+            # (an object-pose readout policy on an --oracle store: the oracle entries are not its input)
+            bi = split_object_pose(sampler.sample_at(info[i].start + ts), config).exclude(keys.OBJECT_POSE)
+            bj = split_object_pose(sampler.sample_at(info[j].start + ts), config).exclude(keys.OBJECT_POSE)
             mixed = bi.clone()
             mixed.set(keys.STATE, bj.get(keys.STATE))  # the images of i, the joint state of j
             shape = (ts.numel(), config.horizon, config.action_dim)

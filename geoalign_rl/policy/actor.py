@@ -6,10 +6,11 @@ Every model module is wrapped once as a ``TensorDictModule``; the named children
     gep         image_key(cam) per camera               -> GEP_FEATURES, GEO_GRID  (GEPEncoder)
     aligner     GEO_GRID, STATE_NORMALIZED              -> GEO_TOKENS, GEO_ATTENTION (StateQueryAligner)
     semantic    INSTRUCTION, image_key(cam) per camera  -> VLM_TOKENS, VLM_MASK    (SemanticEncoder)
-    head        STATE_NORMALIZED, VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
+    pose        VLM_*, STATE_NORMALIZED                 -> OBJECT_POSE_NORMALIZED, HEAD_STATE (ObjectPoseReadout)
+    head        STATE_NORMALIZED (HEAD_STATE with pose), VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
     postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (ActionCodec: absolute targets)
 
-``rgb_only`` has no ``gep`` and ``aligner``. With ``use_cached_features=True`` the ``gep`` stage reads
+``rgb_only`` has no ``gep`` and ``aligner``; ``pose`` exists only with ``config.object_pose_dim > 0``. With ``use_cached_features=True`` the ``gep`` stage reads
 precomputed frozen GEP features from ``GEP_FEATURES`` (``[*B, V, 96, h, w]``) and only runs the
 trainable projection, so a frozen-GEP training run never executes the DA-V2 backbone.
 
@@ -62,13 +63,15 @@ from geoalign_rl import keys
 from geoalign_rl.models.flow_matching_head import FlowMatchingHead
 from geoalign_rl.models.gep_encoder import GEPEncoder
 from geoalign_rl.models.instruction_encoder import InstructionEncoder
+from geoalign_rl.models.object_pose_readout import ObjectPoseReadout
 from geoalign_rl.models.semantic_encoder import SemanticEncoder, build_semantic_encoder
 from geoalign_rl.models.state_query_aligner import StateQueryAligner
 from geoalign_rl.policy.config import TINY_COMPONENTS, VARIANTS, GeoAlignConfig
 from geoalign_rl.policy.input_check import check_observation
 from geoalign_rl.policy.processor import PolicyProcessor
 
-__all__ = ["make_policy", "GeoAlignActor", "tiny_config", "TINY_COMPONENTS", "GEPStage", "AlignerStage", "SemanticStage", "HeadStage"]
+__all__ = ["make_policy", "GeoAlignActor", "tiny_config", "TINY_COMPONENTS", "GEPStage", "AlignerStage", "SemanticStage",
+           "PoseStage", "HeadStage"]
 
 _DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN, ExplorationType.MEDIAN)
 
@@ -167,6 +170,23 @@ class SemanticStage(nn.Module):
         text = self.instruction_encoder(_instruction_list(instruction, x.shape[0]))  # [N, d_text]
         tokens, mask = self.encoder(x, text.to(x.device))  # [N, L_v, d_v], [N, L_v]
         return tokens.reshape(*lead, *tokens.shape[1:]), mask.reshape(*lead, *mask.shape[1:])
+
+
+class PoseStage(nn.Module):
+    """Plumbing around :class:`ObjectPoseReadout`: the predicted poses and the head's state input.
+
+    The head reads ``[normalized state; predicted poses]`` with the prediction detached, so only the
+    readout's own loss trains the readout and the predicted poses stay poses."""
+
+    def __init__(self, readout: ObjectPoseReadout):
+        super().__init__()
+        self.readout = readout
+
+    def forward(self, vlm_tokens: torch.Tensor, vlm_mask: torch.Tensor, state: torch.Tensor):
+        tokens, lead = _flatten_batch(vlm_tokens, 2)  # [N, L_v, d_v]
+        pose = self.readout(tokens, vlm_mask.reshape(tokens.shape[:2]))  # [N, P]
+        head_state = torch.cat([state.reshape(tokens.shape[0], -1), pose.detach()], dim=-1)  # [N, S + P]
+        return pose.reshape(*lead, -1), head_state.reshape(*lead, -1)
 
 
 class HeadStage(nn.Module):
@@ -268,6 +288,11 @@ class GeoAlignActor(TensorDictSequential):
         """The plain ``nn.Module`` of stage ``name`` (one of :data:`geoalign_rl.keys.STAGES`)."""
         return self.module[name].module
 
+    @property
+    def head_state_key(self):
+        """The key of the head's state input: ``HEAD_STATE`` with an object-pose readout, else ``STATE_NORMALIZED``."""
+        return keys.HEAD_STATE if keys.POSE_STAGE in self.module else keys.STATE_NORMALIZED
+
     def conditioning_stages(self) -> list[TensorDictModule]:
         """The stages that run before the head (what the training loss runs before ``head.velocity``)."""
         return [m for name, m in self.module.items() if name not in (keys.HEAD_STAGE, keys.POSTPROCESS_STAGE)]
@@ -358,8 +383,16 @@ def make_policy(
         SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *(image_keys or [keys.STATE])],
         out_keys=[keys.VLM_TOKENS, keys.VLM_MASK],
     )
+    if config.object_pose_dim:  # the head reads the state and the poses predicted from the images
+        readout = ObjectPoseReadout(config.d_v, config.object_pose_dim, num_heads=config.semantic.num_heads)
+        stages[keys.POSE_STAGE] = TensorDictModule(
+            PoseStage(readout), in_keys=[keys.VLM_TOKENS, keys.VLM_MASK, keys.STATE_NORMALIZED],
+            out_keys=[keys.OBJECT_POSE_NORMALIZED, keys.HEAD_STATE],
+        )
+        head_in[0] = keys.HEAD_STATE
     head_in += [keys.FLOW_NOISE, keys.STATE, keys.SEED]
-    head = FlowMatchingHead(config.head, config.state_dim, config.action_dim, config.horizon, config.d_v)
+    head = FlowMatchingHead(config.head, config.state_dim + config.object_pose_dim, config.action_dim, config.horizon,
+                            config.d_v)
     # strict=False: FLOW_NOISE and SEED are optional (None when absent); HeadStage checks the required inputs.
     stages[keys.HEAD_STAGE] = TensorDictModule(HeadStage(head, config.uses_geometry(), config.initial_noise), in_keys=head_in,
                                       out_keys=[keys.ACTION_CHUNK_NORMALIZED], strict=False)

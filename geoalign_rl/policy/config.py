@@ -111,6 +111,12 @@ class GeoAlignConfig(PresetConfig):
     # The state holds the task objects' poses too (privileged; ALOHA's `oracle` observation): the
     # learning ladder's first rung. Evaluation builds the env with `oracle=True` for such a policy.
     oracle_state: bool = False
+    # The object-pose readout (0: none): a small head predicts this many privileged pose entries (the
+    # objects' oracle poses, the last entries of a store collected with `--oracle`) from the semantic
+    # tokens; training regresses them and the action head reads the prediction beside the state, as the
+    # oracle policy reads the true poses (models/object_pose_readout.py). The policy's state stays
+    # state_dim (its env gives no privileged entry); the store's is state_dim + object_pose_dim.
+    object_pose_dim: int = 0
     horizon: int = 16  # action chunk length H
     replan_every: int = 8  # actions executed from a chunk before replanning (not given in the paper)
     # Where the flow sampler starts at evaluation (deterministic exploration): "gaussian", the paper's
@@ -183,7 +189,7 @@ class GeoAlignConfig(PresetConfig):
 
     # Fields added since runs were first saved, with the value that is what older code did (no zoom):
     # a run.json saved before a field existed resumes with it (see upgraded()).
-    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}}
+    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}, "object_pose_dim": 0}
 
     @classmethod
     def upgraded(cls, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -192,7 +198,7 @@ class GeoAlignConfig(PresetConfig):
 
         Example:
             >>> GeoAlignConfig.upgraded({"horizon": 16, "lr": 1e-4})
-            {'horizon': 16, 'camera_zoom': {}}
+            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0}
         """
         return {**cls.without_retired(values), **{k: v for k, v in cls.ADDED_FIELDS.items() if k not in values}}
 
@@ -291,6 +297,12 @@ class GeoAlignConfig(PresetConfig):
         if self.state_layout is not None:
             check(len(self.state_layout) == self.state_dim, "state_layout", self.state_layout,
                   f"one name per state dim ({self.state_dim})")
+        check(isinstance(self.object_pose_dim, int) and self.object_pose_dim >= 0, "object_pose_dim",
+              self.object_pose_dim, "a number of pose entries >= 0 (0: no object-pose readout)")
+        check(not (self.object_pose_dim and self.oracle_state), "object_pose_dim", self.object_pose_dim,
+              "0 for a policy with oracle_state=True (it reads the true poses; the readout predicts them from images)")
+        check(not self.object_pose_dim or len(self.camera_names) >= 1, "object_pose_dim", self.object_pose_dim,
+              "0 for a policy without cameras (the readout reads the poses off the images)")
         check(self.horizon >= 1, "horizon", self.horizon, "at least 1")
         check(1 <= self.replan_every <= self.horizon, "replan_every", self.replan_every,
               f"an integer in [1, horizon={self.horizon}]")

@@ -5,7 +5,9 @@ semantic encoder), draw ``eps ~ N(0, I)`` and ``tau`` from the GR00T Beta time s
 ``x_tau = (1 - tau) eps + tau A``, predict the velocity with the head and regress it on ``A - eps``
 with the action mask: ``sum(m (v - v*)^2) / sum(m)``. ``A`` is the dataset's absolute chunk mapped
 through the actor's processor (relative deltas where configured, normalized); ``m`` is
-``~action_is_pad`` when the batch has it.
+``~action_is_pad`` when the batch has it. An actor with an object-pose readout
+(``GeoAlignConfig.object_pose_dim``) also returns ``loss_pose``, the readout's error on the batch's
+privileged poses (:data:`~geoalign_rl.keys.OBJECT_POSE`).
 
 The per-sample randomness (``eps``, ``tau``, the state-dropout draw) comes from the global RNG (or
 ``generator``), unless the batch already holds it: :meth:`FlowMatchingLoss.draw_sample_randomness`
@@ -65,6 +67,8 @@ class FlowMatchingLoss(LossModule):
     Args:
         actor: the actor built by :func:`geoalign_rl.make_policy` (its parameters are trained).
         generator: optional ``torch.Generator`` for the noise and the flow times (reproducible runs).
+        pose_weight: weight of ``loss_pose``, the object-pose readout's regression on the batch's
+            :data:`~geoalign_rl.keys.OBJECT_POSE` (normalized MSE; only for an actor with the readout).
     """
 
     @dataclass
@@ -83,14 +87,19 @@ class FlowMatchingLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    out_keys = ["loss_flow"]
+    out_keys = ["loss_flow"]  # and "loss_pose" for an actor with an object-pose readout (set per instance)
 
-    def __init__(self, actor: GeoAlignActor, *, generator: torch.Generator | None = None):
+    def __init__(self, actor: GeoAlignActor, *, generator: torch.Generator | None = None, pose_weight: float = 1.0):
         super().__init__()
         if not isinstance(actor, GeoAlignActor):
             raise TypeError(f"FlowMatchingLoss needs a GeoAlignActor from make_policy, got {type(actor).__name__}")
+        if not (isinstance(pose_weight, (int, float)) and pose_weight >= 0):
+            raise ValueError(f"pose_weight={pose_weight!r} is invalid: expected a weight >= 0")
         self.actor_network = actor
         self.generator = generator
+        self.pose_weight = float(pose_weight)
+        if keys.POSE_STAGE in actor.module:
+            self.out_keys = ["loss_flow", "loss_pose"]
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -100,6 +109,8 @@ class FlowMatchingLoss(LossModule):
         keys_ = {*self.actor_network.in_keys, self.tensor_keys.state, self.tensor_keys.action_chunk}
         keys_.discard(keys.FLOW_NOISE)  # optional inputs of the actor's sampler, not of the loss
         keys_.discard(keys.SEED)
+        if keys.POSE_STAGE in self.actor_network.module:
+            keys_.add(keys.OBJECT_POSE)
         return sorted(keys_, key=str)
 
     @dispatch
@@ -110,7 +121,7 @@ class FlowMatchingLoss(LossModule):
         for stage in actor.conditioning_stages():
             td = stage(td)
         head_stage = actor.stage(keys.HEAD_STAGE)
-        state_n = td.get(keys.STATE_NORMALIZED)
+        state_n = td.get(actor.head_state_key)  # the normalized state (and the predicted object poses)
         actions = actor.processor.encode_actions(td.get(self.tensor_keys.action_chunk), td.get(self.tensor_keys.state))
         s = state_n.reshape(-1, state_n.shape[-1])  # [N, S]
         a = actions.reshape(-1, *actions.shape[-2:])  # [N, H, A]
@@ -143,7 +154,20 @@ class FlowMatchingLoss(LossModule):
             if mask is not None:
                 err = err * mask.unsqueeze(-1).to(err.dtype)  # [N, H, A]
             loss = err.sum() / (mask_mean.reshape(-1)[0].to(err.dtype) * N)
-        return TensorDict({"loss_flow": loss}, batch_size=[])
+        out = {"loss_flow": loss}
+        if keys.POSE_STAGE in actor.module:
+            out["loss_pose"] = self.pose_weight * self._pose_loss(actor, td, tensordict)
+        return TensorDict(out, batch_size=[])
+
+    def _pose_loss(self, actor: GeoAlignActor, td: TensorDictBase, batch: TensorDictBase) -> torch.Tensor:
+        """Mean squared error of the object-pose readout's prediction, on the normalized targets."""
+        target = batch.get(keys.OBJECT_POSE, None)
+        if target is None:
+            raise KeyError(f"the policy has an object-pose readout but the batch has no {keys.OBJECT_POSE!r}: train it "
+                           "on a store collected with --oracle (the poses are its training target)")
+        pred = td.get(keys.OBJECT_POSE_NORMALIZED)  # [*B, P]
+        target_n = actor.stage(keys.POSE_STAGE).readout.normalize(target.to(pred.dtype))  # [*B, P]
+        return ((pred - target_n) ** 2).mean()
 
     @torch.no_grad()
     def draw_sample_randomness(self, batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:

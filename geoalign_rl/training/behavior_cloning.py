@@ -37,7 +37,8 @@ from geoalign_rl.training.config import TrainConfig
 from geoalign_rl.training.distributed import DistributedContext, policy_activation_bytes
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
-__all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error", "export_run_policy"]
+__all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error", "export_run_policy",
+           "split_object_pose", "object_position_error_cm"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -45,13 +46,18 @@ if TYPE_CHECKING:
 log = get_logger(__name__)
 
 
-def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign", **overrides: Any):
+def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign", *, object_pose_readout: bool = False,
+                            **overrides: Any):
     """The ``preset``'s :class:`~geoalign_rl.policy.config.GeoAlignConfig`, fitted to ``store``'s data.
 
     ``store`` is a :class:`~geoalign_rl.demos.DemoStore` or its directory. Cameras, image size, state
     and action dimensions and the number of GEP views come from the store; arm joints are predicted
     relative to the state only for ALOHA stores (absolute joint targets: ``ALOHA_RELATIVE_DIMS``), and
     absolute otherwise (ManiSkill's and LIBERO's delta actions). ``overrides`` win over both.
+
+    ``object_pose_readout=True`` (an ALOHA store collected with cameras and ``--oracle``): the policy
+    reads the 14-D joint state only and predicts the store's oracle entries (the objects' poses) from
+    its images (``GeoAlignConfig.object_pose_dim``), instead of reading them as an oracle policy does.
     """
     from geoalign_rl.demos import DemoStore
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -84,9 +90,20 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     # A store collected with the oracle observation (task objects' poses in the state) makes an oracle policy;
     # one collected with zoomed cameras, a policy evaluated with the same zoom.
     collected = store.manifest.get("collection", {}).get("collect", {})
-    overrides.setdefault("oracle_state", bool(collected.get("oracle", False)))
+    oracle = bool(collected.get("oracle", False))
     overrides.setdefault("camera_zoom", _store_camera_zoom(store, cameras))
     state_dim = schema["/".join(keys.STATE)]["shape"][-1]
+    if object_pose_readout:
+        from geoalign_rl.envs.aloha import ALOHA_STATE_LAYOUT
+
+        if not (oracle and cameras and all(e.task.startswith("aloha/") for e in store.episodes)):
+            raise ConfigError(f"object_pose_readout=True is invalid for {store.root}: expected an ALOHA store collected "
+                              f"with cameras and --oracle (the poses it predicts are the oracle entries), got "
+                              f"oracle={oracle}, cameras={cameras}")
+        proprio = len(ALOHA_STATE_LAYOUT)
+        overrides.setdefault("object_pose_dim", int(state_dim) - proprio)
+        state_dim, oracle = proprio, False
+    overrides.setdefault("oracle_state", oracle)
     action_dim = schema[keys.ACTION]["shape"][-1]
     return GeoAlignConfig.from_preset(
         preset,
@@ -176,13 +193,15 @@ def train_policy(
                                  episodes=train_episodes)
     # Normalization statistics over every frame of the training episodes (states and chunks only).
     stats_sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=[keys.STATE], episodes=train_episodes)
-    everything = stats_sampler.sample_at(stats_sampler.rows)
+    everything = split_object_pose(stats_sampler.sample_at(stats_sampler.rows), config)
     actor.processor.fit(everything[keys.STATE], everything[keys.ACTION_CHUNK], everything[keys.ACTION_IS_PAD])
+    if config.object_pose_dim:
+        actor.stage(keys.POSE_STAGE).readout.fit(everything[keys.OBJECT_POSE])
     starts = torch.tensor([e.start for e in store.episodes])
     jitter = ColorJitter(*train_config.color_jitter)
 
     def sample(generator: torch.Generator, batch_size: int) -> TensorDictBase:
-        batch = sampler.sample(batch_size, generator=generator)
+        batch = split_object_pose(sampler.sample(batch_size, generator=generator), config)
         if cache is not None:  # the cached GEP features of the same frames (computed without jitter)
             index = starts[batch[keys.EPISODE]] + batch[keys.STEP].reshape(-1)
             batch.set(keys.GEP_FEATURES, cache[index.numpy()])
@@ -199,13 +218,16 @@ def train_policy(
     if val_episodes:
         val_sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=val_episodes)
         val_rows = val_sampler.rows[torch.linspace(0, len(val_sampler) - 1, min(256, len(val_sampler))).long()]
-        val_batch = val_sampler.sample_at(val_rows)  # a fixed set of held-out frames
+        val_batch = split_object_pose(val_sampler.sample_at(val_rows), config)  # a fixed set of held-out frames
         if cache is not None:
             index = starts[val_batch[keys.EPISODE]] + val_batch[keys.STEP].reshape(-1)
             val_batch.set(keys.GEP_FEATURES, cache[index.numpy()])
 
         def validate(module) -> dict[str, float]:
-            return {"val_action_error": open_loop_action_error(module.actor_network, val_batch)}
+            out = {"val_action_error": open_loop_action_error(module.actor_network, val_batch)}
+            if config.object_pose_dim:
+                out["val_object_position_error_cm"] = object_position_error_cm(module.actor_network, val_batch)
+            return out
 
     groups = train_config.optimizer_groups(actor.parameter_groups())  # the training config owns the rates
     trainer = Trainer(loss, sample, train_config, run_dir, param_groups=groups, transform=augment,
@@ -278,8 +300,9 @@ def _check_store(config, store) -> None:
         if tuple(config.image_size) != (int(shape[1]), int(shape[2])):
             problems.append(f"image size: store {(int(shape[1]), int(shape[2]))} vs config.image_size {config.image_size}")
     state_dim, action_dim = int(schema["/".join(keys.STATE)]["shape"][-1]), int(schema[keys.ACTION]["shape"][-1])
-    if state_dim != config.state_dim:
-        problems.append(f"state dim: store {state_dim} vs config.state_dim {config.state_dim}")
+    if state_dim != config.state_dim + config.object_pose_dim:
+        problems.append(f"state dim: store {state_dim} vs config.state_dim {config.state_dim} "
+                        f"+ config.object_pose_dim {config.object_pose_dim}")
     if action_dim != config.action_dim:
         problems.append(f"action dim: store {action_dim} vs config.action_dim {config.action_dim}")
     zoom = _store_camera_zoom(store, config.camera_names)
@@ -340,6 +363,33 @@ def split_episodes(store, val_episodes: int) -> tuple[list[int], list[int]]:
         train += indices[:cut]
         held += indices[cut:]
     return sorted(train), sorted(held)
+
+
+def split_object_pose(batch: TensorDictBase, config) -> TensorDictBase:
+    """``batch`` with its stored state split for a policy with an object-pose readout: the first
+    ``config.state_dim`` entries stay :data:`~geoalign_rl.keys.STATE`, the ``config.object_pose_dim``
+    after them (the oracle poses) become :data:`~geoalign_rl.keys.OBJECT_POSE`; unchanged without one."""
+    if not config.object_pose_dim:
+        return batch
+    full = batch.get(keys.STATE)
+    want = config.state_dim + config.object_pose_dim
+    if full.shape[-1] != want:
+        raise ConfigError(f"the stored state has {full.shape[-1]} entries: expected state_dim + object_pose_dim = {want}")
+    batch.set(keys.OBJECT_POSE, full[..., config.state_dim:].clone())
+    batch.set(keys.STATE, full[..., : config.state_dim].clone())
+    return batch
+
+
+@torch.no_grad()
+def object_position_error_cm(actor, batch: TensorDictBase) -> float:
+    """Mean distance (cm) between the readout's predicted and the true position of the first task object
+    (the pose's first three entries, ``x, y, z`` in metres in ALOHA's oracle layout) over ``batch``."""
+    td = batch.exclude(keys.ACTION_CHUNK)
+    for stage in actor.conditioning_stages():
+        td = stage(td)
+    readout = actor.stage(keys.POSE_STAGE).readout
+    pred = readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))[..., :3]  # [N, 3]
+    return float(100 * (pred - batch.get(keys.OBJECT_POSE)[..., :3]).norm(dim=-1).mean())
 
 
 @torch.no_grad()

@@ -448,6 +448,7 @@ class Trainer:
                     batch = batch.to(self.device)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss = torch.zeros((), dtype=torch.float64)
+                terms: dict[str, float] = {}  # each loss_* entry, for the metrics when there are several
                 micro = batch.split(batch.batch_size[0] // cfg.grad_accum) if cfg.grad_accum > 1 else (batch,)
                 for k, part in enumerate(micro):
                     with gradient_sync(self.model, k == len(micro) - 1), autocast:
@@ -455,6 +456,9 @@ class Trainer:
                         part_loss = sum(v for k_, v in out.items() if k_.startswith("loss_")) / len(micro)
                     part_loss.backward()
                     loss += part_loss.detach().double().cpu()
+                    for k_, v in out.items():
+                        if k_.startswith("loss_"):
+                            terms[k_] = terms.get(k_, 0.0) + float(v.detach()) / len(micro)
                 loss = ctx.mean(loss)
                 if self.config.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(
@@ -472,6 +476,9 @@ class Trainer:
                 if logger is not None and (self.step % self.config.log_every == 0 or self.step == self.config.steps):
                     rate = seen / max(1e-9, time.perf_counter() - t0)
                     logger.log_scalar("loss", last_loss, step=self.step)
+                    if len(terms) > 1:  # e.g. loss_flow and loss_pose (this rank's share under torchrun)
+                        for name, value in terms.items():
+                            logger.log_scalar(name, value, step=self.step)
                     logger.log_scalar("lr", self.scheduler.get_last_lr()[0], step=self.step)
                     logger.log_scalar("samples_per_s", rate, step=self.step)
                     bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")

@@ -78,7 +78,7 @@ def test_state_dropout_flag_reaches_the_head_config_and_a_bad_value_is_named(tmp
 
     seen = {}
 
-    def fake_config_for_store(store, preset, variant, **overrides):
+    def fake_config_for_store(store, preset, variant, object_pose_readout=False, **overrides):
         seen["overrides"] = overrides
         return GeoAlignConfig.from_preset(preset, variant=variant, **overrides)
 

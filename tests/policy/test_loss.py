@@ -72,3 +72,31 @@ def test_overfitting_a_tiny_batch_drives_the_loss_down(tiny_policy):
         losses.append(loss.item())
     first, last = sum(losses[:5]) / 5, sum(losses[-5:]) / 5
     assert last < 0.5 * first, (first, last)
+
+
+def test_an_object_pose_readout_adds_its_regression_on_the_batch_poses():
+    """loss_pose is the readout's normalized MSE on OBJECT_POSE; a batch without the poses is refused."""
+    import pytest
+
+    from geoalign_rl.policy.actor import make_policy
+
+    torch.manual_seed(0)
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=5))
+    loss = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0), pose_weight=2.0)
+    assert loss.out_keys == ["loss_flow", "loss_pose"] and keys.OBJECT_POSE in loss.in_keys
+    td = _batch()
+    poses = torch.randn(4, 5)
+    td[keys.OBJECT_POSE] = poses
+    readout = actor.stage("pose").readout
+    readout.fit(poses)
+    out = loss(td)
+    with torch.no_grad():
+        cond = td.exclude(keys.ACTION_CHUNK, keys.OBJECT_POSE)
+        for stage in actor.conditioning_stages():
+            cond = stage(cond)
+        pred = cond.get(keys.OBJECT_POSE_NORMALIZED)
+    torch.testing.assert_close(out["loss_pose"], 2.0 * ((pred - readout.normalize(poses)) ** 2).mean())
+    out["loss_pose"].backward()  # the pose loss trains the readout
+    assert readout.mlp[-1].weight.grad.abs().sum() > 0
+    with pytest.raises(KeyError, match="collected with --oracle"):
+        loss(td.exclude(keys.OBJECT_POSE))

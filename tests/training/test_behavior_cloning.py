@@ -128,3 +128,39 @@ def test_a_runs_checkpoint_exports_the_policy_it_ends_with(store, tmp_path):
         main(["policy", "export", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")])
     with pytest.raises(SystemExit, match="own policy/ folder"):
         main(["policy", "export", str(tmp_path / "run"), "--out", str(policy_dir)])
+
+
+def test_an_object_pose_readout_trains_on_the_oracle_entries_and_evaluates_without_them(tmp_path):
+    """A store collected with --oracle and cameras: the policy reads the 14-D state, predicts the oracle
+    entries from its images (loss_pose, the held-out position error logged) and runs on an env that
+    serves no oracle entry."""
+    from geoalign_rl.cli import main
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=13)
+    cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
+    assert (cfg.state_dim, cfg.object_pose_dim, cfg.oracle_state) == (14, 13, False)
+    assert "oracle" not in cfg.env_options()
+    assert policy_config_for_store(DemoStore(root), "tiny", "rgb_only").oracle_state  # without it: an oracle policy
+    with pytest.raises(ConfigError, match="collected with cameras and --oracle"):
+        policy_config_for_store(DemoStore(write_aloha_shaped_store(tmp_path / "plain")), "tiny", "rgb_only",
+                                object_pose_readout=True)
+
+    train = TrainConfig.from_preset("tiny", steps=4, ckpt_every=2, log_every=1, val_episodes=1, val_every=2)
+    policy_dir = train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False)
+    metrics = tmp_path / "run" / "scalars"
+    assert (metrics / "loss_pose.csv").is_file() and (metrics / "loss_flow.csv").is_file()
+    rows = [line.split(",") for line in (metrics / "val_object_position_error_cm.csv").read_text().split()]
+    assert [int(float(r[0])) for r in rows] == [2, 4] and all(float(r[1]) > 0 for r in rows)
+    actor = load_policy(policy_dir)
+    assert actor.config.object_pose_dim == 13 and "pose" in actor.module.keys()
+    readout = actor.stage("pose").readout
+    assert not torch.equal(readout.std, torch.ones(13))  # fitted on the training episodes' oracle entries
+
+    out = tmp_path / "eval"
+    assert main(["eval", "--ckpt", str(policy_dir), "--task", "aloha/plate_top", "--episodes", "1",
+                 "--max-steps", "3", "--out", str(out)]) == 0
+    assert "| rgb_only |" in (out / "results.md").read_text()
