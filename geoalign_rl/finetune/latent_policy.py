@@ -80,9 +80,10 @@ class FrozenBase(nn.Module):
         self.horizon, self.action_dim = cfg.horizon, cfg.action_dim
         self.latent_dim = cfg.horizon * cfg.action_dim
         self.uses_geometry = cfg.uses_geometry()
-        self.obs_dim = cfg.state_dim + cfg.d_v * (2 if self.uses_geometry else 1)
+        # The head's state input: the normalized state, then the predicted object poses with a readout.
+        self.obs_dim = cfg.state_dim + cfg.object_pose_dim + cfg.d_v * (2 if self.uses_geometry else 1)
         self.pooling = FeaturePooling()
-        self.feature_keys = [keys.STATE_NORMALIZED, keys.VLM_TOKENS, keys.VLM_MASK] + ([keys.GEO_TOKENS] if self.uses_geometry else [])
+        self.feature_keys = [actor.head_state_key, keys.VLM_TOKENS, keys.VLM_MASK] + ([keys.GEO_TOKENS] if self.uses_geometry else [])
 
     def train(self, mode: bool = True) -> "FrozenBase":
         """Always stays in eval mode (dropout off), whatever the caller asks."""

@@ -301,6 +301,9 @@ class GeoAlignConfig(PresetConfig):
               self.object_pose_dim, "a number of pose entries >= 0 (0: no object-pose readout)")
         check(not (self.object_pose_dim and self.oracle_state), "object_pose_dim", self.object_pose_dim,
               "0 for a policy with oracle_state=True (it reads the true poses; the readout predicts them from images)")
+        check(not (self.object_pose_dim and self.head.state_dropout > 0), "object_pose_dim", self.object_pose_dim,
+              f"0 with head.state_dropout={self.head.state_dropout} (the dropout replaces the head's whole state "
+              "token, the predicted poses with it; use one of the two)")
         check(not self.object_pose_dim or len(self.camera_names) >= 1, "object_pose_dim", self.object_pose_dim,
               "0 for a policy without cameras (the readout reads the poses off the images)")
         check(self.horizon >= 1, "horizon", self.horizon, "at least 1")

@@ -165,8 +165,8 @@ class FlowMatchingLoss(LossModule):
         if target is None:
             raise KeyError(f"the policy has an object-pose readout but the batch has no {keys.OBJECT_POSE!r}: train it "
                            "on a store collected with --oracle (the poses are its training target)")
-        pred = td.get(keys.OBJECT_POSE_NORMALIZED)  # [*B, P]
-        target_n = actor.stage(keys.POSE_STAGE).readout.normalize(target.to(pred.dtype))  # [*B, P]
+        pred = td.get(keys.OBJECT_POSE_NORMALIZED).float()  # [*B, P]; float32 under autocast too
+        target_n = actor.stage(keys.POSE_STAGE).readout.normalize(target.float())  # [*B, P]
         return ((pred - target_n) ** 2).mean()
 
     @torch.no_grad()

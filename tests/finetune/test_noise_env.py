@@ -84,3 +84,15 @@ def test_refuses_batched_envs_and_bad_execute_steps(counting_env, base):
         make_noise_env(SerialEnv(2, counting_env), base)
     with pytest.raises(ConfigError, match="execute_steps=9"):
         make_noise_env(counting_env(), base, execute_steps=9)
+
+
+def test_a_base_with_an_object_pose_readout_runs_in_the_noise_env(counting_env):
+    """The frozen base hands its head the state and the predicted poses (HEAD_STATE), in its observation too."""
+    torch.manual_seed(0)
+    actor = make_policy(tiny_config(object_pose_dim=4), variant="rgb_only")
+    pose_base = FrozenBase(actor)
+    cfg = actor.config
+    assert pose_base.obs_dim == cfg.state_dim + 4 + cfg.d_v and pose_base.feature_keys[0] == keys.HEAD_STATE
+    td = make_noise_env(counting_env(length=6), pose_base, execute_steps=3).rollout(2, break_when_any_done=False)
+    assert td[keys.LATENT_OBSERVATION].shape[-1] == pose_base.obs_dim
+    assert torch.isfinite(td[keys.NEXT, keys.REWARD]).all()

@@ -128,3 +128,13 @@ def test_a_checkpoint_saved_with_the_retired_fields_loads(tmp_path):
     again = load_policy(ckpt)
     assert all(torch.equal(v, again.state_dict()[k]) for k, v in actor.state_dict().items())
     load_weights(make_policy(actor.config), ckpt)  # the configs compare equal
+
+
+def test_an_object_pose_readout_excludes_the_oracle_state_and_the_state_dropout():
+    assert GeoAlignConfig.from_preset("tiny", variant="rgb_only", object_pose_dim=13).object_pose_dim == 13
+    with pytest.raises(ConfigError, match="object_pose_dim=-1 is invalid"):
+        GeoAlignConfig.from_preset("tiny", object_pose_dim=-1)
+    with pytest.raises(ConfigError, match="oracle_state=True"):
+        GeoAlignConfig.from_preset("tiny", object_pose_dim=13, oracle_state=True)
+    with pytest.raises(ConfigError, match="head.state_dropout=0.8"):
+        GeoAlignConfig.from_preset("tiny", object_pose_dim=13, head={"state_dropout": 0.8})
