@@ -17,6 +17,7 @@ column          meaning (mean ``|.|`` over the unpadded chunk steps and action d
 ``spread``      ``i``'s chunk vs ``j``'s: how much the two object poses change the chunk
 ``to_images``   prediction from (images ``i``, state ``j``) vs ``i``'s chunk
 ``to_state``    the same prediction vs ``j``'s chunk
+``pose_cm``     a policy with an object-pose readout: its error (cm) on the object's position in ``i``
 ==============  =================================================================================
 
 ``own_error / spread`` at ``t = 0`` (every episode starts from the same joint state) is how much the
@@ -48,7 +49,7 @@ from tensordict import TensorDictBase
 
 from geoalign_rl import keys
 from geoalign_rl.demos.sampling import ActionChunkSampler
-from geoalign_rl.training.behavior_cloning import split_object_pose
+from geoalign_rl.training.behavior_cloning import object_position_error_cm, split_object_pose
 
 __all__ = ["RelianceRow", "state_reliance", "format_reliance"]
 
@@ -65,6 +66,7 @@ class RelianceRow:
     spread: float
     to_images: float
     to_state: float
+    pose_cm: float | None = None  # only for a policy with an object-pose readout
 
 
 @torch.no_grad()
@@ -114,7 +116,8 @@ def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] =
         valid = valid.unsqueeze(-1).expand_as(x)  # [T, H, A]
         return ((x - y).abs() * valid).sum((-1, -2)) / valid.sum((-1, -2)).clamp_min(1)
 
-    sums = {t: torch.zeros(4, dtype=torch.float64) for t in times}
+    readout = bool(config.object_pose_dim)
+    sums = {t: torch.zeros(5 if readout else 4, dtype=torch.float64) for t in times}
     counts = dict.fromkeys(times, 0)
     processor = actor.processor
     for group in by_task.values():
@@ -123,7 +126,9 @@ def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] =
             if not ts.numel():
                 continue
             # (an object-pose readout policy on an --oracle store: the oracle entries are not its input)
-            bi = split_object_pose(sampler.sample_at(info[i].start + ts), config).exclude(keys.OBJECT_POSE)
+            bi = split_object_pose(sampler.sample_at(info[i].start + ts), config)
+            pose_cm = object_position_error_cm(actor, bi, reduce=False) if readout else None  # [T]
+            bi = bi.exclude(keys.OBJECT_POSE)
             bj = split_object_pose(sampler.sample_at(info[j].start + ts), config).exclude(keys.OBJECT_POSE)
             mixed = bi.clone()
             mixed.set(keys.STATE, bj.get(keys.STATE))  # the images of i, the joint state of j
@@ -136,7 +141,8 @@ def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] =
             ai, aj = bi.get(keys.ACTION_CHUNK), bj.get(keys.ACTION_CHUNK)  # [T, H, A]
             pad_i, pad_j = bi.get(keys.ACTION_IS_PAD), bj.get(keys.ACTION_IS_PAD)  # [T, H]
             values = torch.stack([mean_abs(own, ai, ~pad_i), mean_abs(ai, aj, ~pad_i & ~pad_j),
-                                  mean_abs(cross_on_i, ai, ~pad_i), mean_abs(cross, aj, ~pad_j)], -1)
+                                  mean_abs(cross_on_i, ai, ~pad_i), mean_abs(cross, aj, ~pad_j),
+                                  *([pose_cm] if readout else [])], -1)
             for k, t in enumerate(ts.tolist()):
                 sums[t] += values[k].double()
                 counts[t] += 1
@@ -148,10 +154,11 @@ def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] =
 
 def format_reliance(rows: Sequence[RelianceRow]) -> str:
     """The rows as a markdown table, with the ratio ``own_error / spread``."""
-    lines = ["|  t | pairs | own_error | spread | own/spread | to_images | to_state |",
-             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    pose = any(r.pose_cm is not None for r in rows)
+    lines = ["|  t | pairs | own_error | spread | own/spread | to_images | to_state |" + (" pose_cm |" if pose else ""),
+             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |" + (" ---: |" if pose else "")]
     for r in rows:
         ratio = r.own_error / r.spread if r.spread > 0 else float("nan")
         lines.append(f"| {r.t:2d} | {r.pairs} | {r.own_error:.4f} | {r.spread:.4f} | {ratio:.2f} | "
-                     f"{r.to_images:.4f} | {r.to_state:.4f} |")
+                     f"{r.to_images:.4f} | {r.to_state:.4f} |" + (f" {r.pose_cm:.2f} |" if pose else ""))
     return "\n".join(lines)

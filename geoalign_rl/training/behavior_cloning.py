@@ -381,15 +381,17 @@ def split_object_pose(batch: TensorDictBase, config) -> TensorDictBase:
 
 
 @torch.no_grad()
-def object_position_error_cm(actor, batch: TensorDictBase) -> float:
+def object_position_error_cm(actor, batch: TensorDictBase, reduce: bool = True) -> float | torch.Tensor:
     """Mean distance (cm) between the readout's predicted and the true position of the first task object
-    (the pose's first three entries, ``x, y, z`` in metres in ALOHA's oracle layout) over ``batch``."""
-    td = batch.exclude(keys.ACTION_CHUNK)
+    (the pose's first three entries, ``x, y, z`` in metres in ALOHA's oracle layout) over ``batch``
+    (``reduce=False``: the distance of each sample, ``[*B]``)."""
+    td = batch.exclude(keys.ACTION_CHUNK, keys.OBJECT_POSE)
     for stage in actor.conditioning_stages():
         td = stage(td)
     readout = actor.stage(keys.POSE_STAGE).readout
-    pred = readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))[..., :3]  # [N, 3]
-    return float(100 * (pred - batch.get(keys.OBJECT_POSE)[..., :3]).norm(dim=-1).mean())
+    pred = readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))[..., :3]  # [*B, 3]
+    error = 100 * (pred - batch.get(keys.OBJECT_POSE)[..., :3]).norm(dim=-1)  # [*B]
+    return float(error.mean()) if reduce else error
 
 
 @torch.no_grad()

@@ -140,3 +140,24 @@ def test_cli_runs_a_real_policy_on_its_store(store, tmp_path, capsys):
             main([*argv, *bad])
     with pytest.raises(SystemExit, match="no policy checkpoint"):
         main(["policy", "reliance", str(tmp_path / "nope"), "--demos", str(store.root), "--held-out", "2"])
+
+
+def test_a_readout_policy_reports_its_position_error_on_each_image_episode(store):
+    """A policy with an object-pose readout reads state[0] and predicts state[1] (the store's oracle
+    entry); pose_cm is its error on episode i's frames, the mean over the pairs."""
+    from geoalign_rl.demos.sampling import ActionChunkSampler
+    from geoalign_rl.training.behavior_cloning import object_position_error_cm, split_object_pose
+
+    torch.manual_seed(0)
+    actor = make_policy(tiny_config(camera_names=("cam",), state_dim=1, object_pose_dim=1, action_dim=3,
+                                    variant="rgb_only", gep={"num_views": 1},
+                                    processor={"relative_action_dims": (), "relative_state_index": None}))
+    actor.stage("pose").readout.fit(torch.randn(50, 1))
+    rows = state_reliance(actor, store, range(6), times=(0, 5))
+    sampler = ActionChunkSampler(store, horizon=actor.config.horizon, obs_keys=[keys.image_key("cam"), keys.STATE])
+    starts = torch.tensor([store.episodes[e].start for e in range(6)])
+    for r in rows:
+        batch = split_object_pose(sampler.sample_at(starts + r.t), actor.config)
+        assert r.pose_cm == pytest.approx(object_position_error_cm(actor, batch), rel=1e-5)
+    assert "pose_cm |" in format_reliance(rows)
+    assert "pose_cm" not in format_reliance(state_reliance(Scripted("state"), store, range(6), times=(0,)))
