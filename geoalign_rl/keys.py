@@ -86,6 +86,8 @@ __all__ = [
     "LOSS_TIME",
     "LOSS_STATE_KEEP",
     "LOSS_MASK_MEAN",
+    "LOSS_POSE_TEACHER",
+    "LOSS_POSE_NOISE",
     "PREPROCESS_STAGE",
     "GEP_STAGE",
     "ALIGNER_STAGE",
@@ -155,6 +157,8 @@ LOSS_NOISE = (POLICY, "loss_noise")  # [H, action_dim] eps of x_tau = (1 - tau) 
 LOSS_TIME = (POLICY, "loss_time")  # [] flow time tau
 LOSS_STATE_KEEP = (POLICY, "loss_state_keep")  # [] bool, False where state dropout zeroes the head's state token
 LOSS_MASK_MEAN = (POLICY, "loss_mask_mean")  # [] unpadded loss entries per sample, averaged over the global batch
+LOSS_POSE_TEACHER = (POLICY, "loss_pose_teacher")  # [] bool, True where the head reads the true poses (pose_teacher_prob)
+LOSS_POSE_NOISE = (POLICY, "loss_pose_noise")  # [pose_dim] N(0, 1) draws, scaled by pose_teacher_noise there
 
 # -- Actor stages (geoalign_rl.policy.actor.make_policy), in the order they run ------------------
 PREPROCESS_STAGE = "preprocess"  # StateNormalizer: STATE -> STATE_NORMALIZED

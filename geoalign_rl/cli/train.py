@@ -51,6 +51,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="an ALOHA store collected with cameras and --oracle: read the joint state only and predict the "
                    "objects' poses from the images (an auxiliary loss), feeding the prediction to the action head as "
                    "the oracle policy is fed the true poses; the policy needs no privileged input at evaluation")
+    p.add_argument("--pose-teacher", type=float, metavar="P",
+                   help="with --object-pose-readout: the share of training samples whose action head reads the true "
+                   "poses (plus --pose-teacher-noise) instead of the readout's prediction (default 0)")
+    p.add_argument("--pose-teacher-noise", type=float, metavar="STD",
+                   help="std of the Gaussian noise added to the true poses of --pose-teacher, in the readout's "
+                   "normalized units (default 0)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
@@ -83,7 +89,9 @@ def run(args: argparse.Namespace) -> int:
                                           ("gep_base_checkpoint", args.gep_base_checkpoint),
                                           ("horizon", args.horizon), ("replan_every", args.replan_every),
                                           ("ensemble_decay", args.ensemble_decay),
-                                          ("initial_noise", args.initial_noise)) if v is not None}
+                                          ("initial_noise", args.initial_noise),
+                                          ("pose_teacher_prob", args.pose_teacher),
+                                          ("pose_teacher_noise", args.pose_teacher_noise)) if v is not None}
     if args.absolute_actions:
         policy_overrides["processor"] = {"relative_action_dims": ()}
     if args.state_dropout is not None:

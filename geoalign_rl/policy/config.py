@@ -117,6 +117,15 @@ class GeoAlignConfig(PresetConfig):
     # oracle policy reads the true poses (models/object_pose_readout.py). The policy's state stays
     # state_dim (its env gives no privileged entry); the store's is state_dim + object_pose_dim.
     object_pose_dim: int = 0
+    # Training only, with the readout: the share of training samples whose action head reads the
+    # demonstration's true poses (normalized, plus N(0, pose_teacher_noise^2) in those units) instead of
+    # the readout's prediction (teacher forcing). With 0 the head only ever sees predictions, which are
+    # poor early in training, and it learned to lean on its images and state instead: on validation
+    # seeds the 12k readout policy scored the same fed its predictions as fed the true poses (5/20 each,
+    # benchmarks/readout_closed_loop.py, benchmarks/LADDER.md rung 2). The noise keeps the head tolerant
+    # of the readout's closed-loop error (2-4 cm early in those rollouts).
+    pose_teacher_prob: float = 0.0
+    pose_teacher_noise: float = 0.0
     horizon: int = 16  # action chunk length H
     replan_every: int = 8  # actions executed from a chunk before replanning (not given in the paper)
     # Where the flow sampler starts at evaluation (deterministic exploration): "gaussian", the paper's
@@ -189,7 +198,8 @@ class GeoAlignConfig(PresetConfig):
 
     # Fields added since runs were first saved, with the value that is what older code did (no zoom):
     # a run.json saved before a field existed resumes with it (see upgraded()).
-    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}, "object_pose_dim": 0}
+    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}, "object_pose_dim": 0, "pose_teacher_prob": 0.0,
+                                              "pose_teacher_noise": 0.0}
 
     @classmethod
     def upgraded(cls, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -198,7 +208,7 @@ class GeoAlignConfig(PresetConfig):
 
         Example:
             >>> GeoAlignConfig.upgraded({"horizon": 16, "lr": 1e-4})
-            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0}
+            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0}
         """
         return {**cls.without_retired(values), **{k: v for k, v in cls.ADDED_FIELDS.items() if k not in values}}
 
@@ -306,6 +316,12 @@ class GeoAlignConfig(PresetConfig):
               "token, the predicted poses with it; use one of the two)")
         check(not self.object_pose_dim or len(self.camera_names) >= 1, "object_pose_dim", self.object_pose_dim,
               "0 for a policy without cameras (the readout reads the poses off the images)")
+        check(isinstance(self.pose_teacher_prob, (int, float)) and 0 <= self.pose_teacher_prob <= 1,
+              "pose_teacher_prob", self.pose_teacher_prob, "a probability in [0, 1]")
+        check(isinstance(self.pose_teacher_noise, (int, float)) and self.pose_teacher_noise >= 0,
+              "pose_teacher_noise", self.pose_teacher_noise, "a standard deviation >= 0 (normalized pose units)")
+        check(not ((self.pose_teacher_prob or self.pose_teacher_noise) and not self.object_pose_dim), "pose_teacher_prob",
+              self.pose_teacher_prob, "0 (with pose_teacher_noise 0) for a policy without an object-pose readout")
         check(self.horizon >= 1, "horizon", self.horizon, "at least 1")
         check(1 <= self.replan_every <= self.horizon, "replan_every", self.replan_every,
               f"an integer in [1, horizon={self.horizon}]")

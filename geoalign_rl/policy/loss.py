@@ -123,8 +123,10 @@ class FlowMatchingLoss(LossModule):
         head_stage = actor.stage(keys.HEAD_STAGE)
         state_n = td.get(actor.head_state_key)  # the normalized state (and the predicted object poses)
         actions = actor.processor.encode_actions(td.get(self.tensor_keys.action_chunk), td.get(self.tensor_keys.state))
-        s = state_n.reshape(-1, state_n.shape[-1])  # [N, S]
+        s = state_n.reshape(-1, state_n.shape[-1])  # [N, S] (or [N, S + P] with the readout)
         a = actions.reshape(-1, *actions.shape[-2:])  # [N, H, A]
+        if actor.config.pose_teacher_prob > 0:
+            s = self._teacher_forced(actor, s, tensordict)  # [N, S + P]
         vlm = td.get(keys.VLM_TOKENS)
         geo = td.get(keys.GEO_TOKENS, None)
         c, m = head_stage.context(
@@ -159,14 +161,37 @@ class FlowMatchingLoss(LossModule):
             out["loss_pose"] = self.pose_weight * self._pose_loss(actor, td, tensordict)
         return TensorDict(out, batch_size=[])
 
-    def _pose_loss(self, actor: GeoAlignActor, td: TensorDictBase, batch: TensorDictBase) -> torch.Tensor:
-        """Mean squared error of the object-pose readout's prediction, on the normalized targets."""
+    def _teacher_forced(self, actor: GeoAlignActor, s: torch.Tensor, batch: TensorDictBase) -> torch.Tensor:
+        """The head's state input ``s [N, S + P]`` with the predicted poses replaced, in a share
+        ``pose_teacher_prob`` of the samples, by the batch's true poses (normalized) plus
+        ``pose_teacher_noise`` Gaussian noise (GeoAlignConfig's teacher forcing)."""
+        cfg = actor.config
+        N, P = s.shape[0], cfg.object_pose_dim
+        target = self._pose_target(batch).reshape(N, P)  # [N, P]
+        true_n = actor.stage(keys.POSE_STAGE).readout.normalize(target).to(s.dtype)  # [N, P]
+        teach = batch.get(keys.LOSS_POSE_TEACHER, None)
+        noise = batch.get(keys.LOSS_POSE_NOISE, None)
+        if teach is None:
+            teach = torch.rand(N, generator=self.generator) < cfg.pose_teacher_prob
+        if noise is None:
+            noise = torch.randn(N, P, generator=self.generator)
+        teach = teach.reshape(N, 1).to(s.device)  # [N, 1]
+        taught = true_n + cfg.pose_teacher_noise * noise.reshape(N, P).to(s)  # [N, P]
+        return torch.cat([s[:, :-P], torch.where(teach, taught, s[:, -P:])], dim=-1)  # [N, S + P]
+
+    @staticmethod
+    def _pose_target(batch: TensorDictBase) -> torch.Tensor:
         target = batch.get(keys.OBJECT_POSE, None)
         if target is None:
             raise KeyError(f"the policy has an object-pose readout but the batch has no {keys.OBJECT_POSE!r}: train it "
                            "on a store collected with --oracle (the poses are its training target)")
+        return target.float()
+
+    def _pose_loss(self, actor: GeoAlignActor, td: TensorDictBase, batch: TensorDictBase) -> torch.Tensor:
+        """Mean squared error of the object-pose readout's prediction, on the normalized targets."""
+        target = self._pose_target(batch)
         pred = td.get(keys.OBJECT_POSE_NORMALIZED).float()  # [*B, P]; float32 under autocast too
-        target_n = actor.stage(keys.POSE_STAGE).readout.normalize(target.float())  # [*B, P]
+        target_n = actor.stage(keys.POSE_STAGE).readout.normalize(target)  # [*B, P]
         return ((pred - target_n) ** 2).mean()
 
     @torch.no_grad()
@@ -189,6 +214,9 @@ class FlowMatchingLoss(LossModule):
         batch.set(keys.LOSS_TIME, sample_beta_time(N, alpha=head.beta_alpha, beta=head.beta_beta, s=head.beta_s,
                                                    generator=generator))
         batch.set(keys.LOSS_STATE_KEEP, torch.rand(N, generator=generator) >= head.state_dropout)
+        if cfg.pose_teacher_prob > 0:  # drawn only then, so runs without it keep their random streams
+            batch.set(keys.LOSS_POSE_TEACHER, torch.rand(N, generator=generator) < cfg.pose_teacher_prob)
+            batch.set(keys.LOSS_POSE_NOISE, torch.randn(N, cfg.object_pose_dim, generator=generator))
         pad = batch.get(self.tensor_keys.action_is_pad, None)
         entries = torch.tensor(float(N * H * A)) if pad is None else (~pad.reshape(N, -1)).sum().float() * A
         if entries <= 0:

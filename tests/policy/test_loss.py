@@ -74,6 +74,57 @@ def test_overfitting_a_tiny_batch_drives_the_loss_down(tiny_policy):
     assert last < 0.5 * first, (first, last)
 
 
+def _flow_loss_of(actor, td, shift_readout=0.0):
+    """loss_flow of ``actor`` on ``td`` with the same drawn randomness, its readout's output bias shifted."""
+    import copy
+
+    actor = copy.deepcopy(actor)
+    with torch.no_grad():
+        actor.stage("pose").readout.mlp[-1].bias += shift_readout
+    loss = FlowMatchingLoss(actor)
+    batch = loss.draw_sample_randomness(td.clone(), torch.Generator().manual_seed(1))
+    return loss(batch)["loss_flow"]
+
+
+def test_pose_teacher_forcing_feeds_the_head_the_true_poses():
+    """pose_teacher_prob=1, noise 0: the head reads the true poses, so the readout's output cannot move
+    the flow loss; with prob 0 it does; the noise changes it; the draws are only made when on."""
+    from geoalign_rl.policy.actor import make_policy
+
+    torch.manual_seed(0)
+    td = _batch()
+    td[keys.OBJECT_POSE] = torch.randn(4, 5)
+    for prob, noise, moved in ((1.0, 0.0, False), (0.0, 0.0, True)):
+        actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=5, pose_teacher_prob=prob,
+                                        pose_teacher_noise=noise))
+        actor.stage("pose").readout.fit(td[keys.OBJECT_POSE])
+        same = torch.allclose(_flow_loss_of(actor, td), _flow_loss_of(actor, td, shift_readout=3.0))
+        assert same != moved, (prob, noise)
+    noisy = actor.config.replace(pose_teacher_prob=1.0, pose_teacher_noise=0.5)
+    taught = make_policy(noisy)
+    taught.load_state_dict(actor.state_dict())
+    exact = make_policy(noisy.replace(pose_teacher_noise=0.0))
+    exact.load_state_dict(actor.state_dict())
+    assert not torch.allclose(_flow_loss_of(taught, td), _flow_loss_of(exact, td))
+    drawn = FlowMatchingLoss(actor).draw_sample_randomness(td.clone(), torch.Generator().manual_seed(1))
+    assert keys.LOSS_POSE_TEACHER not in drawn.keys(True)  # prob 0: the random streams stay as before
+    drawn = FlowMatchingLoss(taught).draw_sample_randomness(td.clone(), torch.Generator().manual_seed(1))
+    assert drawn[keys.LOSS_POSE_TEACHER].all() and drawn[keys.LOSS_POSE_NOISE].shape == (4, 5)
+
+
+def test_pose_teacher_settings_are_checked():
+    import pytest
+
+    from geoalign_rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match="pose_teacher_prob"):
+        tiny_config(variant="rgb_only", object_pose_dim=5, pose_teacher_prob=1.5)
+    with pytest.raises(ConfigError, match="pose_teacher_noise"):
+        tiny_config(variant="rgb_only", object_pose_dim=5, pose_teacher_noise=-1.0)
+    with pytest.raises(ConfigError, match="without an object-pose readout"):
+        tiny_config(variant="rgb_only", pose_teacher_prob=0.5)
+
+
 def test_an_object_pose_readout_adds_its_regression_on_the_batch_poses():
     """loss_pose is the readout's normalized MSE on OBJECT_POSE; a batch without the poses is refused."""
     import pytest

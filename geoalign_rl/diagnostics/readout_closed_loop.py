@@ -1,0 +1,182 @@
+"""How good is an object-pose readout in closed loop, and what would a perfect one buy?
+
+A policy with an :class:`~geoalign_rl.models.object_pose_readout.ObjectPoseReadout` reads the task
+objects' poses off its images and hands the prediction to its action head. On held-out
+*demonstrations* the readout's error is small (``val_object_position_error_cm``), but in closed loop
+the arm visits states no demonstration shows, and the readout may drift with it. This diagnostic
+runs the policy on an env built with ``oracle=True``, which serves the true poses after the joint
+state, and gives the policy only what it is deployed with (the first ``config.state_dim`` entries):
+
+- ``pose_source="predicted"``: the policy as deployed; each time the readout runs, its position error
+  (cm, the first object's ``x, y, z``) against the env's true pose is recorded;
+- ``pose_source="privileged"``: the head reads the env's **true** pose instead of the prediction
+  (normalized by the readout's own statistics), the readout still runs and is still measured. Its
+  success rate is what a perfect readout would give this head; the gap to ``predicted`` is what the
+  readout's closed-loop error costs.
+
+The policy's weights and its stages are not changed: a forward hook on the pose stage records the
+prediction and, with ``privileged``, replaces the head's state input.
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from geoalign_rl import keys
+    >>> from geoalign_rl.policy.actor import make_policy, tiny_config
+    >>> actor = make_policy(tiny_config(object_pose_dim=3), variant="rgb_only")
+    >>> fed = OracleFedPolicy(actor, actor, pose_source="privileged")
+    >>> td = TensorDict({keys.image_key(c): torch.zeros(3, 28, 28, dtype=torch.uint8) for c in actor.config.camera_names}, [])
+    >>> td[keys.STATE] = torch.zeros(actor.config.state_dim + 3)   # joint state, then the true pose
+    >>> td[keys.INSTRUCTION] = "pick"
+    >>> fed(td)[keys.ACTION_CHUNK].shape, td[keys.STATE].shape     # the env's full state is given back
+    (torch.Size([4, 3]), torch.Size([8]))
+    >>> len(fed.rows)                                              # one readout error recorded
+    1
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from geoalign_rl import keys
+
+__all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutStep", "closed_loop_readout", "format_closed_loop"]
+
+POSE_SOURCES = ("predicted", "privileged")
+
+
+@dataclass(frozen=True)
+class ReadoutStep:
+    """One run of the readout in closed loop: episode ``seed``, env step ``t``, position error (cm)."""
+
+    seed: int
+    t: int
+    error_cm: float
+
+
+class OracleFedPolicy(TensorDictModuleBase):
+    """Runs ``policy`` (built on ``actor``, which has an object-pose readout) on an oracle env.
+
+    Args:
+        policy: what executes the actor (the actor itself or a
+            :class:`~geoalign_rl.policy.replanning.ReplanningPolicy` around it).
+        actor: the :class:`~geoalign_rl.policy.actor.GeoAlignActor` with a pose stage.
+        pose_source: ``"predicted"`` (the head reads the readout, as deployed) or ``"privileged"``
+            (the head reads the env's true pose).
+
+    The input's :data:`~geoalign_rl.keys.STATE` is ``[state_dim + object_pose_dim]`` (the oracle env's);
+    the policy sees ``[state_dim]``, and the full state is put back afterwards. :attr:`rows` collects a
+    :class:`ReadoutStep` per readout call and env (``t`` counts from each ``is_init``).
+    """
+
+    def __init__(self, policy: Any, actor: Any, pose_source: str = "predicted", init_key: str = "is_init"):
+        super().__init__()
+        if keys.POSE_STAGE not in actor.module:
+            raise ValueError("OracleFedPolicy needs a policy with an object-pose readout (trained with "
+                             "--object-pose-readout): this one has no pose stage")
+        if pose_source not in POSE_SOURCES:
+            raise ValueError(f"pose_source={pose_source!r} is invalid: expected one of {POSE_SOURCES}")
+        self.policy, self.actor, self.pose_source, self.init_key = policy, actor, pose_source, init_key
+        self.in_keys = list(getattr(policy, "in_keys", actor.in_keys))
+        self.out_keys = list(getattr(policy, "out_keys", actor.out_keys))
+        self.rows: list[ReadoutStep] = []
+        self._true: torch.Tensor | None = None  # [B, P] the env's poses of the current call
+        self._seeds: list[int] = []
+        self._t: list[int] = []
+        self._hook = actor.stage(keys.POSE_STAGE).register_forward_hook(self._on_pose)
+
+    def close(self) -> None:
+        """Removes the hook from the actor's pose stage."""
+        self._hook.remove()
+
+    def _on_pose(self, module, inputs, output):
+        pose_n, head_state = output  # [*lead, P], [*lead, S + P]
+        readout, P = module.readout, pose_n.shape[-1]
+        flat = pose_n.reshape(-1, P)  # [N, P]
+        true = self._true.to(flat.dtype).expand(flat.shape[0], -1)  # [N, P]
+        error = 100 * (readout.denormalize(flat)[..., :3] - true[..., :3]).norm(dim=-1)  # [N] cm
+        if error.shape[0] == len(self._seeds):  # the actor ran on every env (not a partial replan)
+            self.rows += [ReadoutStep(s, t, float(e)) for s, t, e in zip(self._seeds, self._t, error.tolist())]
+        if self.pose_source == "privileged":
+            state = head_state.reshape(flat.shape[0], -1)[:, :-P]  # [N, S]
+            head_state = torch.cat([state, readout.normalize(true)], dim=-1).reshape(head_state.shape)  # [*lead, S + P]
+        return pose_n, head_state
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        S, P = self.actor.config.state_dim, self.actor.config.object_pose_dim
+        full = tensordict.get(keys.STATE)  # [*B, S + P]
+        if full.shape[-1] != S + P:
+            raise ValueError(f"the env's state has {full.shape[-1]} entries: expected state_dim + object_pose_dim "
+                             f"= {S + P} (build the env with oracle=True)")
+        B = full.reshape(-1, S + P).shape[0]
+        self._true = full.reshape(B, S + P)[:, S:]
+        seeds = tensordict.get(keys.SEED, None)
+        self._seeds = [-1] * B if seeds is None else [int(s) for s in seeds.reshape(B).tolist()]
+        init = tensordict.get(self.init_key, None)
+        init = [True] * B if init is None else init.reshape(B).tolist()
+        if len(self._t) != B:
+            self._t = [0] * B
+        self._t = [0 if i else t + 1 for i, t in zip(init, self._t)]
+        tensordict.set(keys.STATE, full[..., :S])
+        try:
+            out = self.policy(tensordict)
+        finally:
+            tensordict.set(keys.STATE, full)
+        out.set(keys.STATE, full)
+        return out
+
+
+def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose_source: str = "predicted",
+                        ensemble_decay: float | None = None, replan_every: int | None = None):
+    """Evaluates ``actor`` on ``task`` (seeds ``seed ..``) with the env's true poses beside it.
+
+    Returns ``(records, rows)``: the :class:`~geoalign_rl.evaluation.EpisodeRecord` of each episode and
+    the :class:`ReadoutStep` of each readout call."""
+    from geoalign_rl.evaluation import evaluate
+    from geoalign_rl.policy.replanning import ReplanningPolicy
+    from geoalign_rl.tasks import make_env
+
+    env = make_env(task, **{**actor.config.env_options(), "oracle": True})
+    fed = OracleFedPolicy(ReplanningPolicy(actor, replan_every, ensemble_decay=ensemble_decay), actor, pose_source)
+    try:
+        with torch.inference_mode():
+            records = evaluate(env, fed, num_episodes=episodes, seed=seed, task=task)
+    finally:
+        fed.close()
+        env.close()
+    ran = {r.seed for r in records}  # the collector may start an episode past the last one
+    return records, [row for row in fed.rows if row.seed in ran]
+
+
+def format_closed_loop(records, rows, bins=((0, 1), (1, 20), (20, 60), (60, 120), (120, 10**9))) -> str:
+    """A markdown table: the readout's mean position error (cm) per range of env steps, over the
+    successful and the failed episodes separately.
+
+    >>> from geoalign_rl.evaluation import EpisodeRecord
+    >>> recs = [EpisodeRecord("t", 0, True, 3, 1.0, 0.1), EpisodeRecord("t", 1, False, 3, 0.0, 0.1)]
+    >>> print(format_closed_loop(recs, [ReadoutStep(0, 0, 1.0), ReadoutStep(1, 0, 3.0), ReadoutStep(1, 30, 5.0)]))
+    | env steps | all episodes (cm) | successes (cm) | failures (cm) | readout calls |
+    | --- | ---: | ---: | ---: | ---: |
+    | 0 | 2.00 | 1.00 | 3.00 | 2 |
+    | 20-59 | 5.00 | - | 5.00 | 1 |
+    """
+    success = {r.seed: r.success for r in records}
+    lines = ["| env steps | all episodes (cm) | successes (cm) | failures (cm) | readout calls |",
+             "| --- | ---: | ---: | ---: | ---: |"]
+
+    def mean(values):
+        return f"{sum(values) / len(values):.2f}" if values else "-"
+
+    for lo, hi in bins:
+        sel = [r for r in rows if lo <= r.t < hi]
+        if not sel:
+            continue
+        label = f"{lo}" if hi == lo + 1 else (f"{lo}+" if hi >= 10**9 else f"{lo}-{hi - 1}")
+        lines.append(f"| {label} | {mean([r.error_cm for r in sel])} | "
+                     f"{mean([r.error_cm for r in sel if success.get(r.seed)])} | "
+                     f"{mean([r.error_cm for r in sel if not success.get(r.seed)])} | {len(sel)} |")
+    return "\n".join(lines)
