@@ -35,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, help="write <source>.json here (records and readout errors)")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes {args.episodes} is invalid: expected at least 1")
 
     import torch
 

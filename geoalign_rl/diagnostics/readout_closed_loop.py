@@ -70,7 +70,8 @@ class OracleFedPolicy(TensorDictModuleBase):
 
     The input's :data:`~geoalign_rl.keys.STATE` is ``[state_dim + object_pose_dim]`` (the oracle env's);
     the policy sees ``[state_dim]``, and the full state is put back afterwards. :attr:`rows` collects a
-    :class:`ReadoutStep` per readout call and env (``t`` counts from each ``is_init``).
+    :class:`ReadoutStep` per readout call and env (``t`` counts from each ``is_init``). The actor must
+    run on every env at each call: one env, or a batch that replans every step (ensembling).
     """
 
     def __init__(self, policy: Any, actor: Any, pose_source: str = "predicted", init_key: str = "is_init"):
@@ -94,16 +95,21 @@ class OracleFedPolicy(TensorDictModuleBase):
         self._hook.remove()
 
     def _on_pose(self, module, inputs, output):
+        if self._true is None:  # the actor ran outside this wrapper's forward: leave it alone
+            return output
         pose_n, head_state = output  # [*lead, P], [*lead, S + P]
         readout, P = module.readout, pose_n.shape[-1]
-        flat = pose_n.reshape(-1, P)  # [N, P]
-        true = self._true.to(flat.dtype).expand(flat.shape[0], -1)  # [N, P]
+        flat = pose_n.reshape(-1, P).float()  # [N, P]
+        if flat.shape[0] != self._true.shape[0]:
+            raise ValueError(f"the actor ran on {flat.shape[0]} of {self._true.shape[0]} envs (a partial replan): "
+                             "OracleFedPolicy cannot tell which; run one env, or replan every step (ensembling)")
+        true = self._true.float()  # [N, P]
         error = 100 * (readout.denormalize(flat)[..., :3] - true[..., :3]).norm(dim=-1)  # [N] cm
-        if error.shape[0] == len(self._seeds):  # the actor ran on every env (not a partial replan)
-            self.rows += [ReadoutStep(s, t, float(e)) for s, t, e in zip(self._seeds, self._t, error.tolist())]
+        self.rows += [ReadoutStep(s, t, float(e)) for s, t, e in zip(self._seeds, self._t, error.tolist())]
         if self.pose_source == "privileged":
             state = head_state.reshape(flat.shape[0], -1)[:, :-P]  # [N, S]
-            head_state = torch.cat([state, readout.normalize(true)], dim=-1).reshape(head_state.shape)  # [*lead, S + P]
+            taught = readout.normalize(true).to(state.dtype)  # [N, P]
+            head_state = torch.cat([state, taught], dim=-1).reshape(head_state.shape)  # [*lead, S + P]
         return pose_n, head_state
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -126,30 +132,35 @@ class OracleFedPolicy(TensorDictModuleBase):
             out = self.policy(tensordict)
         finally:
             tensordict.set(keys.STATE, full)
+            self._true = None
         out.set(keys.STATE, full)
         return out
 
 
 def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose_source: str = "predicted",
-                        ensemble_decay: float | None = None, replan_every: int | None = None):
+                        ensemble_decay: float | None = None, replan_every: int | None = None, **env_options: Any):
     """Evaluates ``actor`` on ``task`` (seeds ``seed ..``) with the env's true poses beside it.
 
-    Returns ``(records, rows)``: the :class:`~geoalign_rl.evaluation.EpisodeRecord` of each episode and
-    the :class:`ReadoutStep` of each readout call."""
+    ``env_options`` go to ``make_env`` beside the policy's own (e.g. ``max_episode_steps``). Returns
+    ``(records, rows)``: the :class:`~geoalign_rl.evaluation.EpisodeRecord` of each episode and the
+    :class:`ReadoutStep` of each readout call (one per env step and episode with ensembling)."""
     from geoalign_rl.evaluation import evaluate
     from geoalign_rl.policy.replanning import ReplanningPolicy
     from geoalign_rl.tasks import make_env
 
-    env = make_env(task, **{**actor.config.env_options(), "oracle": True})
     fed = OracleFedPolicy(ReplanningPolicy(actor, replan_every, ensemble_decay=ensemble_decay), actor, pose_source)
     try:
-        with torch.inference_mode():
-            records = evaluate(env, fed, num_episodes=episodes, seed=seed, task=task)
+        env = make_env(task, **{**actor.config.env_options(), **env_options, "oracle": True})
+        try:
+            with torch.inference_mode():
+                records = evaluate(env, fed, num_episodes=episodes, seed=seed, task=task)
+        finally:
+            env.close()
     finally:
         fed.close()
-        env.close()
     ran = {r.seed for r in records}  # the collector may start an episode past the last one
-    return records, [row for row in fed.rows if row.seed in ran]
+    rows = {(row.seed, row.t): row for row in fed.rows if row.seed in ran}  # a step seen twice (the collector's
+    return records, list(rows.values())                                     # first call) counts once, the last
 
 
 def format_closed_loop(records, rows, bins=((0, 1), (1, 20), (20, 60), (60, 120), (120, 10**9))) -> str:

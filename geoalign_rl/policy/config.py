@@ -316,12 +316,15 @@ class GeoAlignConfig(PresetConfig):
               "token, the predicted poses with it; use one of the two)")
         check(not self.object_pose_dim or len(self.camera_names) >= 1, "object_pose_dim", self.object_pose_dim,
               "0 for a policy without cameras (the readout reads the poses off the images)")
-        check(isinstance(self.pose_teacher_prob, (int, float)) and 0 <= self.pose_teacher_prob <= 1,
+        real = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+        check(real(self.pose_teacher_prob) and 0 <= self.pose_teacher_prob <= 1,
               "pose_teacher_prob", self.pose_teacher_prob, "a probability in [0, 1]")
-        check(isinstance(self.pose_teacher_noise, (int, float)) and self.pose_teacher_noise >= 0,
-              "pose_teacher_noise", self.pose_teacher_noise, "a standard deviation >= 0 (normalized pose units)")
-        check(not ((self.pose_teacher_prob or self.pose_teacher_noise) and not self.object_pose_dim), "pose_teacher_prob",
-              self.pose_teacher_prob, "0 (with pose_teacher_noise 0) for a policy without an object-pose readout")
+        check(real(self.pose_teacher_noise) and self.pose_teacher_noise >= 0,
+              "pose_teacher_noise", self.pose_teacher_noise, "a finite standard deviation >= 0 (normalized pose units)")
+        check(not (self.pose_teacher_prob and not self.object_pose_dim), "pose_teacher_prob",
+              self.pose_teacher_prob, "0 for a policy without an object-pose readout")
+        check(not (self.pose_teacher_noise and not self.pose_teacher_prob), "pose_teacher_noise",
+              self.pose_teacher_noise, "0 when pose_teacher_prob is 0 (the noise is added to the taught poses only)")
         check(self.horizon >= 1, "horizon", self.horizon, "at least 1")
         check(1 <= self.replan_every <= self.horizon, "replan_every", self.replan_every,
               f"an integer in [1, horizon={self.horizon}]")

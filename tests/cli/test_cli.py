@@ -94,3 +94,25 @@ def test_state_dropout_flag_reaches_the_head_config_and_a_bad_value_is_named(tmp
     assert main(argv) == 0 and "head" not in seen["overrides"]
     assert main([*argv, "--state-dropout", "1.0"]) == 2
     assert "error: FlowHeadConfig.state_dropout=1.0 is invalid: expected a probability in [0, 1)" in capsys.readouterr().err
+
+
+def test_pose_teacher_flags_reach_the_policy_config_and_need_the_readout(tmp_path, monkeypatch, capsys):
+    from geoalign_rl.policy.config import GeoAlignConfig
+
+    seen = {}
+
+    def fake_config_for_store(store, preset, variant, object_pose_readout=False, **overrides):
+        if object_pose_readout:
+            overrides["object_pose_dim"] = 13
+        return GeoAlignConfig.from_preset(preset, variant=variant, **overrides)
+
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.policy_config_for_store", fake_config_for_store)
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.train_policy",
+                        lambda demos, out, *, policy_config, **kw: seen.setdefault("config", policy_config) and out)
+    argv = ["train", "--demos", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--preset", "tiny",
+            "--variant", "rgb_only", "--pose-teacher", "0.5", "--pose-teacher-noise", "0.2"]
+    assert main([*argv, "--object-pose-readout"]) == 0
+    assert (seen["config"].pose_teacher_prob, seen["config"].pose_teacher_noise) == (0.5, 0.2)
+    assert main(argv) == 2
+    assert "pose_teacher_prob=0.5 is invalid: expected 0 for a policy without an object-pose readout" \
+        in capsys.readouterr().err

@@ -123,6 +123,10 @@ def test_pose_teacher_settings_are_checked():
         tiny_config(variant="rgb_only", object_pose_dim=5, pose_teacher_noise=-1.0)
     with pytest.raises(ConfigError, match="without an object-pose readout"):
         tiny_config(variant="rgb_only", pose_teacher_prob=0.5)
+    with pytest.raises(ConfigError, match="pose_teacher_noise=0.2 is invalid: expected 0 when pose_teacher_prob is 0"):
+        tiny_config(variant="rgb_only", object_pose_dim=5, pose_teacher_noise=0.2)
+    with pytest.raises(ConfigError, match="pose_teacher_prob"):
+        tiny_config(variant="rgb_only", object_pose_dim=5, pose_teacher_prob=True)
 
 
 def test_an_object_pose_readout_adds_its_regression_on_the_batch_poses():
