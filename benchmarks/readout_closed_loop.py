@@ -32,6 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ensemble-decay", type=float, default=None, help="ACT temporal ensembling (default: the policy's)")
     p.add_argument("--replan-every", type=int, default=None, help="default: the policy's")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"), default=None, help="default: the policy's")
+    p.add_argument("--controller", help="an oracle-state policy directory (rung 1): it acts on the joint state and "
+                   "the readout's predicted poses (perception, then control); only with --pose predicted")
     p.add_argument("--out", type=Path, help="write <source>.json here (records and readout errors)")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
@@ -48,12 +50,18 @@ def main(argv: list[str] | None = None) -> int:
     actor = load_policy(args.ckpt)
     actor.eval()
     actor.set_inference(initial_noise=args.initial_noise)
+    controller = None
+    if args.controller:
+        controller = load_policy(args.controller)
+        controller.eval()
+        controller.set_inference(initial_noise=args.initial_noise)
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
     for source in args.pose:
         t0 = time.perf_counter()
         records, rows = closed_loop_readout(actor, args.task, episodes=args.episodes, seed=args.seed, pose_source=source,
-                                            ensemble_decay=args.ensemble_decay, replan_every=args.replan_every)
+                                            ensemble_decay=args.ensemble_decay, replan_every=args.replan_every,
+                                            controller=controller)
         wall = time.perf_counter() - t0
         k, n = sum(r.success for r in records), len(records)
         lo, hi = wilson_interval(k, n)
@@ -61,10 +69,10 @@ def main(argv: list[str] | None = None) -> int:
               f"(seeds {args.seed}-{args.seed + n - 1}, {wall:.0f} s)\n")
         print(format_closed_loop(records, rows))
         if args.out:
-            payload = {"source": source, "ckpt": str(args.ckpt), "task": args.task, "seed": args.seed, "wall_s": wall,
+            payload = {"source": source, "ckpt": str(args.ckpt), "controller": args.controller, "task": args.task, "seed": args.seed, "wall_s": wall,
                        "records": [dataclasses.asdict(r) for r in records],
                        "readout": [dataclasses.asdict(r) for r in rows]}
-            path = args.out / f"{source}.json"
+            path = args.out / f"{source}{'_controller' if controller is not None else ''}.json"
             tmp = path.with_suffix(".json.tmp")
             tmp.write_text(json.dumps(payload))
             tmp.replace(path)

@@ -112,3 +112,30 @@ def test_a_partial_replan_of_a_batch_is_refused():
         td["is_init"] = torch.tensor([[False], [True]])
         with pytest.raises(ValueError, match="a partial replan"):
             fed(td.clone())
+
+
+def test_a_readout_controller_feeds_an_oracle_policy_the_predicted_poses():
+    """Perception, then control: the controller's chunk is its chunk for [state; predicted poses]."""
+    from geoalign_rl.diagnostics.readout_closed_loop import ReadoutController
+
+    reader = _actor()
+    S = reader.config.state_dim
+    controller = make_policy(tiny_config(variant="rgb_only", camera_names=(), state_dim=S + P, oracle_state=True,
+                                         initial_noise="zeros")).eval()
+    composed = ReadoutController(reader, controller)
+    assert composed.config is controller.config and keys.STATE in composed.in_keys
+    td = _obs(reader, torch.randn(S))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        chunk = composed(td.clone())[keys.ACTION_CHUNK]
+        cond = td.clone()
+        for stage in reader.conditioning_stages():
+            cond = stage(cond)
+        poses = reader.stage("pose").readout.denormalize(cond[keys.OBJECT_POSE_NORMALIZED])
+        want = controller(td.select(keys.INSTRUCTION, keys.SEED).set(keys.STATE, torch.cat([td[keys.STATE], poses])))
+    torch.testing.assert_close(chunk, want[keys.ACTION_CHUNK])
+    wrong = make_policy(tiny_config(variant="rgb_only", camera_names=(), state_dim=S + P + 1, oracle_state=True))
+    with pytest.raises(ValueError, match=f"expected an oracle-state policy of {S + P} entries"):
+        ReadoutController(reader, wrong)
+    with pytest.raises(ValueError, match="with a controller"):
+        closed_loop_readout(reader, "aloha/transfer_cube", episodes=1, seed=0, pose_source="privileged",
+                            controller=controller)
