@@ -122,8 +122,9 @@ class GeoAlignConfig(PresetConfig):
     # the readout's prediction (teacher forcing). With 0 the head only ever sees predictions, which are
     # poor early in training, and it learned to lean on its images and state instead: on validation
     # seeds the 12k readout policy scored the same fed its predictions as fed the true poses (5/20 each,
-    # benchmarks/readout_closed_loop.py, benchmarks/LADDER.md rung 2). The noise keeps the head tolerant
-    # of the readout's closed-loop error (2-4 cm early in those rollouts).
+    # benchmarks/readout_closed_loop.py, benchmarks/LADDER.md rung 2); trained with 0.5 and noise 0.2 the
+    # head fed the true poses scored 13/20. The noise keeps the head tolerant of the readout's
+    # closed-loop error (2-4 cm early in those rollouts).
     pose_teacher_prob: float = 0.0
     pose_teacher_noise: float = 0.0
     horizon: int = 16  # action chunk length H

@@ -7,9 +7,11 @@ with the action mask: ``sum(m (v - v*)^2) / sum(m)``. ``A`` is the dataset's abs
 through the actor's processor (relative deltas where configured, normalized); ``m`` is
 ``~action_is_pad`` when the batch has it. An actor with an object-pose readout
 (``GeoAlignConfig.object_pose_dim``) also returns ``loss_pose``, the readout's error on the batch's
-privileged poses (:data:`~geoalign_rl.keys.OBJECT_POSE`).
+privileged poses (:data:`~geoalign_rl.keys.OBJECT_POSE`); with ``GeoAlignConfig.pose_teacher_prob``
+> 0 a share of the samples' head reads those true poses (plus noise) instead of the readout's
+prediction (teacher forcing).
 
-The per-sample randomness (``eps``, ``tau``, the state-dropout draw) comes from the global RNG (or
+The per-sample randomness (``eps``, ``tau``, the state-dropout and teacher-forcing draws) comes from the global RNG (or
 ``generator``), unless the batch already holds it: :meth:`FlowMatchingLoss.draw_sample_randomness`
 draws it for a whole global batch from a generator, together with the mask normalizer, so that any
 slice of that batch (a rank's share, a micro-batch) computes its part of the same loss. Data-parallel
