@@ -50,6 +50,7 @@ Example:
 from __future__ import annotations
 
 import importlib.util
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -128,6 +129,11 @@ class AlohaConfig(MujocoConfig):
     # position (m), orientation quaternion (w, x, y, z) and yaw harmonics of each free joint
     # (ORACLE_COORDINATES), to the 14-D state.
     oracle: bool = False
+    # Perturbed starts: the std (rad) of Gaussian noise added to each arm's six joint angles at reset
+    # (grippers untouched), drawn from a child of the episode's seeded generator, so a seed places the
+    # objects exactly as without it. Demonstrations from such starts leave the nominal path, which a
+    # behaviour-cloned policy otherwise learns to copy (benchmarks/LADDER.md, rung 2). 0: the fixed start.
+    start_pose_noise: float = 0.0
 
     PRESETS: ClassVar[dict] = {
         # Paper, training configuration table: 3 views at 224 x 224, 20 Hz control.
@@ -140,6 +146,9 @@ class AlohaConfig(MujocoConfig):
     def __post_init__(self):
         super().__post_init__()
         check(self.control_mode in CONTROL_MODES, "control_mode", self.control_mode, f"one of {CONTROL_MODES}")
+        check(isinstance(self.start_pose_noise, (int, float)) and not isinstance(self.start_pose_noise, bool)
+              and math.isfinite(self.start_pose_noise) and 0 <= self.start_pose_noise <= 0.5,
+              "start_pose_noise", self.start_pose_noise, "a std in [0, 0.5] radians")
 
 
 class AlohaEnv(MujocoEnv):
@@ -266,8 +275,12 @@ class AlohaEnv(MujocoEnv):
     def _initialize_episode(self, rng: np.random.Generator) -> None:
         physics = self.physics
         data = physics.data
+        noise = self.config.start_pose_noise
+        arm_rng = rng.spawn(1)[0] if noise else None  # a child: the task's draws from rng stay as they were
         for i, side in enumerate(("left", "right")):
-            pose = np.asarray(START_ARM_POSE[8 * i : 8 * i + 8])
+            pose = np.array(START_ARM_POSE[8 * i : 8 * i + 8], dtype=float)
+            if arm_rng is not None:
+                pose[:6] += noise * arm_rng.standard_normal(6)
             data.qpos[self._qpos_arm[side]] = pose[:6]
             data.qpos[self._qpos_finger[side]] = pose[6:]
             if self.control_mode == "joint_pos":

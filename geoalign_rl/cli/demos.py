@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "targets; the frames keep the expert's action (default 0: none)")
     c.add_argument("--noise-correlation", type=float, default=0.9, metavar="RHO",
                    help="step-to-step correlation of that noise, in [0, 1) (default 0.9)")
+    c.add_argument("--start-noise", type=float, default=0.0, metavar="STD",
+                   help="ALOHA: perturbed starts, the std (rad) of Gaussian noise on each arm's joints at reset; the "
+                        "expert plans from there and the seed places the objects as without it (default 0)")
     _add_env_flags(c)
     c.add_argument("--camera-zoom", nargs="+", metavar="CAM=FACTOR",
                    help="aloha/ tasks: render these cameras with a field of view narrowed by FACTOR (cam_high=2: the "
@@ -141,7 +144,8 @@ def run_collect(args: argparse.Namespace) -> int:
     from geoalign_rl.demos.collection import CollectConfig, collect
 
     fields = {"task": args.task, "seed": args.seed, "max_attempts": args.max_attempts, **_env_overrides(args),
-              "action_noise": args.action_noise, "noise_correlation": args.noise_correlation}
+              "action_noise": args.action_noise, "noise_correlation": args.noise_correlation,
+              "start_pose_noise": args.start_noise}
     if args.num is not None:
         fields["num"] = args.num
     config = CollectConfig.from_preset(args.preset, **fields)

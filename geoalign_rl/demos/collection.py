@@ -100,6 +100,9 @@ class CollectConfig(PresetConfig):
     # expert's action. 0: none.
     action_noise: float = 0.0
     noise_correlation: float = 0.9  # step-to-step correlation of that noise, in [0, 1)
+    # ALOHA: perturbed starts, the std (rad) of the noise on each arm's joints at reset
+    # (AlohaConfig.start_pose_noise; the expert plans from the perturbed start). 0: the fixed start.
+    start_pose_noise: float = 0.0
     # Resuming.
     seeds_per_round: int = 10  # seeds per planner run; episodes are committed one by one
 
@@ -128,6 +131,8 @@ class CollectConfig(PresetConfig):
         check(isinstance(self.action_noise, (int, float)) and math.isfinite(self.action_noise) and self.action_noise >= 0,
               "action_noise", self.action_noise, "a finite std >= 0 (radians)")
         check(0 <= self.noise_correlation < 1, "noise_correlation", self.noise_correlation, "a number in [0, 1)")
+        check(not self.start_pose_noise or self.task.startswith("aloha/"), "start_pose_noise", self.start_pose_noise,
+              f"0 for {self.task!r}: perturbed starts exist for the aloha/ tasks only")
         check(not self.action_noise or not self.task.startswith("maniskill/"), "action_noise", self.action_noise,
               f"0 for {self.task!r}: ManiSkill's motion-planner demonstrations are not recorded with injected noise "
               "(the ALOHA experts and registered policy experts are)")
@@ -145,6 +150,8 @@ class CollectConfig(PresetConfig):
         out: dict[str, Any] = {"depth": self.depth, "preset": self.env_preset}
         if self.oracle:
             out["oracle"] = True
+        if self.start_pose_noise:
+            out["start_pose_noise"] = self.start_pose_noise
         for name in ("control_mode", "cameras", "image_size", "camera_zoom"):
             if getattr(self, name) is not None:
                 out[name] = getattr(self, name)
@@ -178,6 +185,10 @@ def collect(config: CollectConfig, out: str | os.PathLike) -> CollectReport:
                 raise ConfigError(f"camera_zoom={config.camera_zoom!r} is invalid for {out}: expected the zoom its "
                                   f"{writer.num_episodes} episodes were recorded with, "
                                   f"{recorded.get('camera_zoom') or None!r} (or another --out)")
+            if writer.num_episodes and float(recorded.get("start_pose_noise", 0.0)) != float(config.start_pose_noise):
+                raise ConfigError(f"start_pose_noise={config.start_pose_noise!r} is invalid for {out}: expected the "
+                                  f"start noise its {writer.num_episodes} episodes were recorded with, "
+                                  f"{recorded.get('start_pose_noise', 0.0)!r} (or another --out)")
     with DemoWriter(out, metadata={"collect": config.to_dict()}) as writer:
         before = _successes(writer, config.task)
     seed = config.seed
@@ -220,7 +231,10 @@ def _collect_round(spec, config: CollectConfig, seeds: list[int], out: Path) -> 
         from geoalign_rl.tasks.aloha.experts import EXPERTS, get_expert
 
         if config.task in EXPERTS:
-            return _collect_with_trajectories(get_expert(config.task), config, seeds, out)
+            expert = get_expert(config.task)
+            if config.start_pose_noise:  # the plan starts where the replay starts
+                expert.env_options = {"start_pose_noise": config.start_pose_noise}
+            return _collect_with_trajectories(expert, config, seeds, out)
     raise NotImplementedError(f"no expert for task {config.task!r}: experts exist for {sorted(_expert_tasks())} "
                               "(register one with geoalign_rl.demos.register_policy_expert)")
 

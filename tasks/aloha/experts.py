@@ -179,12 +179,14 @@ class EndEffectorSim:
 
     TARGET_UPDATES = 5  # mocap target updates per control step (every 10 ms at 20 Hz)
 
-    def __init__(self, task_id: str):
+    def __init__(self, task_id: str, **env_options):
         import mujoco
 
         from geoalign_rl.tasks import make_env
 
-        self.env = make_env(task_id, control_mode="ee_mocap", cameras=("cam_high",), image_size=8, camera_params=False)
+        # env_options: the joint env's scene settings that the plan must share (e.g. start_pose_noise)
+        self.env = make_env(task_id, control_mode="ee_mocap", cameras=("cam_high",), image_size=8, camera_params=False,
+                            **env_options)
         model = self.env.physics.model
         welds = np.flatnonzero(model.eq_type == mujoco.mjtEq.mjEQ_WELD)
         self._mocap_of_side, self._rel = {}, {}
@@ -284,13 +286,16 @@ class ScriptedExpert:
 
     def __init__(self):
         self._sim: EndEffectorSim | None = None
+        # Scene settings of the env the plan is replayed in that the end-effector sim must share (e.g.
+        # {"start_pose_noise": 0.1}); set before the first plan.
+        self.env_options: dict[str, Any] = {}
         self._cache: dict[int, np.ndarray] = {}
         self._cursor: tuple[int, int] | None = None  # (seed, next step)
 
     @property
     def sim(self) -> EndEffectorSim:
         if self._sim is None:
-            self._sim = EndEffectorSim(self.task_id)
+            self._sim = EndEffectorSim(self.task_id, **self.env_options)
         return self._sim
 
     def plan(self, sim: EndEffectorSim) -> dict[str, ArmScript]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -199,3 +200,26 @@ def test_camera_zoom_is_for_aloha_tasks_and_a_top_up_keeps_the_stores_zoom(tmp_p
     with pytest.raises(ConfigError, match="camera_zoom=\\{'cam_high': 3.0\\} is invalid"):
         collect(CollectConfig(task="aloha/transfer_cube", num=5, camera_zoom={"cam_high": 3.0}), root)
     assert (root / "manifest.json").read_text() == before
+
+
+def test_perturbed_starts_are_planned_from_and_kept_by_a_top_up(tmp_path):
+    """--start-noise: the expert plans from the perturbed start (its replay succeeds from there), the
+    store's first frames leave the fixed pose, and a top-up with another noise is refused."""
+    from geoalign_rl.config import ConfigError
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.envs.aloha import START_ARM_POSE
+
+    with pytest.raises(ConfigError, match="start_pose_noise=0.1 is invalid: expected 0 for 'maniskill/PickCube-v1'"):
+        CollectConfig(task="maniskill/PickCube-v1", num=1, start_pose_noise=0.1)
+    root = tmp_path / "perturbed"
+    report = collect(CollectConfig(task="aloha/transfer_cube", num=2, cameras=(), depth=False, oracle=True,
+                                   start_pose_noise=0.1), root)
+    assert report.episodes == 2
+    store = DemoStore(root)
+    nominal = np.asarray(START_ARM_POSE[:6])
+    for episode in range(2):
+        first = store.episode(episode)[keys.STATE][0].numpy()
+        assert np.abs(first[:6] - nominal).max() > 0.02  # the left arm starts off the fixed pose
+    with pytest.raises(ConfigError, match="start_pose_noise=0.2 is invalid for"):
+        collect(CollectConfig(task="aloha/transfer_cube", num=3, cameras=(), depth=False, oracle=True,
+                              start_pose_noise=0.2), root)

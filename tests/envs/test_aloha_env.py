@@ -263,3 +263,26 @@ def test_render_every_serves_the_last_frames_between_renders_and_changes_nothing
     assert not (frames_a[2] == frames_a[0]).all()  # the arms moved: every-step frames change
     with pytest.raises(ConfigError, match="render_every"):
         make_env("aloha/transfer_cube", render_every=0, **options)
+
+
+def test_perturbed_starts_move_the_arms_and_keep_the_seeds_scene():
+    """start_pose_noise: the arm joints start off the fixed pose, the objects where the seed puts them
+    without it, the grippers as always; the same seed gives the same start; a bad std is named."""
+    envs = [make_env("aloha/transfer_cube", oracle=True, cameras=(), start_pose_noise=noise) for noise in (0.0, 0.1)]
+    try:
+        states = []
+        for env in envs + [envs[1]]:
+            env.set_seed(3)
+            states.append(env.reset().get(keys.STATE).numpy())
+        fixed, moved, again = states
+        arms = [i for i, n in enumerate(ALOHA_STATE_LAYOUT) if "gripper" not in n]
+        grippers = [i for i, n in enumerate(ALOHA_STATE_LAYOUT) if "gripper" in n]
+        assert np.abs(moved[arms] - fixed[arms]).max() > 0.02
+        np.testing.assert_allclose(moved[grippers], fixed[grippers], atol=1e-6)
+        np.testing.assert_array_equal(moved[14:], fixed[14:])  # the cube's pose
+        np.testing.assert_array_equal(moved, again)
+    finally:
+        for env in envs:
+            env.close()
+    with pytest.raises(ConfigError, match="start_pose_noise=-0.1 is invalid: expected a std in"):
+        make_env("aloha/transfer_cube", cameras=(), start_pose_noise=-0.1)
