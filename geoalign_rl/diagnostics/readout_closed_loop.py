@@ -12,7 +12,9 @@ state, and gives the policy only what it is deployed with (the first ``config.st
 - ``pose_source="privileged"``: the head reads the env's **true** pose instead of the prediction
   (normalized by the readout's own statistics), the readout still runs and is still measured. Its
   success rate is what a perfect readout would give this head; the gap to ``predicted`` is what the
-  readout's closed-loop error costs.
+  readout's closed-loop error costs;
+- with a ``controller`` (:class:`ReadoutController`): the readout's predictions are fed to a state-only
+  oracle policy instead of the readout policy's own head (perception, then control).
 
 The policy's weights and its stages are not changed: a forward hook on the pose stage records the
 prediction and, with ``privileged``, replaces the head's state input.
