@@ -5,6 +5,9 @@
 * ``geoalign demos import FILE.h5 --out DIR``: replay a ManiSkill trajectory file in the task's
   env to render every camera and depth, and store the successful episodes;
   ``geoalign demos import --format libero FILES_demo.hdf5 --out DIR`` reads LIBERO demo files.
+* ``geoalign demos rollouts POLICY --task ID --seed S --episodes N --out DIR``: record a readout
+  policy's own closed-loop episodes on the oracle env (true poses beside the images), solved or not,
+  for ``geoalign train --pose-demos DIR`` (DAgger for the readout); rerunning resumes.
 * ``geoalign demos info DIR``: episodes and how many succeeded, lengths, expert attempts,
   state/action statistics (``--json`` for the raw summary).
 * ``geoalign demos validate DIR``: report corrupt or inconsistent episodes by name (exit code 1).
@@ -67,6 +70,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--keep-failed", action="store_true", help="also store episodes that do not end in success")
     _add_env_flags(i)
     i.set_defaults(func=run_import)
+
+    r = actions.add_parser("rollouts", help="record a readout policy's own rollouts on the oracle env (DAgger states)",
+                           description="Runs a policy trained with --object-pose-readout as deployed (its joint state "
+                           "only) on the task's oracle env, one episode per seed, and stores every episode, solved or "
+                           "not, with the true poses in the state: the frames geoalign train --pose-demos trains the "
+                           "readout on. Seeds already in DIR are skipped, so rerunning resumes. Keep the seeds apart "
+                           "from the demonstrations', the validation and the test seeds.")
+    r.add_argument("policy", type=Path, help="policy directory (a run's policy/) with an object-pose readout")
+    add_common(r, "task", "out", "seed", task={"required": True}, out={"required": True},
+               seed={"required": True, "help": "first rollout seed (apart from the demonstration, validation and test seeds)"})
+    r.add_argument("--episodes", type=positive_int, required=True, help="rollouts to record (seeds S .. S+N-1)")
+    r.add_argument("--pose", choices=("predicted", "privileged"), default="predicted",
+                   help="what the head reads: its readout's prediction, as deployed (default), or the true pose")
+    r.add_argument("--ensemble-decay", type=float, help="ACT temporal ensembling (default: the policy's)")
+    r.add_argument("--replan-every", type=positive_int, help="default: the policy's")
+    r.add_argument("--initial-noise", choices=("gaussian", "zeros"), help="default: the policy's")
+    r.add_argument("--max-steps", type=positive_int, help="episode length limit (default: the task's)")
+    r.set_defaults(func=run_rollouts)
 
     n = actions.add_parser("info", help="print episodes, successes, lengths and action/state statistics")
     n.add_argument("dir", type=Path, help="store directory")
@@ -153,6 +174,25 @@ def run_collect(args: argparse.Namespace) -> int:
     print(f"{report.root}: {report.episodes}/{config.num} demonstrations of {config.task} "
           f"({report.added} added; expert success {report.episodes}/{report.attempts} seeds tried)")
     return 0 if report.episodes >= config.num else 1
+
+
+def run_rollouts(args: argparse.Namespace) -> int:
+    from geoalign_rl.rendering import configure_rendering
+
+    configure_rendering()
+    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.training.rollouts import record_rollouts
+
+    actor = load_policy(args.policy)
+    actor.eval()
+    actor.set_inference(initial_noise=args.initial_noise)
+    report = record_rollouts(actor, args.task, args.out, seeds=range(args.seed, args.seed + args.episodes),
+                             pose_source=args.pose, ensemble_decay=args.ensemble_decay,
+                             replan_every=args.replan_every, policy_name=str(args.policy.resolve()),
+                             **({} if args.max_steps is None else {"max_episode_steps": args.max_steps}))
+    print(f"{report.root}: {report.episodes} rollouts of {args.task} ({report.added} added; "
+          f"{report.successes}/{report.episodes} solved)")
+    return 0
 
 
 def run_import(args: argparse.Namespace) -> int:

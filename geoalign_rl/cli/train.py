@@ -57,6 +57,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pose-teacher-noise", type=float, metavar="STD",
                    help="std of the Gaussian noise added to the true poses of --pose-teacher, in the readout's "
                    "normalized units (default 0)")
+    p.add_argument("--pose-demos", type=Path, metavar="STORE",
+                   help="with --object-pose-readout: a store of the policy's own rollouts (geoalign demos rollouts); "
+                   "a share --pose-share of each batch comes from it and trains the readout only (DAgger)")
+    p.add_argument("--pose-share", type=float, default=0.0, metavar="F",
+                   help="share of each batch drawn from --pose-demos, in (0, 1)")
+    p.add_argument("--init-from", type=Path, metavar="POLICY",
+                   help="start from this policy's weights (a policy/ directory of a run with the same policy settings)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
@@ -102,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     ctx = init_distributed(args.device) if launched_by_torchrun() or args.device != "auto" else None
     try:
         policy_dir = train_policy(args.demos, args.out, policy_config=policy_config, train_config=train_config,
-                                  feature_cache=args.feature_cache, distributed=ctx)
+                                  feature_cache=args.feature_cache, distributed=ctx, pose_demos=args.pose_demos,
+                                  pose_share=args.pose_share, init_from=args.init_from)
     finally:
         destroy_distributed()
     if ctx is None or ctx.is_main:

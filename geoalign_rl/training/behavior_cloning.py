@@ -38,7 +38,7 @@ from geoalign_rl.training.distributed import DistributedContext, policy_activati
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
 __all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error", "export_run_policy",
-           "split_object_pose", "object_position_error_cm"]
+           "split_object_pose", "object_position_error_cm", "readout_only"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -125,6 +125,9 @@ def train_policy(
     show_progress: bool = True,
     distributed: DistributedContext | None = None,
     variant: str | None = None,
+    pose_demos: str | os.PathLike | None = None,
+    pose_share: float = 0.0,
+    init_from: str | os.PathLike | None = None,
     **policy_overrides: Any,
 ) -> Path:
     """Trains (or resumes) a policy on the demonstrations in ``demos``; returns the policy directory.
@@ -145,6 +148,15 @@ def train_policy(
             (:func:`~geoalign_rl.training.distributed.init_distributed`); ``None``: one process.
         variant, policy_overrides: the shorthand's variant (default ``geoalign``) and
             :class:`GeoAlignConfig` field overrides; only without ``policy_config``.
+        pose_demos: a store of the policy's own rollouts on the oracle env
+            (:func:`geoalign_rl.training.rollouts.record_rollouts`, DAgger's states), for a policy with an
+            object-pose readout: a share ``pose_share`` of each batch comes from it (every episode, solved or
+            not), with every action step masked out of the flow loss (the executed actions are no expert
+            labels), so those frames train the readout only (``loss_pose``).
+        pose_share: that share of each batch, in (0, 1); only with ``pose_demos``.
+        init_from: a policy directory (``save_policy``) whose weights (and normalization statistics) the run
+            starts from instead of fresh ones, e.g. to fine-tune on rollouts; its config must equal the
+            run's. A resumed run starts from its checkpoint.
     """
     from geoalign_rl.demos import ActionChunkSampler, DemoStore, DemoStoreError
     from geoalign_rl.demos.validate import check_frames
@@ -168,9 +180,14 @@ def train_policy(
     else:
         config = policy_config
         _check_store(config, store)
+    pose_store = _open_pose_demos(pose_demos, pose_share, config, store, feature_cache)
     ctx = distributed or DistributedContext()
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
+    if pose_store is not None:  # only then, so the runs started before these options resume
+        run_settings["pose_demos"] = {"store": str(Path(pose_demos).resolve()), "share": float(pose_share)}
+    if init_from is not None:
+        run_settings["init_from"] = str(Path(init_from).resolve())
     if ctx.is_main:  # refuse a resume with other settings now; pin them once the run starts
         _drop_retired_policy_fields(run_dir)
         _pin_run_config(run_dir, run_settings, write=False)
@@ -197,11 +214,20 @@ def train_policy(
     actor.processor.fit(everything[keys.STATE], everything[keys.ACTION_CHUNK], everything[keys.ACTION_IS_PAD])
     if config.object_pose_dim:
         actor.stage(keys.POSE_STAGE).readout.fit(everything[keys.OBJECT_POSE])
+    if init_from is not None:
+        _load_initial_weights(actor, init_from)
     starts = torch.tensor([e.start for e in store.episodes])
     jitter = ColorJitter(*train_config.color_jitter)
+    pose_sampler = None
+    if pose_store is not None:
+        pose_sampler = ActionChunkSampler(pose_store, horizon=config.horizon, obs_keys=obs_keys, successful_only=False)
 
     def sample(generator: torch.Generator, batch_size: int) -> TensorDictBase:
-        batch = split_object_pose(sampler.sample(batch_size, generator=generator), config)
+        rollouts = 0 if pose_sampler is None else min(batch_size - 1, max(1, round(pose_share * batch_size)))
+        batch = split_object_pose(sampler.sample(batch_size - rollouts, generator=generator), config)
+        if rollouts:
+            extra = readout_only(split_object_pose(pose_sampler.sample(rollouts, generator=generator), config))
+            batch = torch.cat([batch, extra])
         if cache is not None:  # the cached GEP features of the same frames (computed without jitter)
             index = starts[batch[keys.EPISODE]] + batch[keys.STEP].reshape(-1)
             batch.set(keys.GEP_FEATURES, cache[index.numpy()])
@@ -280,6 +306,57 @@ def export_run_policy(run_dir: str | os.PathLike, out: str | os.PathLike) -> tup
     if "ema" in state:  # AveragedModel's state: "module.<name>" weights and n_averaged
         final.load_state_dict({k[len("module."):]: v for k, v in state["ema"].items() if k.startswith("module.")})
     return save_policy(final.actor_network, out), int(state["step"])
+
+
+def _open_pose_demos(pose_demos, pose_share: float, config, store, feature_cache):
+    """The rollout store that :func:`train_policy` mixes in (``None`` without one), checked against the
+    policy and the demonstrations; one clear error for a bad share or store."""
+    from geoalign_rl.demos import DemoStore, DemoStoreError
+    from geoalign_rl.demos.validate import check_frames
+
+    if pose_demos is None:
+        if pose_share:
+            raise ConfigError(f"pose_share={pose_share!r} is invalid without pose_demos: expected 0 (or a rollout store)")
+        return None
+    if not (isinstance(pose_share, (int, float)) and 0 < pose_share < 1):
+        raise ConfigError(f"pose_share={pose_share!r} is invalid: expected the share of each batch from {pose_demos}, "
+                          "in (0, 1)")
+    if not config.object_pose_dim:
+        raise ConfigError(f"pose_demos={str(pose_demos)!r} is invalid for a policy without an object-pose readout: "
+                          "its frames train the readout only (train with --object-pose-readout)")
+    if feature_cache is not None:
+        raise ConfigError(f"pose_demos={str(pose_demos)!r} is invalid with a feature cache: the cache holds the "
+                          "demonstrations' frames only (train without --feature-cache)")
+    pose_store = DemoStore(pose_demos)
+    if not pose_store.num_episodes:
+        raise DemoStoreError(f"{pose_demos} has no episodes: expected rollouts (geoalign demos rollouts)")
+    problems = check_frames(pose_store, [e.index for e in pose_store.episodes])
+    if problems:
+        raise DemoStoreError(f"{pose_demos} cannot be trained on: {problems[0]} (`geoalign demos validate {pose_demos}`)")
+    wanted = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
+    for key in ["/".join(k) for k in wanted]:
+        mine, theirs = pose_store.schema.get(key), store.schema[key]
+        if mine != theirs:
+            raise ConfigError(f"{pose_demos} does not match the demonstrations: {key} is {mine} there, expected "
+                              f"{theirs} (record the rollouts with the policy's cameras, image size and oracle state)")
+    if {e.task for e in pose_store.episodes} - {e.task for e in store.episodes}:
+        raise ConfigError(f"{pose_demos} holds tasks {sorted({e.task for e in pose_store.episodes})}: expected "
+                          f"those of the demonstrations, {sorted({e.task for e in store.episodes})}")
+    return pose_store
+
+
+def _load_initial_weights(actor, init_from) -> None:
+    """Loads the weights of the policy at ``init_from`` into ``actor``, whose config must equal its own."""
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    source = load_policy(init_from)
+    mine, theirs = actor.config.to_dict(), source.config.to_dict()
+    changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+    if changed:
+        raise ConfigError(f"init_from={str(init_from)!r} is invalid: its policy config differs from the run's in "
+                          f"{changed} (expected the same policy settings, e.g. the flags it was trained with)")
+    actor.load_state_dict(source.state_dict())
+    log.info("starting from the weights of %s", init_from)
 
 
 def _store_camera_zoom(store: DemoStore, cameras: tuple[str, ...]) -> dict[str, float]:
@@ -377,6 +454,14 @@ def split_object_pose(batch: TensorDictBase, config) -> TensorDictBase:
         raise ConfigError(f"the stored state has {full.shape[-1]} entries: expected state_dim + object_pose_dim = {want}")
     batch.set(keys.OBJECT_POSE, full[..., config.state_dim:].clone())
     batch.set(keys.STATE, full[..., : config.state_dim].clone())
+    return batch
+
+
+def readout_only(batch: TensorDictBase) -> TensorDictBase:
+    """``batch`` with every action step flagged as padding: its frames then train the object-pose readout
+    only (``loss_pose``), never the flow head (the masked flow loss skips them), as the rollouts of
+    ``train_policy(pose_demos=...)`` must: the actions a learner executed are no expert labels."""
+    batch.set(keys.ACTION_IS_PAD, torch.ones_like(batch.get(keys.ACTION_IS_PAD)))
     return batch
 
 

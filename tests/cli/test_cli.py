@@ -116,3 +116,44 @@ def test_pose_teacher_flags_reach_the_policy_config_and_need_the_readout(tmp_pat
     assert main(argv) == 2
     assert "pose_teacher_prob=0.5 is invalid: expected 0 for a policy without an object-pose readout" \
         in capsys.readouterr().err
+
+
+def test_demos_rollouts_records_a_readout_policys_episodes(tmp_path):
+    """`demos rollouts` records a readout policy's episodes on the oracle env (the joint state, then the poses)."""
+    import json
+
+    import torch
+
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.policy.actor import make_policy, tiny_config
+    from geoalign_rl.policy.checkpoint import save_policy
+
+    torch.manual_seed(0)
+    cfg = tiny_config(variant="rgb_only", camera_names=("cam_high", "cam_right_wrist"), state_dim=14, action_dim=14,
+                      processor={"relative_action_dims": ()}, object_pose_dim=13)
+    policy = tmp_path / "policy"
+    save_policy(make_policy(cfg), policy)
+    out = tmp_path / "rollouts"
+    argv = ["demos", "rollouts", str(policy), "--task", "aloha/transfer_cube", "--seed", "3000", "--episodes", "2",
+            "--max-steps", "2", "--ensemble-decay", "0.01", "--initial-noise", "zeros", "--out", str(out)]
+    assert main(argv) == 0
+    store = DemoStore(out)
+    assert [e.seed for e in store.episodes] == [3000, 3001] and store.frames["observation", "state"].shape == (4, 27)
+    assert store.manifest["collection"]["rollouts"]["initial_noise"] == "zeros"
+    with pytest.raises(SystemExit):  # the seed is required: rollouts must not reuse the demonstrations' seeds
+        main([a for a in argv if a not in ("--seed", "3000")])
+
+
+def test_pose_demos_and_init_from_flags_reach_train_policy(tmp_path, monkeypatch):
+    from geoalign_rl.policy.config import GeoAlignConfig
+
+    seen = {}
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.policy_config_for_store",
+                        lambda store, preset, variant, object_pose_readout=False, **o:
+                        GeoAlignConfig.from_preset(preset, variant=variant, object_pose_dim=13, **o))
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.train_policy",
+                        lambda demos, out, **kw: seen.update(kw) or out)
+    assert main(["train", "--demos", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--preset", "tiny",
+                 "--variant", "rgb_only", "--object-pose-readout", "--pose-demos", str(tmp_path / "r"),
+                 "--pose-share", "0.25", "--init-from", str(tmp_path / "p")]) == 0
+    assert (seen["pose_demos"], seen["pose_share"], seen["init_from"]) == (tmp_path / "r", 0.25, tmp_path / "p")

@@ -164,3 +164,94 @@ def test_an_object_pose_readout_trains_on_the_oracle_entries_and_evaluates_witho
     assert main(["eval", "--ckpt", str(policy_dir), "--task", "aloha/plate_top", "--episodes", "1",
                  "--max-steps", "3", "--out", str(out)]) == 0
     assert "| rgb_only |" in (out / "results.md").read_text()
+
+
+def _readout_setup(tmp_path):
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=13)
+    rollouts = write_aloha_shaped_store(tmp_path / "rollouts", lengths=(7, 5), oracle_dims=13)
+    cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
+    return root, rollouts, cfg
+
+
+def test_readout_only_frames_train_the_readout_and_not_the_flow_head(tmp_path):
+    """Rollout frames (DAgger's states) are all padding for the flow loss: their actions change nothing
+    there, while their images still move the readout's loss."""
+    from geoalign_rl import keys
+    from geoalign_rl.demos import ActionChunkSampler, DemoStore
+    from geoalign_rl.policy.actor import make_policy
+    from geoalign_rl.policy.loss import FlowMatchingLoss
+    from geoalign_rl.training.behavior_cloning import readout_only, split_object_pose
+
+    root, rollouts, cfg = _readout_setup(tmp_path)
+    torch.manual_seed(0)
+    loss = FlowMatchingLoss(make_policy(cfg))
+    obs = [keys.image_key(c) for c in cfg.camera_names] + [keys.STATE]
+    demo = split_object_pose(ActionChunkSampler(DemoStore(root), cfg.horizon, obs_keys=obs, seed=0).sample(3), cfg)
+    roll = readout_only(split_object_pose(ActionChunkSampler(DemoStore(rollouts), cfg.horizon, obs_keys=obs,
+                                                             successful_only=False, seed=0).sample(2), cfg))
+    assert roll[keys.ACTION_IS_PAD].all()
+
+    def losses(extra):
+        batch = loss.draw_sample_randomness(torch.cat([demo.clone(), extra]), torch.Generator().manual_seed(1))
+        with torch.no_grad():
+            return loss(batch)
+
+    base = losses(roll.clone())
+    other = roll.clone()
+    other[keys.ACTION_CHUNK] = other[keys.ACTION_CHUNK] + 5.0  # what the learner executed: not a label
+    assert torch.equal(losses(other)["loss_flow"], base["loss_flow"])
+    other = roll.clone()
+    other[keys.OBJECT_POSE] = other[keys.OBJECT_POSE] + 1.0  # the true poses are the label
+    assert not torch.equal(losses(other)["loss_pose"], base["loss_pose"])
+
+
+def test_training_mixes_a_rollout_store_into_each_batch(tmp_path):
+    root, rollouts, cfg = _readout_setup(tmp_path)
+    train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1)
+    train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False,
+                 pose_demos=rollouts, pose_share=0.25)
+    pinned = json.loads((tmp_path / "run" / "run.json").read_text())["pose_demos"]
+    assert pinned == {"store": str(rollouts.resolve()), "share": 0.25}
+    with pytest.raises(ConfigError, match="other settings"):  # the share is part of what a resume must match
+        train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False,
+                     pose_demos=rollouts, pose_share=0.5)
+
+    def refused(match, **kwargs):
+        with pytest.raises(ConfigError, match=match):
+            train_policy(root, tmp_path / "refused", policy_config=kwargs.pop("cfg", cfg), train_config=train,
+                         show_progress=False, **kwargs)
+
+    refused(r"pose_share=1\.0 is invalid: expected the share", pose_demos=rollouts, pose_share=1.0)
+    refused(r"pose_share=0\.3 is invalid without pose_demos", pose_share=0.3)
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store
+    from tests.conftest import write_aloha_shaped_store
+
+    oracle_policy = policy_config_for_store(root, "tiny", "rgb_only")
+    refused("without an object-pose readout", cfg=oracle_policy, pose_demos=rollouts, pose_share=0.25)
+    other = write_aloha_shaped_store(tmp_path / "other", lengths=(4,), oracle_dims=12)
+    refused("does not match the demonstrations: observation/state", pose_demos=other, pose_share=0.25)
+    assert not (tmp_path / "refused" / "run.json").exists()
+
+
+def test_init_from_starts_from_a_policys_weights(tmp_path):
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    root, _, cfg = _readout_setup(tmp_path)
+    first = train_policy(root, tmp_path / "a", policy_config=cfg, train_config=config(3), show_progress=False)
+    still = TrainConfig.from_preset("tiny", steps=1, lr=1e-12, ckpt_every=2, log_every=1)
+    again = train_policy(root, tmp_path / "b", policy_config=cfg, train_config=still, show_progress=False,
+                         init_from=first)
+    fresh = train_policy(root, tmp_path / "c", policy_config=cfg, train_config=still, show_progress=False)
+    a, b, c = (load_policy(p).state_dict() for p in (first, again, fresh))
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
+    assert not all(torch.allclose(a[k].float(), c[k].float(), atol=1e-6) for k in a)
+    with pytest.raises(ConfigError, match=r"init_from=.* differs from the run's in \[.*'variant'"):
+        from geoalign_rl.training.behavior_cloning import policy_config_for_store
+
+        train_policy(root, tmp_path / "d", policy_config=policy_config_for_store(root, "tiny", "geoalign",
+                                                                                 object_pose_readout=True),
+                     train_config=still, show_progress=False, init_from=first)

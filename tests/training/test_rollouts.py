@@ -1,0 +1,47 @@
+"""A readout policy's own rollouts recorded on the oracle env: DAgger's states for ``--pose-demos``."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from geoalign_rl import keys
+from geoalign_rl.config import ConfigError
+from geoalign_rl.demos import DemoStore
+from geoalign_rl.policy.actor import make_policy, tiny_config
+from geoalign_rl.training.rollouts import record_rollouts
+
+
+def _actor(**overrides):
+    torch.manual_seed(0)
+    cfg = tiny_config(variant="rgb_only", camera_names=("cam_high", "cam_right_wrist"), state_dim=14, action_dim=14,
+                      processor={"relative_action_dims": ()}, initial_noise="zeros", **overrides)
+    return make_policy(cfg).eval()
+
+
+def test_rollouts_keep_images_true_poses_and_failures_and_resume(tmp_path):
+    actor = _actor(object_pose_dim=13)
+    out = tmp_path / "rollouts"
+    report = record_rollouts(actor, "aloha/transfer_cube", out, seeds=[3000, 3001], ensemble_decay=0.01,
+                             max_episode_steps=3, policy_name="tiny")
+    assert (report.episodes, report.added, report.successes) == (2, 2, 0)  # an untrained policy fails: kept
+    store = DemoStore(out)
+    assert [e.seed for e in store.episodes] == [3000, 3001] and not any(e.success for e in store.episodes)
+    assert store.num_frames == 6
+    frames = store.frames
+    state = frames[keys.STATE]
+    assert state.shape == (6, 27)  # the joint state, then the oracle env's true poses
+    cube = state[:, 14:17]
+    assert bool((cube[:, 2] > 0).all())  # the cube's true height, not zeros
+    assert frames[keys.image_key("cam_high")].shape == (6, 3, 28, 28)
+    again = record_rollouts(actor, "aloha/transfer_cube", out, seeds=[3000, 3001, 3002], ensemble_decay=0.01,
+                            max_episode_steps=3, policy_name="tiny")
+    assert (again.episodes, again.added) == (3, 1)  # the seeds in the store are skipped
+    with pytest.raises(ConfigError, match="holds rollouts recorded with"):
+        record_rollouts(actor, "aloha/transfer_cube", out, seeds=[3003], ensemble_decay=0.05, max_episode_steps=3,
+                        policy_name="tiny")
+
+
+def test_a_policy_without_a_readout_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="needs a policy with an object-pose readout"):
+        record_rollouts(_actor(), "aloha/transfer_cube", tmp_path / "r", seeds=[0])
