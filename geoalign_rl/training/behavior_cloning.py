@@ -153,7 +153,8 @@ def train_policy(
             object-pose readout: a share ``pose_share`` of each batch comes from it (every episode, solved or
             not), with every action step masked out of the flow loss (the executed actions are no expert
             labels), so those frames train the readout only (``loss_pose``).
-        pose_share: that share of each batch, in (0, 1); only with ``pose_demos``.
+        pose_share: that share of each batch, in (0, 1); only with ``pose_demos``. The rows are
+            ``round(pose_share * batch_size)``, at least one and at most ``batch_size - 1``.
         init_from: a policy directory (``save_policy``) whose weights (and normalization statistics) the run
             starts from instead of fresh ones, e.g. to fine-tune on rollouts; its config must equal the
             run's. A resumed run starts from its checkpoint.
@@ -185,7 +186,9 @@ def train_policy(
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
     if pose_store is not None:  # only then, so the runs started before these options resume
-        run_settings["pose_demos"] = {"store": str(Path(pose_demos).resolve()), "share": float(pose_share)}
+        # its episode count too: a store topped up between resumes would change the data order
+        run_settings["pose_demos"] = {"store": str(Path(pose_demos).resolve()), "share": float(pose_share),
+                                      "episodes": pose_store.num_episodes}
     if init_from is not None:
         run_settings["init_from"] = str(Path(init_from).resolve())
     if ctx.is_main:  # refuse a resume with other settings now; pin them once the run starts

@@ -22,7 +22,7 @@ by one); another policy or setting is refused, so one store holds the visits of 
 Pick rollout seeds apart from the demonstrations', the validation seeds and the test seeds (the
 ladder uses 3000+).
 
-Example (a tiny untrained policy, two short episodes)::
+Usage (the teacher-forced policy of the learning ladder, 40 seeds)::
 
     actor = load_policy("runs/ladder/rung2p/train_teach_12k/policy").eval()
     actor.set_inference(initial_noise="zeros")
@@ -67,12 +67,17 @@ class _StepPolicy:
 
     def __init__(self, fed: Any):
         self.fed, self.first = fed, True
+        self.carry: TensorDictBase | None = None  # the replanning wrapper's cached chunk and step count
 
     def __call__(self, td: TensorDictBase) -> torch.Tensor:
         td = td.copy()  # the recorded frame keeps the env's observation only
+        if self.carry is not None:  # a TorchRL collector carries these from step to step; so do we
+            td.update(self.carry)
         td.set("is_init", torch.tensor([self.first]))
         self.first = False
-        return self.fed(td).get(keys.ACTION)
+        out = self.fed(td)
+        self.carry = out.select(*[k for k in self.fed.out_keys if k != keys.ACTION], strict=False).copy()
+        return out.get(keys.ACTION)
 
 
 def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Iterable[int],
@@ -102,24 +107,31 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
     seeds = [int(s) for s in seeds]
     if not seeds or min(seeds) < 0:
         raise ConfigError(f"seeds={seeds[:5]}... is invalid: expected at least one non-negative seed")
-    settings = {"policy": str(policy_name), "pose_source": pose_source, "ensemble_decay": ensemble_decay,
-                "replan_every": replan_every, "initial_noise": actor.config.initial_noise,
-                "env_options": {k: v for k, v in sorted(env_options.items())}}
-    out = Path(out)
-    with DemoWriter(out, metadata=None) as writer:
-        recorded = writer.manifest.get("collection", {}).get("rollouts")
-        if writer.num_episodes and recorded != _jsonable(settings):
-            raise ConfigError(f"{out} holds rollouts recorded with {recorded}: expected {_jsonable(settings)} "
-                              "(one store per policy and setting; use another --out)")
-        done = writer.attempted_seeds(task)
-    todo = [s for s in seeds if s not in done]
-    env = make_env(task, **{**actor.config.env_options(), "depth": False, **env_options, "oracle": True})
-    actor.config.check_env(_JointStateView(env, actor.config.state_dim))
+    actor.eval()
     chunks = ReplanningPolicy(actor, replan_every, ensemble_decay=ensemble_decay)
     fed = OracleFedPolicy(chunks, actor, pose_source)
-    added = 0
+    # what the store pins: the settings in effect (the policy's defaults resolved)
+    settings = _jsonable({"policy": str(policy_name), "pose_source": pose_source,
+                          "ensemble_decay": None if chunks.ensemble is None else chunks.ensemble.decay,
+                          "replan_every": chunks.replan_every, "initial_noise": actor.config.initial_noise,
+                          "env_options": {k: v for k, v in sorted(env_options.items())}})
+    out = Path(out)
+    env = None
     try:
-        with DemoWriter(out, metadata={"rollouts": _jsonable(settings)}) as writer:
+        with DemoWriter(out, metadata=None) as writer:
+            recorded = writer.manifest.get("collection", {}).get("rollouts")
+            if writer.num_episodes and recorded is None:
+                raise ConfigError(f"{out} is not a rollout store (its {writer.num_episodes} episodes were collected "
+                                  "otherwise): use another --out")
+            if writer.num_episodes and recorded != settings:
+                raise ConfigError(f"{out} holds rollouts recorded with {recorded}: expected {settings} "
+                                  "(one store per policy and setting; use another --out)")
+            done = writer.attempted_seeds(task)
+        todo = [s for s in seeds if s not in done]
+        env = make_env(task, **{**actor.config.env_options(), "depth": False, **env_options, "oracle": True})
+        actor.config.check_env(_JointStateView(env, actor.config.state_dim))
+        added = 0
+        with DemoWriter(out, metadata={"rollouts": settings}) as writer:
             for seed in todo:
                 with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
                     frames, success = record_episode(env, seed, policy=_StepPolicy(fed))
@@ -134,7 +146,8 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
                                  successes=sum(e.success for e in writer.episodes), added=added)
     finally:
         fed.close()
-        env.close()
+        if env is not None:
+            env.close()
 
 
 class _JointStateView:

@@ -215,7 +215,7 @@ def test_training_mixes_a_rollout_store_into_each_batch(tmp_path):
     train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False,
                  pose_demos=rollouts, pose_share=0.25)
     pinned = json.loads((tmp_path / "run" / "run.json").read_text())["pose_demos"]
-    assert pinned == {"store": str(rollouts.resolve()), "share": 0.25}
+    assert pinned == {"store": str(rollouts.resolve()), "share": 0.25, "episodes": 2}
     with pytest.raises(ConfigError, match="other settings"):  # the share is part of what a resume must match
         train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False,
                      pose_demos=rollouts, pose_share=0.5)
@@ -255,3 +255,31 @@ def test_init_from_starts_from_a_policys_weights(tmp_path):
         train_policy(root, tmp_path / "d", policy_config=policy_config_for_store(root, "tiny", "geoalign",
                                                                                  object_pose_readout=True),
                      train_config=still, show_progress=False, init_from=first)
+
+
+def test_each_batch_ends_with_the_share_of_rollout_rows(tmp_path, monkeypatch):
+    """The batches the trainer gets: round(share * B) rows from the rollout store, all padding; the rest
+    from the demonstrations, with their chunks."""
+    from geoalign_rl import keys
+    import geoalign_rl.training.behavior_cloning as bc
+
+    root, rollouts, cfg = _readout_setup(tmp_path)
+    got = {}
+
+    class Stop(Exception):
+        pass
+
+    class CapturingTrainer:
+        def __init__(self, loss, sample, *args, **kwargs):
+            got["batch"] = sample(torch.Generator().manual_seed(0), 8)
+            raise Stop
+
+    monkeypatch.setattr(bc, "Trainer", CapturingTrainer)
+    with pytest.raises(Stop):
+        train_policy(root, tmp_path / "run", policy_config=cfg, train_config=config(2), show_progress=False,
+                     pose_demos=rollouts, pose_share=0.25)
+    batch = got["batch"]
+    pad = batch[keys.ACTION_IS_PAD]
+    assert batch.batch_size == (8,) and pad[6:].all() and not pad[:6, 0].any()
+    assert bool((batch[keys.STEP][6:] < 7).all())  # the rollouts are 7 and 5 steps long
+    assert batch[keys.OBJECT_POSE].shape == (8, 13) and batch[keys.STATE].shape == (8, 14)

@@ -45,3 +45,21 @@ def test_rollouts_keep_images_true_poses_and_failures_and_resume(tmp_path):
 def test_a_policy_without_a_readout_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="needs a policy with an object-pose readout"):
         record_rollouts(_actor(), "aloha/transfer_cube", tmp_path / "r", seeds=[0])
+
+
+def test_chunks_replanned_without_ensembling_are_carried_from_step_to_step(tmp_path):
+    """Without ensembling the replanning wrapper's cached chunk must survive between the steps."""
+    actor = _actor(object_pose_dim=13)
+    report = record_rollouts(actor, "aloha/transfer_cube", tmp_path / "r", seeds=[0], replan_every=2,
+                             max_episode_steps=5)
+    assert report.episodes == 1 and DemoStore(tmp_path / "r").num_frames == 5
+    manifest = DemoStore(tmp_path / "r").manifest["collection"]["rollouts"]
+    assert (manifest["ensemble_decay"], manifest["replan_every"]) == (None, 2)  # the settings in effect
+
+
+def test_a_store_of_expert_demonstrations_is_not_appended_to(tmp_path):
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "demos", lengths=(3,))
+    with pytest.raises(ConfigError, match="is not a rollout store"):
+        record_rollouts(_actor(object_pose_dim=13), "aloha/transfer_cube", root, seeds=[0], max_episode_steps=2)
