@@ -87,6 +87,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--replan-every", type=positive_int, help="default: the policy's")
     r.add_argument("--initial-noise", choices=("gaussian", "zeros"), help="default: the policy's")
     r.add_argument("--max-steps", type=positive_int, help="episode length limit (default: the task's)")
+    r.add_argument("--start-noise", type=float, default=0.0, metavar="STD",
+                   help="ALOHA: start each arm joint N(0, STD^2) rad off the fixed pose (default 0: the fixed start)")
     r.set_defaults(func=run_rollouts)
 
     n = actions.add_parser("info", help="print episodes, successes, lengths and action/state statistics")
@@ -189,7 +191,8 @@ def run_rollouts(args: argparse.Namespace) -> int:
     report = record_rollouts(actor, args.task, args.out, seeds=range(args.seed, args.seed + args.episodes),
                              pose_source=args.pose, ensemble_decay=args.ensemble_decay,
                              replan_every=args.replan_every, policy_name=str(args.policy.resolve()),
-                             **({} if args.max_steps is None else {"max_episode_steps": args.max_steps}))
+                             **({} if args.max_steps is None else {"max_episode_steps": args.max_steps}),
+                             **({"start_pose_noise": args.start_noise} if args.start_noise else {}))
     print(f"{report.root}: {report.episodes} rollouts of {args.task} ({report.added} added; "
           f"{report.successes}/{report.episodes} solved)")
     return 0

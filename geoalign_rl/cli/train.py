@@ -57,11 +57,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pose-teacher-noise", type=float, metavar="STD",
                    help="std of the Gaussian noise added to the true poses of --pose-teacher, in the readout's "
                    "normalized units (default 0)")
-    p.add_argument("--pose-demos", type=Path, metavar="STORE",
-                   help="with --object-pose-readout: a store of the policy's own rollouts (geoalign demos rollouts); "
-                   "a share --pose-share of each batch comes from it and trains the readout only (DAgger)")
-    p.add_argument("--pose-share", type=float, default=0.0, metavar="F",
-                   help="share of each batch drawn from --pose-demos, in (0, 1)")
+    p.add_argument("--pose-demos", type=Path, nargs="+", metavar="STORE",
+                   help="with --object-pose-readout: stores of the policy's own rollouts (geoalign demos rollouts); "
+                   "a share --pose-share of each batch comes from each and trains the readout only (DAgger)")
+    p.add_argument("--pose-share", type=float, nargs="+", default=0.0, metavar="F",
+                   help="share of each batch drawn from each --pose-demos store, one per store, in (0, 1)")
     p.add_argument("--init-from", type=Path, metavar="POLICY",
                    help="start from this policy's weights (a policy/ directory of a run with the same policy settings)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),

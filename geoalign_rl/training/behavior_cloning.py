@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -125,8 +126,8 @@ def train_policy(
     show_progress: bool = True,
     distributed: DistributedContext | None = None,
     variant: str | None = None,
-    pose_demos: str | os.PathLike | None = None,
-    pose_share: float = 0.0,
+    pose_demos: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
+    pose_share: float | Sequence[float] = 0.0,
     init_from: str | os.PathLike | None = None,
     **policy_overrides: Any,
 ) -> Path:
@@ -148,13 +149,14 @@ def train_policy(
             (:func:`~geoalign_rl.training.distributed.init_distributed`); ``None``: one process.
         variant, policy_overrides: the shorthand's variant (default ``geoalign``) and
             :class:`GeoAlignConfig` field overrides; only without ``policy_config``.
-        pose_demos: a store of the policy's own rollouts on the oracle env
+        pose_demos: one or more stores of the policy's own rollouts on the oracle env
             (:func:`geoalign_rl.training.rollouts.record_rollouts`, DAgger's states), for a policy with an
-            object-pose readout: a share ``pose_share`` of each batch comes from it (every episode, solved or
-            not), with every action step masked out of the flow loss (the executed actions are no expert
+            object-pose readout: a share ``pose_share`` of each batch comes from each (every episode, solved
+            or not), with every action step masked out of the flow loss (the executed actions are no expert
             labels), so those frames train the readout only (``loss_pose``).
-        pose_share: that share of each batch, in (0, 1); only with ``pose_demos``. The rows are
-            ``round(pose_share * batch_size)``, at least one and at most ``batch_size - 1``.
+        pose_share: the share of each batch from each of ``pose_demos`` (one number per store), each in
+            (0, 1) and together below 1; only with ``pose_demos``. A store's rows are
+            ``round(share * batch_size)``, at least one; the demonstrations keep at least one.
         init_from: a policy directory (``save_policy``) whose weights (and normalization statistics) the run
             starts from instead of fresh ones, e.g. to fine-tune on rollouts; its config must equal the
             run's. A resumed run starts from its checkpoint.
@@ -181,14 +183,17 @@ def train_policy(
     else:
         config = policy_config
         _check_store(config, store)
-    pose_store = _open_pose_demos(pose_demos, pose_share, config, store, feature_cache)
+    pose_stores, pose_shares = _open_pose_demos(pose_demos, pose_share, config, store, feature_cache)
+    if sum(_pose_rows(pose_shares, train_config.batch_size)) >= train_config.batch_size:
+        raise ConfigError(f"pose_share={pose_share!r} leaves no demonstration in a batch of {train_config.batch_size}: "
+                          "expected smaller shares (or a larger batch)")
     ctx = distributed or DistributedContext()
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
-    if pose_store is not None:  # only then, so the runs started before these options resume
-        # its episode count too: a store topped up between resumes would change the data order
-        run_settings["pose_demos"] = {"store": str(Path(pose_demos).resolve()), "share": float(pose_share),
-                                      "episodes": pose_store.num_episodes}
+    if pose_stores:  # only then, so the runs started before these options resume
+        # their episode counts too: a store topped up between resumes would change the data order
+        run_settings["pose_demos"] = [{"store": str(Path(s.root).resolve()), "share": share, "episodes": s.num_episodes}
+                                      for s, share in zip(pose_stores, pose_shares)]
     if init_from is not None:
         run_settings["init_from"] = str(Path(init_from).resolve())
     if ctx.is_main:  # refuse a resume with other settings now; pin them once the run starts
@@ -221,16 +226,16 @@ def train_policy(
         _load_initial_weights(actor, init_from)
     starts = torch.tensor([e.start for e in store.episodes])
     jitter = ColorJitter(*train_config.color_jitter)
-    pose_sampler = None
-    if pose_store is not None:
-        pose_sampler = ActionChunkSampler(pose_store, horizon=config.horizon, obs_keys=obs_keys, successful_only=False)
+    pose_samplers = [ActionChunkSampler(s, horizon=config.horizon, obs_keys=obs_keys, successful_only=False)
+                     for s in pose_stores]
 
     def sample(generator: torch.Generator, batch_size: int) -> TensorDictBase:
-        rollouts = 0 if pose_sampler is None else min(batch_size - 1, max(1, round(pose_share * batch_size)))
-        batch = split_object_pose(sampler.sample(batch_size - rollouts, generator=generator), config)
-        if rollouts:
-            extra = readout_only(split_object_pose(pose_sampler.sample(rollouts, generator=generator), config))
-            batch = torch.cat([batch, extra])
+        rows = _pose_rows(pose_shares, batch_size)  # from each rollout store
+        batch = split_object_pose(sampler.sample(batch_size - sum(rows), generator=generator), config)
+        extra = [readout_only(split_object_pose(s.sample(n, generator=generator), config))
+                 for s, n in zip(pose_samplers, rows)]
+        if extra:
+            batch = torch.cat([batch, *extra])
         if cache is not None:  # the cached GEP features of the same frames (computed without jitter)
             index = starts[batch[keys.EPISODE]] + batch[keys.STEP].reshape(-1)
             batch.set(keys.GEP_FEATURES, cache[index.numpy()])
@@ -311,41 +316,55 @@ def export_run_policy(run_dir: str | os.PathLike, out: str | os.PathLike) -> tup
     return save_policy(final.actor_network, out), int(state["step"])
 
 
-def _open_pose_demos(pose_demos, pose_share: float, config, store, feature_cache):
-    """The rollout store that :func:`train_policy` mixes in (``None`` without one), checked against the
-    policy and the demonstrations; one clear error for a bad share or store."""
+def _open_pose_demos(pose_demos, pose_share, config, store, feature_cache):
+    """``(stores, shares)``: the rollout stores that :func:`train_policy` mixes in and their shares of a
+    batch (``([], [])`` without any), checked against the policy and the demonstrations; one clear
+    error for a bad share or store."""
     from geoalign_rl.demos import DemoStore, DemoStoreError
     from geoalign_rl.demos.validate import check_frames
 
     if pose_demos is None:
         if pose_share:
             raise ConfigError(f"pose_share={pose_share!r} is invalid without pose_demos: expected 0 (or a rollout store)")
-        return None
-    if not (isinstance(pose_share, (int, float)) and 0 < pose_share < 1):
-        raise ConfigError(f"pose_share={pose_share!r} is invalid: expected the share of each batch from {pose_demos}, "
-                          "in (0, 1)")
+        return [], []
+    paths = [pose_demos] if isinstance(pose_demos, (str, os.PathLike)) else list(pose_demos)
+    shares = [pose_share] if isinstance(pose_share, (int, float)) else list(pose_share)
+    if len(shares) != len(paths):
+        raise ConfigError(f"pose_share={pose_share!r} is invalid: expected one share per rollout store "
+                          f"({len(paths)}: {[str(p) for p in paths]})")
+    if not (paths and all(isinstance(x, (int, float)) and 0 < x < 1 for x in shares) and sum(shares) < 1):
+        raise ConfigError(f"pose_share={pose_share!r} is invalid: expected the share of each batch from each of "
+                          f"{[str(p) for p in paths]}, each in (0, 1) and together below 1")
     if not config.object_pose_dim:
-        raise ConfigError(f"pose_demos={str(pose_demos)!r} is invalid for a policy without an object-pose readout: "
-                          "its frames train the readout only (train with --object-pose-readout)")
+        raise ConfigError(f"pose_demos={[str(p) for p in paths]} is invalid for a policy without an object-pose "
+                          "readout: its frames train the readout only (train with --object-pose-readout)")
     if feature_cache is not None:
-        raise ConfigError(f"pose_demos={str(pose_demos)!r} is invalid with a feature cache: the cache holds the "
-                          "demonstrations' frames only (train without --feature-cache)")
-    pose_store = DemoStore(pose_demos)
-    if not pose_store.num_episodes:
-        raise DemoStoreError(f"{pose_demos} has no episodes: expected rollouts (geoalign demos rollouts)")
-    problems = check_frames(pose_store, [e.index for e in pose_store.episodes])
-    if problems:
-        raise DemoStoreError(f"{pose_demos} cannot be trained on: {problems[0]} (`geoalign demos validate {pose_demos}`)")
-    wanted = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
-    for key in ["/".join(k) for k in wanted]:
-        mine, theirs = pose_store.schema.get(key), store.schema[key]
-        if mine != theirs:
-            raise ConfigError(f"{pose_demos} does not match the demonstrations: {key} is {mine} there, expected "
-                              f"{theirs} (record the rollouts with the policy's cameras, image size and oracle state)")
-    if {e.task for e in pose_store.episodes} - {e.task for e in store.episodes}:
-        raise ConfigError(f"{pose_demos} holds tasks {sorted({e.task for e in pose_store.episodes})}: expected "
-                          f"those of the demonstrations, {sorted({e.task for e in store.episodes})}")
-    return pose_store
+        raise ConfigError(f"pose_demos={[str(p) for p in paths]} is invalid with a feature cache: the cache holds "
+                          "the demonstrations' frames only (train without --feature-cache)")
+    wanted = ["/".join(k) for k in [keys.image_key(c) for c in config.camera_names] + [keys.STATE]]
+    stores = []
+    for path in paths:
+        pose_store = DemoStore(path)
+        if not pose_store.num_episodes:
+            raise DemoStoreError(f"{path} has no episodes: expected rollouts (geoalign demos rollouts)")
+        problems = check_frames(pose_store, [e.index for e in pose_store.episodes])
+        if problems:
+            raise DemoStoreError(f"{path} cannot be trained on: {problems[0]} (`geoalign demos validate {path}`)")
+        for key in wanted:
+            mine, theirs = pose_store.schema.get(key), store.schema[key]
+            if mine != theirs:
+                raise ConfigError(f"{path} does not match the demonstrations: {key} is {mine} there, expected "
+                                  f"{theirs} (record the rollouts with the policy's cameras, image size and oracle state)")
+        if {e.task for e in pose_store.episodes} - {e.task for e in store.episodes}:
+            raise ConfigError(f"{path} holds tasks {sorted({e.task for e in pose_store.episodes})}: expected "
+                              f"those of the demonstrations, {sorted({e.task for e in store.episodes})}")
+        stores.append(pose_store)
+    return stores, [float(x) for x in shares]
+
+
+def _pose_rows(shares: Sequence[float], batch_size: int) -> list[int]:
+    """The rows of a batch of ``batch_size`` that come from each rollout store: ``round(share * B)``, at least 1."""
+    return [max(1, round(share * batch_size)) for share in shares]
 
 
 def _load_initial_weights(actor, init_from) -> None:

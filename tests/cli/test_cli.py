@@ -135,11 +135,14 @@ def test_demos_rollouts_records_a_readout_policys_episodes(tmp_path):
     save_policy(make_policy(cfg), policy)
     out = tmp_path / "rollouts"
     argv = ["demos", "rollouts", str(policy), "--task", "aloha/transfer_cube", "--seed", "3000", "--episodes", "2",
-            "--max-steps", "2", "--ensemble-decay", "0.01", "--initial-noise", "zeros", "--out", str(out)]
+            "--max-steps", "2", "--ensemble-decay", "0.01", "--initial-noise", "zeros", "--start-noise", "0.1",
+            "--out", str(out)]
     assert main(argv) == 0
     store = DemoStore(out)
     assert [e.seed for e in store.episodes] == [3000, 3001] and store.frames["observation", "state"].shape == (4, 27)
-    assert store.manifest["collection"]["rollouts"]["initial_noise"] == "zeros"
+    recorded = store.manifest["collection"]["rollouts"]
+    assert recorded["initial_noise"] == "zeros"
+    assert recorded["env_options"] == {"max_episode_steps": 2, "start_pose_noise": 0.1}
     with pytest.raises(SystemExit):  # the seed is required: rollouts must not reuse the demonstrations' seeds
         main([a for a in argv if a not in ("--seed", "3000")])
 
@@ -156,4 +159,4 @@ def test_pose_demos_and_init_from_flags_reach_train_policy(tmp_path, monkeypatch
     assert main(["train", "--demos", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--preset", "tiny",
                  "--variant", "rgb_only", "--object-pose-readout", "--pose-demos", str(tmp_path / "r"),
                  "--pose-share", "0.25", "--init-from", str(tmp_path / "p")]) == 0
-    assert (seen["pose_demos"], seen["pose_share"], seen["init_from"]) == (tmp_path / "r", 0.25, tmp_path / "p")
+    assert (seen["pose_demos"], seen["pose_share"], seen["init_from"]) == ([tmp_path / "r"], [0.25], tmp_path / "p")

@@ -215,7 +215,7 @@ def test_training_mixes_a_rollout_store_into_each_batch(tmp_path):
     train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False,
                  pose_demos=rollouts, pose_share=0.25)
     pinned = json.loads((tmp_path / "run" / "run.json").read_text())["pose_demos"]
-    assert pinned == {"store": str(rollouts.resolve()), "share": 0.25, "episodes": 2}
+    assert pinned == [{"store": str(rollouts.resolve()), "share": 0.25, "episodes": 2}]
     with pytest.raises(ConfigError, match="other settings"):  # the share is part of what a resume must match
         train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False,
                      pose_demos=rollouts, pose_share=0.5)
@@ -226,6 +226,9 @@ def test_training_mixes_a_rollout_store_into_each_batch(tmp_path):
                          show_progress=False, **kwargs)
 
     refused(r"pose_share=1\.0 is invalid: expected the share", pose_demos=rollouts, pose_share=1.0)
+    refused(r"together below 1", pose_demos=[rollouts, rollouts], pose_share=[0.5, 0.5])
+    refused(r"expected one share per rollout store", pose_demos=[rollouts, rollouts], pose_share=0.25)
+    refused(r"leaves no demonstration in a batch of 4", pose_demos=[rollouts, rollouts], pose_share=[0.4, 0.4])
     refused(r"pose_share=0\.3 is invalid without pose_demos", pose_share=0.3)
     from geoalign_rl.training.behavior_cloning import policy_config_for_store
     from tests.conftest import write_aloha_shaped_store
@@ -275,11 +278,15 @@ def test_each_batch_ends_with_the_share_of_rollout_rows(tmp_path, monkeypatch):
             raise Stop
 
     monkeypatch.setattr(bc, "Trainer", CapturingTrainer)
+    from tests.conftest import write_aloha_shaped_store
+
+    scenes = write_aloha_shaped_store(tmp_path / "scenes", lengths=(1, 1, 1), oracle_dims=13)  # one frame each
     with pytest.raises(Stop):
         train_policy(root, tmp_path / "run", policy_config=cfg, train_config=config(2), show_progress=False,
-                     pose_demos=rollouts, pose_share=0.25)
+                     pose_demos=[rollouts, scenes], pose_share=[0.25, 0.125])
     batch = got["batch"]
     pad = batch[keys.ACTION_IS_PAD]
-    assert batch.batch_size == (8,) and pad[6:].all() and not pad[:6, 0].any()
-    assert bool((batch[keys.STEP][6:] < 7).all())  # the rollouts are 7 and 5 steps long
+    assert batch.batch_size == (8,) and pad[5:].all() and not pad[:5, 0].any()
+    assert bool((batch[keys.STEP][5:7] < 7).all())  # the rollouts are 7 and 5 steps long
+    assert batch[keys.STEP][7].item() == 0  # the scenes store's one-frame episodes
     assert batch[keys.OBJECT_POSE].shape == (8, 13) and batch[keys.STATE].shape == (8, 14)
