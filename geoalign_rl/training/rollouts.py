@@ -86,8 +86,8 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
     """Records ``actor``'s rollouts on ``task``, one per seed, into the store at ``out``.
 
     Args:
-        actor: a :class:`~geoalign_rl.policy.actor.GeoAlignActor` with an object-pose readout, in eval
-            mode, with its inference settings (e.g. ``set_inference(initial_noise="zeros")``).
+        actor: a :class:`~geoalign_rl.policy.actor.GeoAlignActor` with an object-pose readout, with its
+            inference settings (e.g. ``set_inference(initial_noise="zeros")``); it is put in eval mode.
         seeds: the reset seeds; those already in the store are skipped.
         pose_source: what the head reads (``"predicted"``: the policy as deployed; ``"privileged"``:
             the true pose, for states nearer the expert's).
