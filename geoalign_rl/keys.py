@@ -98,6 +98,7 @@ __all__ = [
     "STAGES",
     "POLICY_PARAMS",
     "GEP_BACKBONE_PARAMS",
+    "POSE_READOUT_PARAMS",
     "image_key",
     "depth_key",
     "intrinsic_key",
@@ -165,7 +166,8 @@ PREPROCESS_STAGE = "preprocess"  # StateNormalizer: STATE -> STATE_NORMALIZED
 GEP_STAGE = "gep"  # GEPEncoder: camera images (or cached GEP_FEATURES) -> GEP_FEATURES, GEO_GRID; not in rgb_only
 ALIGNER_STAGE = "aligner"  # StateQueryAligner: GEO_GRID, STATE_NORMALIZED -> GEO_TOKENS, GEO_ATTENTION; not in rgb_only
 SEMANTIC_STAGE = "semantic"  # SemanticEncoder: INSTRUCTION, camera images -> VLM_TOKENS, VLM_MASK
-POSE_STAGE = "pose"  # ObjectPoseReadout: VLM_TOKENS, VLM_MASK, STATE_NORMALIZED -> OBJECT_POSE_NORMALIZED, HEAD_STATE; optional
+POSE_STAGE = "pose"  # ObjectPoseReadout (VLM_TOKENS, VLM_MASK) or KeypointPoseReadout (camera images), STATE_NORMALIZED
+#                     -> OBJECT_POSE_NORMALIZED, HEAD_STATE; optional
 HEAD_STAGE = "head"  # FlowMatchingHead: -> ACTION_CHUNK_NORMALIZED
 POSTPROCESS_STAGE = "postprocess"  # ActionCodec: ACTION_CHUNK_NORMALIZED, STATE -> ACTION_CHUNK
 STAGES = (PREPROCESS_STAGE, GEP_STAGE, ALIGNER_STAGE, SEMANTIC_STAGE, POSE_STAGE, HEAD_STAGE, POSTPROCESS_STAGE)
@@ -173,6 +175,7 @@ STAGES = (PREPROCESS_STAGE, GEP_STAGE, ALIGNER_STAGE, SEMANTIC_STAGE, POSE_STAGE
 # -- Optimizer parameter groups (GeoAlignActor.parameter_groups; rates from TrainConfig) ---------
 POLICY_PARAMS = "policy"  # every trainable parameter but the GEP backbone's: at TrainConfig.lr
 GEP_BACKBONE_PARAMS = "gep_backbone"  # the unfrozen GEP backbone (unfrozen_encoder): at lr * encoder_lr_scale
+POSE_READOUT_PARAMS = "pose_readout"  # the keypoint object-pose readout (pose_readout="keypoints"): at lr * pose_readout_lr_scale
 
 
 def image_key(camera: str) -> tuple[str, ...]:

@@ -51,6 +51,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="an ALOHA store collected with cameras and --oracle: read the joint state only and predict the "
                    "objects' poses from the images (an auxiliary loss), feeding the prediction to the action head as "
                    "the oracle policy is fed the true poses; the policy needs no privileged input at evaluation")
+    p.add_argument("--pose-readout", metavar="KIND",
+                   help="with --object-pose-readout: what the readout reads, 'tokens' (the semantic tokens, default) or "
+                   "'keypoints' (spatial-softmax keypoints of the images on its own conv trunk, finer positions)")
+    p.add_argument("--pose-readout-lr-scale", type=float, metavar="X",
+                   help="with --pose-readout keypoints: the readout learns at --lr times this (default 1), e.g. a "
+                   "fresh readout on a policy loaded with --init-from")
     p.add_argument("--pose-teacher", type=float, metavar="P",
                    help="with --object-pose-readout: the share of training samples whose action head reads the true "
                    "poses (plus --pose-teacher-noise) instead of the readout's prediction (default 0)")
@@ -90,13 +96,14 @@ def run(args: argparse.Namespace) -> int:
     given = (("steps", args.steps), ("batch_size", args.batch_size), ("seed", args.seed), ("strategy", args.strategy),
              ("grad_accum", args.grad_accum), ("precision", args.precision), ("ckpt_every", args.ckpt_every),
              ("lr", args.lr), ("ema_decay", args.ema_decay), ("val_episodes", args.val_episodes),
-             ("val_every", args.val_every))
+             ("val_every", args.val_every), ("pose_readout_lr_scale", args.pose_readout_lr_scale))
     train_config = TrainConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     policy_overrides = {k: v for k, v in (("gep_checkpoint", args.gep_checkpoint),
                                           ("gep_base_checkpoint", args.gep_base_checkpoint),
                                           ("horizon", args.horizon), ("replan_every", args.replan_every),
                                           ("ensemble_decay", args.ensemble_decay),
                                           ("initial_noise", args.initial_noise),
+                                          ("pose_readout", args.pose_readout),
                                           ("pose_teacher_prob", args.pose_teacher),
                                           ("pose_teacher_noise", args.pose_teacher_noise)) if v is not None}
     if args.absolute_actions:

@@ -6,7 +6,8 @@ Every model module is wrapped once as a ``TensorDictModule``; the named children
     gep         image_key(cam) per camera               -> GEP_FEATURES, GEO_GRID  (GEPEncoder)
     aligner     GEO_GRID, STATE_NORMALIZED              -> GEO_TOKENS, GEO_ATTENTION (StateQueryAligner)
     semantic    INSTRUCTION, image_key(cam) per camera  -> VLM_TOKENS, VLM_MASK    (SemanticEncoder)
-    pose        VLM_*, STATE_NORMALIZED                 -> OBJECT_POSE_NORMALIZED, HEAD_STATE (ObjectPoseReadout)
+    pose        VLM_*, STATE_NORMALIZED                 -> OBJECT_POSE_NORMALIZED, HEAD_STATE (ObjectPoseReadout;
+                with pose_readout="keypoints": image_key(cam) per camera, STATE_NORMALIZED, KeypointPoseReadout)
     head        STATE_NORMALIZED (HEAD_STATE with pose), VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
     postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (ActionCodec: absolute targets)
 
@@ -63,6 +64,7 @@ from geoalign_rl import keys
 from geoalign_rl.models.flow_matching_head import FlowMatchingHead
 from geoalign_rl.models.gep_encoder import GEPEncoder
 from geoalign_rl.models.instruction_encoder import InstructionEncoder
+from geoalign_rl.models.keypoint_pose_readout import KeypointPoseReadout
 from geoalign_rl.models.object_pose_readout import ObjectPoseReadout
 from geoalign_rl.models.semantic_encoder import SemanticEncoder, build_semantic_encoder
 from geoalign_rl.models.state_query_aligner import StateQueryAligner
@@ -173,19 +175,28 @@ class SemanticStage(nn.Module):
 
 
 class PoseStage(nn.Module):
-    """Plumbing around :class:`ObjectPoseReadout`: the predicted poses and the head's state input.
+    """Plumbing around an object-pose readout: the predicted poses and the head's state input.
 
+    It reads ``(VLM_TOKENS, VLM_MASK, STATE_NORMALIZED)`` for :class:`ObjectPoseReadout` or
+    ``(image per camera..., STATE_NORMALIZED)`` for :class:`KeypointPoseReadout` (``reads_images``).
     The head reads ``[normalized state; predicted poses]`` with the prediction detached, so only the
     readout's own loss trains the readout and the predicted poses stay poses."""
 
-    def __init__(self, readout: ObjectPoseReadout):
+    def __init__(self, readout: ObjectPoseReadout | KeypointPoseReadout):
         super().__init__()
         self.readout = readout
+        self.reads_images = isinstance(readout, KeypointPoseReadout)
 
-    def forward(self, vlm_tokens: torch.Tensor, vlm_mask: torch.Tensor, state: torch.Tensor):
-        tokens, lead = _flatten_batch(vlm_tokens, 2)  # [N, L_v, d_v]
-        pose = self.readout(tokens, vlm_mask.reshape(tokens.shape[:2]))  # [N, P]
-        head_state = torch.cat([state.reshape(tokens.shape[0], -1), pose.detach()], dim=-1)  # [N, S + P]
+    def forward(self, *inputs: torch.Tensor):
+        *x, state = inputs
+        if self.reads_images:
+            images, lead = _flatten_batch(torch.stack(x, dim=-4), 4)  # [N, V, 3, H, W]
+            pose = self.readout(images)  # [N, P]
+        else:
+            vlm_tokens, vlm_mask = x
+            tokens, lead = _flatten_batch(vlm_tokens, 2)  # [N, L_v, d_v]
+            pose = self.readout(tokens, vlm_mask.reshape(tokens.shape[:2]))  # [N, P]
+        head_state = torch.cat([state.reshape(pose.shape[0], -1), pose.detach()], dim=-1)  # [N, S + P]
         return pose.reshape(*lead, -1), head_state.reshape(*lead, -1)
 
 
@@ -306,19 +317,20 @@ class GeoAlignActor(TensorDictSequential):
 
     def parameter_groups(self) -> list[dict[str, Any]]:
         """The trainable parameters as named optimizer groups, without rates: ``keys.POLICY_PARAMS``
-        (everything but the GEP backbone) and, in ``unfrozen_encoder``, ``keys.GEP_BACKBONE_PARAMS``.
+        (everything else), in ``unfrozen_encoder`` ``keys.GEP_BACKBONE_PARAMS``, and with a keypoint
+        object-pose readout ``keys.POSE_READOUT_PARAMS`` (the token readout stays in the policy group).
         Frozen parameters are left out. :meth:`TrainConfig.optimizer_groups
         <geoalign_rl.training.config.TrainConfig.optimizer_groups>` gives them their learning rates
         and weight decay."""
-        backbone: list[nn.Parameter] = []
+        named: dict[str, list[nn.Parameter]] = {}
         if keys.GEP_STAGE in self.module:
-            backbone = self.stage(keys.GEP_STAGE).encoder.parameter_groups()["backbone"]
-        ids = {id(p) for p in backbone}
+            named[keys.GEP_BACKBONE_PARAMS] = self.stage(keys.GEP_STAGE).encoder.parameter_groups()["backbone"]
+        if keys.POSE_STAGE in self.module and self.stage(keys.POSE_STAGE).reads_images:
+            named[keys.POSE_READOUT_PARAMS] = list(self.stage(keys.POSE_STAGE).readout.parameters())
+        named = {k: [p for p in v if p.requires_grad] for k, v in named.items()}
+        ids = {id(p) for v in named.values() for p in v}
         rest = [p for p in self.parameters() if p.requires_grad and id(p) not in ids]
-        groups = [{"name": keys.POLICY_PARAMS, "params": rest}]
-        if backbone:
-            groups.append({"name": keys.GEP_BACKBONE_PARAMS, "params": backbone})
-        return groups
+        return [{"name": keys.POLICY_PARAMS, "params": rest}] + [{"name": k, "params": v} for k, v in named.items() if v]
 
 
 def make_policy(
@@ -384,10 +396,14 @@ def make_policy(
         out_keys=[keys.VLM_TOKENS, keys.VLM_MASK],
     )
     if config.object_pose_dim:  # the head reads the state and the poses predicted from the images
-        readout = ObjectPoseReadout(config.d_v, config.object_pose_dim, num_heads=config.semantic.num_heads)
+        if config.pose_readout == "keypoints":
+            readout = KeypointPoseReadout(len(config.camera_names), config.object_pose_dim)
+            pose_in = [*image_keys, keys.STATE_NORMALIZED]
+        else:
+            readout = ObjectPoseReadout(config.d_v, config.object_pose_dim, num_heads=config.semantic.num_heads)
+            pose_in = [keys.VLM_TOKENS, keys.VLM_MASK, keys.STATE_NORMALIZED]
         stages[keys.POSE_STAGE] = TensorDictModule(
-            PoseStage(readout), in_keys=[keys.VLM_TOKENS, keys.VLM_MASK, keys.STATE_NORMALIZED],
-            out_keys=[keys.OBJECT_POSE_NORMALIZED, keys.HEAD_STATE],
+            PoseStage(readout), in_keys=pose_in, out_keys=[keys.OBJECT_POSE_NORMALIZED, keys.HEAD_STATE],
         )
         head_in[0] = keys.HEAD_STATE
     head_in += [keys.FLOW_NOISE, keys.STATE, keys.SEED]

@@ -56,9 +56,10 @@ from geoalign_rl.models.semantic_encoder import SemanticConfig
 from geoalign_rl.models.state_query_aligner import AlignerConfig
 from geoalign_rl.policy.processor import ProcessorConfig, relative_dims_for_layouts
 
-__all__ = ["GeoAlignConfig", "VARIANTS", "TINY_COMPONENTS"]
+__all__ = ["GeoAlignConfig", "VARIANTS", "TINY_COMPONENTS", "POSE_READOUTS"]
 
 INITIAL_NOISE = ("gaussian", "zeros")
+POSE_READOUTS = ("tokens", "keypoints")  # what an object-pose readout reads (GeoAlignConfig.pose_readout)
 VARIANTS = ("geoalign", "no_state_queries", "no_spatial_query", "rgb_only", "no_post_training", "unfrozen_encoder")
 
 # variant -> the aligner's query source (rgb_only has no aligner)
@@ -117,6 +118,12 @@ class GeoAlignConfig(PresetConfig):
     # oracle policy reads the true poses (models/object_pose_readout.py). The policy's state stays
     # state_dim (its env gives no privileged entry); the store's is state_dim + object_pose_dim.
     object_pose_dim: int = 0
+    # What the readout reads: "tokens", the semantic tokens pooled by learned queries
+    # (models/object_pose_readout.py); or "keypoints", spatial-softmax keypoints of the camera images
+    # on the readout's own small conv trunk (models/keypoint_pose_readout.py), positions finer than a
+    # token's 16-pixel patch (the token readout placed the cube 2-2.5 cm off at the start of held-out
+    # episodes, benchmarks/LADDER.md rung 2).
+    pose_readout: str = "tokens"
     # Training only, with the readout: the share of training samples whose action head reads the
     # demonstration's true poses (normalized, plus N(0, pose_teacher_noise^2) in those units) instead of
     # the readout's prediction (teacher forcing). With 0 the head only ever sees predictions, which are
@@ -200,7 +207,7 @@ class GeoAlignConfig(PresetConfig):
     # Fields added since runs were first saved, with the value that is what older code did (no zoom):
     # a run.json saved before a field existed resumes with it (see upgraded()).
     ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}, "object_pose_dim": 0, "pose_teacher_prob": 0.0,
-                                              "pose_teacher_noise": 0.0}
+                                              "pose_teacher_noise": 0.0, "pose_readout": "tokens"}
 
     @classmethod
     def upgraded(cls, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -209,7 +216,7 @@ class GeoAlignConfig(PresetConfig):
 
         Example:
             >>> GeoAlignConfig.upgraded({"horizon": 16, "lr": 1e-4})
-            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0}
+            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0, 'pose_readout': 'tokens'}
         """
         return {**cls.without_retired(values), **{k: v for k, v in cls.ADDED_FIELDS.items() if k not in values}}
 
@@ -318,6 +325,9 @@ class GeoAlignConfig(PresetConfig):
         check(not self.object_pose_dim or len(self.camera_names) >= 1, "object_pose_dim", self.object_pose_dim,
               "0 for a policy without cameras (the readout reads the poses off the images)")
         real = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+        check(self.pose_readout in POSE_READOUTS, "pose_readout", self.pose_readout, f"one of {POSE_READOUTS}")
+        check(self.pose_readout == "tokens" or self.object_pose_dim, "pose_readout", self.pose_readout,
+              "'tokens' (the default) for a policy without an object-pose readout (object_pose_dim=0)")
         check(real(self.pose_teacher_prob) and 0 <= self.pose_teacher_prob <= 1,
               "pose_teacher_prob", self.pose_teacher_prob, "a probability in [0, 1]")
         check(real(self.pose_teacher_noise) and self.pose_teacher_noise >= 0,

@@ -159,7 +159,9 @@ def train_policy(
             ``round(share * batch_size)``, at least one; the demonstrations keep at least one.
         init_from: a policy directory (``save_policy``) whose weights (and normalization statistics) the run
             starts from instead of fresh ones, e.g. to fine-tune on rollouts; its config must equal the
-            run's. A resumed run starts from its checkpoint.
+            run's, except ``pose_readout`` (then the readout starts fresh; every other stage and the pose
+            normalization are loaded).
+            A resumed run starts from its checkpoint.
     """
     from geoalign_rl.demos import ActionChunkSampler, DemoStore, DemoStoreError
     from geoalign_rl.demos.validate import check_frames
@@ -187,6 +189,10 @@ def train_policy(
     if sum(_pose_rows(pose_shares, train_config.batch_size)) >= train_config.batch_size:
         raise ConfigError(f"pose_share={pose_share!r} leaves no demonstration in a batch of {train_config.batch_size}: "
                           "expected smaller shares (or a larger batch)")
+    if train_config.pose_readout_lr_scale != 1.0 and not (config.object_pose_dim and config.pose_readout == "keypoints"):
+        raise ConfigError(f"TrainConfig.pose_readout_lr_scale={train_config.pose_readout_lr_scale!r} is invalid for a "
+                          f"policy without a keypoint readout (pose_readout={config.pose_readout!r}, object_pose_dim="
+                          f"{config.object_pose_dim}): expected 1.0, or --pose-readout keypoints")
     ctx = distributed or DistributedContext()
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
@@ -368,17 +374,29 @@ def _pose_rows(shares: Sequence[float], batch_size: int) -> list[int]:
 
 
 def _load_initial_weights(actor, init_from) -> None:
-    """Loads the weights of the policy at ``init_from`` into ``actor``, whose config must equal its own."""
+    """Loads the weights of the policy at ``init_from`` into ``actor``, whose config must equal its own,
+    except for ``pose_readout``: a run that swaps the object-pose readout (e.g. tokens -> keypoints) takes
+    every other stage's weights and the source's pose normalization, and starts its readout fresh."""
     from geoalign_rl.policy.checkpoint import load_policy
 
     source = load_policy(init_from)
     mine, theirs = actor.config.to_dict(), source.config.to_dict()
     changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-    if changed:
+    if set(changed) - {"pose_readout"}:
         raise ConfigError(f"init_from={str(init_from)!r} is invalid: its policy config differs from the run's in "
-                          f"{changed} (expected the same policy settings, e.g. the flags it was trained with)")
-    actor.load_state_dict(source.state_dict())
-    log.info("starting from the weights of %s", init_from)
+                          f"{changed} (expected the same policy settings, e.g. the flags it was trained with; only "
+                          "pose_readout may differ)")
+    weights = source.state_dict()
+    if changed:  # a new readout: every weight but the pose stage's, and the source's pose normalization
+        prefix = f"module.{keys.POSE_STAGE}."  # (its head was trained on poses in those units)
+        kept = {f"{prefix}module.readout.mean", f"{prefix}module.readout.std"}
+        weights = {k: v for k, v in weights.items() if not k.startswith(prefix) or k in kept}
+        weights.update({k: v for k, v in actor.state_dict().items() if k.startswith(prefix) and k not in kept})
+        log.info("starting from the weights of %s, with a fresh %r object-pose readout", init_from,
+                 actor.config.pose_readout)
+    else:
+        log.info("starting from the weights of %s", init_from)
+    actor.load_state_dict(weights)
 
 
 def _store_camera_zoom(store: DemoStore, cameras: tuple[str, ...]) -> dict[str, float]:
@@ -424,13 +442,19 @@ def _drop_retired_policy_fields(run_dir: Path) -> None:
         saved = json.loads(path.read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         return  # nothing to migrate (an unreadable file is refused by the pin)
+    from geoalign_rl.training.config import TrainConfig
+
     policy = saved.get("policy") if isinstance(saved, dict) else None
-    if not isinstance(policy, dict) or GeoAlignConfig.upgraded(policy) == policy:
+    train = saved.get("train") if isinstance(saved, dict) else None
+    new_train = {**TrainConfig.ADDED_FIELDS, **train} if isinstance(train, dict) else train
+    if not isinstance(policy, dict) or (GeoAlignConfig.upgraded(policy) == policy and new_train == train):
         return
     saved["policy"] = GeoAlignConfig.upgraded(policy)
+    if isinstance(train, dict):
+        saved["train"] = new_train
     log.info("%s: dropping the policy's retired fields %s (TrainConfig owns them), adding %s at their old behaviour",
              path, sorted(set(policy) & set(GeoAlignConfig.RETIRED_FIELDS)),
-             sorted(set(GeoAlignConfig.ADDED_FIELDS) - set(policy)))
+             sorted((set(GeoAlignConfig.ADDED_FIELDS) - set(policy)) | (set(new_train or {}) - set(train or {}))))
     atomic_write_text(path, json.dumps(saved, indent=2))
 
 

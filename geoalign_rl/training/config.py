@@ -44,6 +44,11 @@ class TrainConfig(PresetConfig):
     # group not at lr. unfrozen_encoder variant: GEP backbone lr = lr * this. 0.05 = the paper's
     # post-training encoder lr (5e-6, Table "Geometry post-training configuration") over its policy lr (1e-4).
     encoder_lr_scale: float = 0.05
+    # The keypoint object-pose readout's group (GeoAlignConfig.pose_readout="keypoints"): lr * this. Its
+    # own conv trunk and spatial softmax start from scratch even when the rest of the policy is loaded
+    # (train --init-from), and alone on this project's transfer_cube frames it learned at 1e-3 where the
+    # loaded head is fine-tuned at 1e-4 (benchmarks/LADDER.md rung 2, "Keypoint readout").
+    pose_readout_lr_scale: float = 1.0
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
     # Exponential moving average of the weights, exported as the policy when > 0 (0: off; the paper
     # does not say). Diffusion Policy's warm-up: decay_t = min(ema_decay, 1 - (1 + t)^-0.75).
@@ -86,6 +91,8 @@ class TrainConfig(PresetConfig):
         check(self.lr > 0, "lr", self.lr, "a positive learning rate")
         check(self.weight_decay >= 0, "weight_decay", self.weight_decay, ">= 0")
         check(self.encoder_lr_scale > 0, "encoder_lr_scale", self.encoder_lr_scale, "a positive multiplier of lr")
+        check(self.pose_readout_lr_scale > 0, "pose_readout_lr_scale", self.pose_readout_lr_scale,
+              "a positive multiplier of lr")
         check(0 <= self.warmup_ratio < 1, "warmup_ratio", self.warmup_ratio, "a fraction in [0, 1)")
         check(self.precision in ("float32", "bfloat16"), "precision", self.precision, "'float32' or 'bfloat16'")
         check(len(self.color_jitter) == 4 and all(v >= 0 for v in self.color_jitter), "color_jitter",
@@ -100,6 +107,10 @@ class TrainConfig(PresetConfig):
         check(self.ckpt_every > 0, "ckpt_every", self.ckpt_every, "a positive step interval")
         check(self.log_every > 0, "log_every", self.log_every, "a positive step interval")
 
+    # Fields added since checkpoints were first written, with the value older code trained with: a
+    # checkpoint that lacks one resumes with it.
+    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"pose_readout_lr_scale": 1.0}
+
     # Fields that a resumed run may change (world-size-like: they leave the result the same).
     EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("grad_accum", "strategy")
 
@@ -109,7 +120,8 @@ class TrainConfig(PresetConfig):
 
     def lr_scale(self, group: str) -> float:
         """The multiplier of :attr:`lr` for the actor's parameter group named ``group``."""
-        return self.encoder_lr_scale if group == keys.GEP_BACKBONE_PARAMS else 1.0
+        return {keys.GEP_BACKBONE_PARAMS: self.encoder_lr_scale,
+                keys.POSE_READOUT_PARAMS: self.pose_readout_lr_scale}.get(group, 1.0)
 
     def optimizer_groups(self, groups: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
         """``groups`` (``GeoAlignActor.parameter_groups()``: named, without rates) with their learning

@@ -368,7 +368,8 @@ class Trainer:
         if not self.checkpoint_path.exists():
             return False
         state = load_train_state(self.checkpoint_path)
-        saved = {k: v for k, v in json.loads(state["config"]).items() if k not in TrainConfig.EXECUTION_FIELDS}
+        saved = {**TrainConfig.ADDED_FIELDS, **json.loads(state["config"])}  # a checkpoint of older code
+        saved = {k: v for k, v in saved.items() if k not in TrainConfig.EXECUTION_FIELDS}
         if saved != self.config.result_dict():
             current = self.config.result_dict()
             diff = sorted(k for k in {*saved, *current} if saved.get(k) != current.get(k))

@@ -155,3 +155,27 @@ def test_an_object_pose_readout_adds_its_regression_on_the_batch_poses():
     assert readout.mlp[-1].weight.grad.abs().sum() > 0
     with pytest.raises(KeyError, match="collected with --oracle"):
         loss(td.exclude(keys.OBJECT_POSE))
+
+
+def test_a_keypoint_readout_reads_the_images_and_only_its_own_loss_trains_it():
+    """pose_readout="keypoints": the pose stage reads the camera images (not the semantic tokens); the
+    flow loss leaves its trunk without a gradient and the pose loss leaves the semantic encoder without one."""
+    from geoalign_rl.models.keypoint_pose_readout import KeypointPoseReadout
+    from geoalign_rl.policy.actor import make_policy
+
+    torch.manual_seed(0)
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=5, pose_readout="keypoints"))
+    readout = actor.stage("pose").readout
+    assert isinstance(readout, KeypointPoseReadout)
+    assert actor.module["pose"].in_keys[:-1] == [keys.image_key(c) for c in actor.config.camera_names]
+    td = _batch()
+    td[keys.OBJECT_POSE] = torch.randn(4, 5)
+    readout.fit(td[keys.OBJECT_POSE])
+    out = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0))(td)
+    out["loss_flow"].backward(retain_graph=True)
+    assert readout.trunk[0].weight.grad is None  # the head reads the prediction detached
+    actor.zero_grad(set_to_none=True)
+    out["loss_pose"].backward()
+    assert readout.trunk[0].weight.grad.abs().sum() > 0
+    semantic = actor.stage("semantic").encoder
+    assert all(p.grad is None for p in semantic.parameters())

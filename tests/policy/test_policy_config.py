@@ -138,3 +138,12 @@ def test_an_object_pose_readout_excludes_the_oracle_state_and_the_state_dropout(
         GeoAlignConfig.from_preset("tiny", object_pose_dim=13, oracle_state=True)
     with pytest.raises(ConfigError, match="head.state_dropout=0.8"):
         GeoAlignConfig.from_preset("tiny", object_pose_dim=13, head={"state_dropout": 0.8})
+
+
+def test_pose_readout_names_a_known_readout_and_needs_one():
+    cfg = GeoAlignConfig.from_preset("tiny", variant="rgb_only", object_pose_dim=13, pose_readout="keypoints")
+    assert cfg.pose_readout == "keypoints" and GeoAlignConfig.from_preset("tiny").pose_readout == "tokens"
+    with pytest.raises(ConfigError, match="pose_readout='pixels' is invalid"):
+        GeoAlignConfig.from_preset("tiny", object_pose_dim=13, pose_readout="pixels")
+    with pytest.raises(ConfigError, match="pose_readout='keypoints' is invalid.*object_pose_dim=0"):
+        GeoAlignConfig.from_preset("tiny", pose_readout="keypoints")

@@ -260,6 +260,35 @@ def test_init_from_starts_from_a_policys_weights(tmp_path):
                      train_config=still, show_progress=False, init_from=first)
 
 
+def test_init_from_may_swap_the_readout_and_keeps_every_other_weight(tmp_path):
+    """A run with another pose_readout starts from the policy's weights everywhere but the pose stage,
+    whose readout starts fresh with the source's pose normalization (its head's units); a readout learning
+    rate without a keypoint readout is refused."""
+    import dataclasses
+
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    root, other, cfg = _readout_setup(tmp_path)
+    first = train_policy(root, tmp_path / "a", policy_config=cfg, train_config=config(3), show_progress=False)
+    still = TrainConfig.from_preset("tiny", steps=1, lr=1e-12, ckpt_every=2, log_every=1)
+    swapped = train_policy(other, tmp_path / "b", policy_config=dataclasses.replace(cfg, pose_readout="keypoints"),
+                           train_config=still, show_progress=False, init_from=first)  # another store's poses
+    refit = train_policy(other, tmp_path / "r", policy_config=dataclasses.replace(cfg, pose_readout="keypoints"),
+                         train_config=still, show_progress=False)
+    a, b = load_policy(first), load_policy(swapped)
+    assert b.config.pose_readout == "keypoints"
+    wa, wb = a.state_dict(), b.state_dict()
+    rest = [k for k in wa if not k.startswith("module.pose.")]
+    assert rest and all(torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6) for k in rest)
+    readout_a, readout_b = a.stage("pose").readout, b.stage("pose").readout
+    assert torch.allclose(readout_a.mean, readout_b.mean) and torch.allclose(readout_a.std, readout_b.std)
+    assert not torch.allclose(load_policy(refit).stage("pose").readout.mean, readout_a.mean)  # not the new store's
+    assert hasattr(readout_b, "trunk") and not hasattr(readout_a, "trunk")
+    with pytest.raises(ConfigError, match=r"pose_readout_lr_scale=10.0 is invalid .*\(pose_readout='tokens'"):
+        train_policy(root, tmp_path / "c", policy_config=cfg, train_config=still.replace(pose_readout_lr_scale=10.0),
+                     show_progress=False)
+
+
 def test_each_batch_ends_with_the_share_of_rollout_rows(tmp_path, monkeypatch):
     """The batches the trainer gets: round(share * B) rows from the rollout store, all padding; the rest
     from the demonstrations, with their chunks."""

@@ -25,7 +25,21 @@ def test_optimizer_groups_take_their_rates_from_the_train_config():
     assert [g["params"] for g in groups.values()] == [g["params"] for g in actor.parameter_groups()]
 
 
-@pytest.mark.parametrize("field, value", [("weight_decay", -1.0), ("encoder_lr_scale", 0.0), ("lr", 0.0)])
+def test_a_keypoint_readout_learns_in_its_own_group_at_pose_readout_lr_scale():
+    cfg = TrainConfig.from_preset("cpu", pose_readout_lr_scale=10.0)
+    kp = make_policy(tiny_config(variant="rgb_only", object_pose_dim=5, pose_readout="keypoints"))
+    groups = {g["name"]: g for g in cfg.optimizer_groups(kp.parameter_groups())}
+    assert groups[keys.POSE_READOUT_PARAMS]["lr"] == pytest.approx(10 * cfg.lr) and groups[keys.POLICY_PARAMS]["lr"] == cfg.lr
+    readout = {id(p) for p in kp.stage("pose").readout.parameters()}
+    assert {id(p) for p in groups[keys.POSE_READOUT_PARAMS]["params"]} == readout
+    assert not readout & {id(p) for p in groups[keys.POLICY_PARAMS]["params"]}
+    assert sum(len(g["params"]) for g in groups.values()) == len([p for p in kp.parameters() if p.requires_grad])
+    tokens = make_policy(tiny_config(variant="rgb_only", object_pose_dim=5))  # the token readout: one group, as before
+    assert [g["name"] for g in tokens.parameter_groups()] == [keys.POLICY_PARAMS]
+
+
+@pytest.mark.parametrize("field, value", [("weight_decay", -1.0), ("encoder_lr_scale", 0.0), ("lr", 0.0),
+                                          ("pose_readout_lr_scale", 0.0)])
 def test_bad_optimizer_settings_are_refused(field, value):
     with pytest.raises(ConfigError, match=rf"TrainConfig.{field}={value!r} is invalid"):
         TrainConfig.from_preset("tiny", **{field: value})
@@ -67,7 +81,14 @@ def test_a_run_started_before_the_optimizer_fields_moved_resumes(aloha_shaped_st
     pinned = json.loads((run / "run.json").read_text())
     pinned["policy"].update(lr=1e-4, weight_decay=1e-5, gep_lr=5e-6)  # what the code before pinned
     del pinned["policy"]["camera_zoom"]  # older code had no zoom (GeoAlignConfig.ADDED_FIELDS)
+    del pinned["train"]["pose_readout_lr_scale"]  # nor this (TrainConfig.ADDED_FIELDS)
     (run / "run.json").write_text(json.dumps(pinned, indent=2))
+    import torch
+
+    (last,) = run.rglob("last.pt")  # the checkpoint's own TrainConfig, as older code wrote it
+    state = torch.load(last, weights_only=True)
+    state["config"] = json.dumps({k: v for k, v in json.loads(state["config"]).items() if k != "pose_readout_lr_scale"})
+    torch.save(state, last)
     train_policy(aloha_shaped_store, run, policy_config=policy, train_config=_train(),
                  show_progress=False)  # resumes (nothing left to train) instead of refusing other settings
     assert json.loads((run / "run.json").read_text())["policy"] == policy.to_dict()

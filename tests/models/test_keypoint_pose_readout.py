@@ -1,0 +1,67 @@
+"""KeypointPoseReadout and SpatialSoftmax: coordinates, shapes, and that it learns where a thing is."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from geoalign_rl.models.keypoint_pose_readout import KeypointPoseReadout, SpatialSoftmax
+
+
+def test_spatial_softmax_gives_the_expected_coordinates():
+    maps = torch.full((2, 2, 4, 6), -1e4)
+    maps[0, 0, 0, 5] = 0.0  # top-right pixel: (x, y) = (1, -1)
+    maps[0, 1, 3, 0] = 0.0  # bottom-left: (-1, 1)
+    maps[1] = 0.0  # uniform: the centre
+    maps[1, 1, :, :3] = 1e4  # the left half, uniformly: x = mean of the three left centres
+    points = SpatialSoftmax(2)(maps)
+    assert torch.allclose(points[0], torch.tensor([[1.0, -1.0], [-1.0, 1.0]]))
+    assert torch.allclose(points[1, 0], torch.zeros(2), atol=1e-6)
+    assert torch.allclose(points[1, 1], torch.tensor([-0.6, 0.0]), atol=1e-6)  # linspace(-1, 1, 6)[:3].mean()
+
+
+def test_shapes_views_and_the_fitted_normalization():
+    readout = KeypointPoseReadout(num_views=2, pose_dim=3, num_keypoints=4, width=8, hidden=16)
+    images = torch.randint(0, 256, (5, 2, 3, 28, 36), dtype=torch.uint8)
+    assert readout(images).shape == (5, 3)
+    points = readout.keypoints(images)
+    assert points.shape == (5, 2, 4, 2) and bool((points.abs() <= 1).all())
+    poses = torch.tensor([[0.1, 0.5, 2.0], [0.3, 0.5, 4.0]])
+    readout.fit(poses)
+    assert torch.allclose(readout.denormalize(readout.normalize(poses)), poses)
+    assert set(readout.state_dict()) >= {"mean", "std"}
+    assert not any(k.startswith("pixel_") for k in readout.state_dict())  # constants, not saved
+    with pytest.raises(ValueError, match="got 1 views"):
+        readout(images[:, :1])
+    with pytest.raises(ValueError, match="num_views=0"):
+        KeypointPoseReadout(num_views=0, pose_dim=3)
+
+
+def test_it_learns_the_position_of_a_bright_square_to_a_fraction_of_a_pixel_cell():
+    """On images of one bright square the keypoint readout places it far better than the mean and
+    within a fraction of its 4-pixel feature cell: the position a token readout must guess from a
+    whole patch."""
+    torch.manual_seed(0)
+    readout = KeypointPoseReadout(num_views=1, pose_dim=2, num_keypoints=4, width=8, hidden=32)
+
+    def batch(n, g):
+        xy = torch.randint(3, 29, (n, 2), generator=g)
+        images = torch.zeros(n, 1, 3, 32, 32, dtype=torch.uint8)
+        for i, (x, y) in enumerate(xy.tolist()):
+            images[i, 0, :, y - 2:y + 2, x - 2:x + 2] = 255
+        return images, xy.float()
+
+    g = torch.Generator().manual_seed(0)
+    readout.fit(batch(512, g)[1])
+    opt = torch.optim.Adam(readout.parameters(), lr=3e-3)
+    for _ in range(300):
+        images, xy = batch(64, g)
+        loss = ((readout(images) - readout.normalize(xy)) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    images, xy = batch(256, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        error = (readout.denormalize(readout(images)) - xy).norm(dim=-1).mean()
+    baseline = (xy.mean(0) - xy).norm(dim=-1).mean()
+    assert error < 0.1 * baseline and error < 2.0, (float(error), float(baseline))
