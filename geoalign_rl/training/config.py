@@ -47,7 +47,7 @@ class TrainConfig(PresetConfig):
     # The keypoint object-pose readout's group (GeoAlignConfig.pose_readout="keypoints"): lr * this. Its
     # own conv trunk and spatial softmax start from scratch even when the rest of the policy is loaded
     # (train --init-from), and alone on this project's transfer_cube frames it learned at 1e-3 where the
-    # loaded head is fine-tuned at 1e-4 (benchmarks/LADDER.md rung 2, "Keypoint readout").
+    # loaded head is fine-tuned at 1e-4 (benchmarks/LADDER.md rung 2, "A keypoint readout").
     pose_readout_lr_scale: float = 1.0
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
     # Exponential moving average of the weights, exported as the policy when > 0 (0: off; the paper
