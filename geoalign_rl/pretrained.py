@@ -4,8 +4,9 @@ No weights can be downloaded on the machines this project is built on, so a poli
 (``geoalign demo``) can show working in minutes has to travel with the code. Every shipped entry is
 a policy checkpoint directory (``config.json`` + ``model.safetensors``, the layout ``geoalign train``
 writes) under ``geoalign_rl/weights/<name>/``, described here with the sha256 of both files, the
-commands that made it (the demo's ``--from-scratch`` runs exactly them) and what it scored. Loading
-checks both digests first: a changed or truncated file is refused, never used.
+commands that made it (the demo's ``--from-scratch`` runs exactly them: demonstrations, a training, then
+any refinement stages) and what it scored. Loading checks both digests first: a changed or truncated
+file is refused, never used.
 
 Example:
     >>> sorted(SHIPPED_POLICIES)
@@ -15,18 +16,26 @@ Example:
     ('aloha/transfer_cube', 'rgb_only')
     >>> shipped_policy_dir("transfer_cube_pixels").name  # both sha256 digests checked
     'transfer_cube_pixels'
+    >>> entry.final_policy_dir(demos="DEMOS", run="RUN", work="WORK").as_posix()  # no refinement stage
+    'RUN/policy'
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from geoalign_rl.run_dir import file_sha256
 
-__all__ = ["ShippedPolicy", "SHIPPED_POLICIES", "WEIGHTS_DIR", "ShippedWeightsError", "shipped_policy_dir"]
+__all__ = ["ShippedPolicy", "SHIPPED_POLICIES", "WEIGHTS_DIR", "PLACEHOLDERS", "ShippedWeightsError",
+           "shipped_policy_dir"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+# The folders a refinement stage's argv and an entry's final_policy name as {demos}, {run}, {work}:
+# the demonstrations, the first training's run folder, a folder for the refinement stages.
+PLACEHOLDERS = ("demos", "run", "work")
+_PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 
 
 class ShippedWeightsError(RuntimeError):
@@ -48,10 +57,53 @@ class ShippedPolicy:
     eval_argv: tuple[str, ...]  # the evaluation settings its result was measured with
     demo_seeds: tuple[int, int]  # first and last seed its demonstration collection tried (evaluate beyond)
     result: str  # the measured success, with its seeds and machine
+    # Stages run after the training, in order: (stage name, geoalign argv) where {demos}, {run} and
+    # {work} (PLACEHOLDERS) stand for the folders; e.g. a second training started from {run}/policy.
+    refine_argv: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    final_policy: str = "{run}/policy"  # the checkpoint directory that was shipped, with the same placeholders
+
+    def __post_init__(self):
+        names: list[str] = []
+        for stage in self.refine_argv:
+            if not (isinstance(stage, tuple) and len(stage) == 2 and isinstance(stage[0], str) and stage[0]
+                    and isinstance(stage[1], tuple) and all(isinstance(arg, str) for arg in stage[1])):
+                raise ValueError(f"shipped policy {self.name!r}: refine stage {stage!r} is invalid: expected "
+                                 "(name, argv) with a non-empty name and a tuple of strings")
+            name, argv = stage
+            if name in names:
+                raise ValueError(f"shipped policy {self.name!r}: refine stage name {name!r} is used twice: "
+                                 "expected one name per stage")
+            names.append(name)
+            for arg in argv:
+                _check_placeholders(arg, f"shipped policy {self.name!r}: refine stage {name!r} argument")
+        _check_placeholders(self.final_policy, f"shipped policy {self.name!r}: final_policy")
 
     @property
     def path(self) -> Path:
         return WEIGHTS_DIR / self.name
+
+    def refine(self, *, demos, run, work) -> tuple[tuple[str, tuple[str, ...]], ...]:
+        """``refine_argv`` with its placeholders replaced by these folders (paths, or words to print)."""
+        folders = {"demos": demos, "run": run, "work": work}
+        return tuple((name, tuple(_fill(arg, folders) for arg in argv)) for name, argv in self.refine_argv)
+
+    def final_policy_dir(self, *, demos, run, work) -> Path:
+        """``final_policy`` with its placeholders replaced by these folders."""
+        return Path(_fill(self.final_policy, {"demos": demos, "run": run, "work": work}))
+
+
+def _fill(text: str, folders: dict) -> str:
+    """``text`` with each placeholder replaced by its folder."""
+    return _PLACEHOLDER.sub(lambda m: str(folders[m.group(1)]), text)
+
+
+def _check_placeholders(text: str, what: str) -> None:
+    """Raises ValueError where ``text`` has a brace that is not one of PLACEHOLDERS."""
+    unknown = [m.group(0) for m in _PLACEHOLDER.finditer(text) if m.group(1) not in PLACEHOLDERS]
+    rest = _PLACEHOLDER.sub("", text)
+    if unknown or "{" in rest or "}" in rest:
+        raise ValueError(f"{what} {text!r} has {unknown[0] if unknown else 'a stray brace'}: expected only the "
+                         f"placeholders {', '.join('{' + name + '}' for name in PLACEHOLDERS)}")
 
 
 # The pixel policy of the learning ladder's rung 2 (benchmarks/LADDER.md, "Rung 2"): an image

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import re
 import shutil
+from dataclasses import replace
 
 import pytest
 
@@ -49,3 +51,25 @@ def test_a_changed_or_missing_file_is_refused(tmp_path, monkeypatch):
         shipped_policy_dir(name)
     with pytest.raises(KeyError, match="unknown"):
         shipped_policy_dir("no_such_policy")
+
+
+@pytest.mark.parametrize("change, says", [
+    ({"refine_argv": (("kp", ("train", "--demos", "{demo}")),)},
+     "refine stage 'kp' argument '{demo}' has {demo}: expected only the placeholders {demos}, {run}, {work}"),
+    ({"final_policy": "{out}/policy"}, "final_policy '{out}/policy' has {out}: expected only"),
+    ({"refine_argv": (("kp", ("train", "--out", "{work/kp")),)}, "'{work/kp' has a stray brace"),
+    ({"refine_argv": (("kp", "train --out {work}"),)}, "expected (name, argv) with a non-empty name and a tuple"),
+    ({"refine_argv": (("kp", ()), ("kp", ()))}, "name 'kp' is used twice"),
+])
+def test_a_bad_refinement_stage_is_refused_when_the_entry_is_made(change, says):
+    with pytest.raises(ValueError, match=re.escape(says)):
+        replace(SHIPPED_POLICIES["transfer_cube_pixels"], **change)
+
+
+def test_placeholders_are_replaced_by_the_folders():
+    entry = replace(SHIPPED_POLICIES["transfer_cube_pixels"], final_policy="{work}/kp/policy",
+                    refine_argv=(("kp", ("train", "--demos", "{demos}", "--init-from", "{run}/policy")),))
+    assert entry.refine(demos="D", run="R", work="W") == (("kp", ("train", "--demos", "D", "--init-from", "R/policy")),)
+    assert entry.final_policy_dir(demos="D", run="R", work="W").as_posix() == "W/kp/policy"
+    shipped = SHIPPED_POLICIES["transfer_cube_pixels"]
+    assert shipped.refine_argv == () and shipped.final_policy_dir(demos="D", run="R", work="W").as_posix() == "R/policy"

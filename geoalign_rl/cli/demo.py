@@ -5,8 +5,8 @@ The default (about 15 minutes on a 2-core CPU machine; the stages print their ow
 1. ``geoalign doctor``: the render paths this needs work here.
 2. The policy: an image policy this project trained with its own commands and ships with its sha256
    (:mod:`geoalign_rl.pretrained`; two cameras at 112x112, no privileged state), checked and loaded.
-   ``--from-scratch`` runs the commands that made it instead (its demonstrations and its training;
-   about 2 hours here) and uses the policy it trains.
+   ``--from-scratch`` runs the commands that made it instead (its demonstrations, its training and the
+   refinement stages its entry declares, if any; about 2 hours here) and uses the policy they train.
 3. ``geoalign geometry render`` + ``train`` + ``eval`` + ``figures depth``: a small robot-domain RGB-D set
    rendered from the ALOHA scenes, a short SiLog post-training of the DA-V2-Small branch from random
    weights (no official file here), the held-out depth metrics before and after, and a depth panel
@@ -69,7 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-scratch", action="store_true",
                    help="train the policy here with the commands that made the shipped one (about 2 hours on 2 cores)")
     p.add_argument("--steps", type=positive_int,
-                   help="with --from-scratch: policy training steps (default: the shipped policy's)")
+                   help="with --from-scratch: steps of the policy training (default: the shipped policy's; its "
+                   "refinement stages keep theirs)")
     p.add_argument("--gep-epochs", type=positive_int, default=1, help="GEP post-training epochs (default: 1)")
     p.add_argument("--skip-doctor", action="store_true", help="do not run the doctor first")
     p.add_argument("--skip-control", action="store_true",
@@ -87,13 +88,37 @@ def _with(argv: tuple[str, ...], flag: str, value) -> tuple[str, ...]:
     return (*argv[: i + 1], str(value), *argv[i + 2 :])
 
 
+# What a shipped entry's placeholders stand for where its commands are printed, not run.
+_READABLE = {"demos": "DEMOS", "run": "RUN", "work": "WORK"}
+
+
+def _folders(args: argparse.Namespace) -> dict[str, Path]:
+    """The folders a ``--from-scratch`` run writes under ``--out``, by their placeholder's name."""
+    out = Path(args.out)
+    return {"demos": out / "demos", "run": out / "policy_run", "work": out / "refine"}
+
+
+def _subcommand(argv: tuple[str, ...]) -> str | None:
+    """The geoalign subcommand of ``argv`` (its first word that names one: global flags come first)."""
+    from geoalign_rl.cli import SUBCOMMANDS
+
+    return next((arg for arg in argv if arg in SUBCOMMANDS), None)
+
+
 def policy_dir(args: argparse.Namespace) -> Path:
     """Where the evaluated policy checkpoint is: trained under ``--out`` or shipped in the package."""
     from geoalign_rl.pretrained import SHIPPED_POLICIES
 
     if args.from_scratch:
-        return Path(args.out) / "policy_run" / "policy"
+        return SHIPPED_POLICIES[args.policy].final_policy_dir(**_folders(args))
     return SHIPPED_POLICIES[args.policy].path
+
+
+def _made_by(entry) -> list[str]:
+    """The commands that made shipped policy ``entry``, in order, with its folders as DEMOS, RUN, WORK."""
+    return [f"geoalign {' '.join(entry.collect_argv)} --out {_READABLE['demos']}",
+            f"geoalign {' '.join(entry.train_argv)} --demos {_READABLE['demos']} --out {_READABLE['run']}",
+            *(f"geoalign {' '.join(argv)}" for _, argv in entry.refine(**_READABLE))]
 
 
 def plan(args: argparse.Namespace) -> list[Stage]:
@@ -112,12 +137,13 @@ def plan(args: argparse.Namespace) -> list[Stage]:
                                        "mujoco_osmesa")))
     policy = policy_dir(args)
     if args.from_scratch:
-        demos = out / "demos"
+        folders = _folders(args)
         collect = _with(_with(entry.collect_argv, "--num", args.num), "--seed", args.seed)
-        stages.append(Stage("demonstrations", (*collect, "--out", str(demos))))
+        stages.append(Stage("demonstrations", (*collect, "--out", str(folders["demos"]))))
         train = _with(entry.train_argv, "--steps", args.steps)
-        stages.append(Stage("policy training", (*train, "--demos", str(demos), "--out", str(policy.parent)),
-                            trained=True))
+        stages.append(Stage("policy training", (*train, "--demos", str(folders["demos"]), "--out",
+                                                str(folders["run"])), trained=True))
+        stages += [Stage(name, argv, trained=_subcommand(argv) == "train") for name, argv in entry.refine(**folders)]
     else:
         stages.append(Stage("policy: shipped weights", None))
     rgbd, gep_run = out / "rgbd", out / "gep"
@@ -151,6 +177,11 @@ def plan(args: argparse.Namespace) -> list[Stage]:
                 str(control / "eval"))),  # ACT's temporal ensembling, rung 1's execution (LADDER.md); one env:
             # a camera-less env's empty camera specs are refused by ParallelEnv
         ]
+    names = [s.name for s in stages]
+    twice = sorted({name for name in names if names.count(name) > 1})
+    if twice:  # a refinement stage named like one of the demo's own
+        raise ValueError(f"shipped policy {args.policy!r}: refine stage name(s) {twice} are stage names of the demo "
+                         "already: expected names of their own")
     return stages
 
 
@@ -180,10 +211,11 @@ def run(args: argparse.Namespace) -> int:
                 path = shipped_policy_dir(args.policy)
             except ShippedWeightsError as err:
                 raise SystemExit(f"geoalign demo: {err}") from None
-            print(f"loaded {path} (sha256 checked): {entry.variant} policy of {entry.task}\n"
-                  f"  made by: geoalign {' '.join(entry.collect_argv)} --out DEMOS\n"
-                  f"           geoalign {' '.join(entry.train_argv)} --demos DEMOS --out RUN\n"
-                  f"  measured: {entry.result}")
+            lines = [f"loaded {path} (sha256 checked): {entry.variant} policy of {entry.task}",
+                     "  made by: " + "\n           ".join(_made_by(entry))]
+            if entry.refine_argv:  # the shipped checkpoint is not the first training's
+                lines.append(f"  policy:   {entry.final_policy_dir(**_READABLE).as_posix()}")
+            print("\n".join([*lines, f"  measured: {entry.result}"]))
         elif stage.skip_if_exists and Path(stage.skip_if_exists).exists():
             print(f"done already ({stage.skip_if_exists} exists)")
         else:

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+from pathlib import Path
+
 import pytest
 
 from geoalign_rl.cli import build_parser, main
-from geoalign_rl.cli.demo import CONTROL_TASK, EVAL_SEED, plan
+from geoalign_rl.cli.demo import CONTROL_TASK, EVAL_SEED, _made_by, plan, policy_dir
 from geoalign_rl.pretrained import SHIPPED_POLICIES
+
+REFINED = "refined_for_test"  # a shipped entry with refinement stages, registered by the `refined` fixture
 
 
 def stages(*argv):
@@ -41,6 +46,51 @@ def test_from_scratch_runs_the_commands_that_made_the_shipped_policy(tmp_path):
     train, collect = shorter["policy training"].argv, shorter["demonstrations"].argv
     assert train[train.index("--steps") + 1] == "50"
     assert collect[collect.index("--num") + 1] == "20" and collect[collect.index("--seed") + 1] == "7"
+    assert _made_by(entry) == [f"geoalign {' '.join(entry.collect_argv)} --out DEMOS",  # what the default prints
+                               f"geoalign {' '.join(entry.train_argv)} --demos DEMOS --out RUN"]
+
+
+@pytest.fixture
+def refined(monkeypatch):
+    """The shipped entry with two refinement stages and a final policy of its own, as REFINED while a test runs."""
+    entry = replace(SHIPPED_POLICIES["transfer_cube_pixels"], name=REFINED, final_policy="{work}/kp/policy",
+                    refine_argv=(
+                        ("keypoint readout", ("--threads", "1", "train", "--demos", "{demos}", "--init-from",
+                                              "{run}/policy", "--steps", "300", "--out", "{work}/kp")),
+                        ("readout check", ("policy", "info", "--ckpt", "{work}/kp/policy")),
+                    ))
+    monkeypatch.setitem(SHIPPED_POLICIES, REFINED, entry)  # before build_parser: --policy's choices
+    return entry
+
+
+def test_from_scratch_runs_the_refinement_stages_after_the_training_and_evaluates_their_policy(refined):
+    args = build_parser().parse_args(["demo", "--from-scratch", "--policy", REFINED, "--skip-control"])
+    out, plan_ = Path(args.out), plan(args)
+    assert [s.name for s in plan_][:5] == ["doctor", "demonstrations", "policy training", "keypoint readout",
+                                           "readout check"]
+    by_name = {s.name: s for s in plan_}
+    assert by_name["policy training"].argv[-2:] == ("--out", str(out / "policy_run"))
+    assert by_name["keypoint readout"].argv == (
+        "--threads", "1", "train", "--demos", str(out / "demos"), "--init-from", str(out / "policy_run" / "policy"),
+        "--steps", "300", "--out", str(out / "refine" / "kp"))
+    assert by_name["readout check"].argv == ("policy", "info", "--ckpt", str(out / "refine" / "kp" / "policy"))
+    assert [s.name for s in plan_ if s.trained] == ["policy training", "keypoint readout", "GEP post-training"]
+    assert policy_dir(args) == out / "refine" / "kp" / "policy"
+    ev = by_name["evaluation"].argv
+    assert ev[ev.index("--ckpt") + 1] == str(out / "refine" / "kp" / "policy")
+    # Without --from-scratch the shipped weights are loaded, and every command that made them is printed.
+    assert _made_by(refined)[2:] == [
+        "geoalign --threads 1 train --demos DEMOS --init-from RUN/policy --steps 300 --out WORK/kp",
+        "geoalign policy info --ckpt WORK/kp/policy"]
+    assert "keypoint readout" not in stages("--policy", REFINED)
+
+
+def test_a_refinement_stage_named_like_a_demo_stage_is_refused(monkeypatch):
+    entry = replace(SHIPPED_POLICIES["transfer_cube_pixels"], name=REFINED,
+                    refine_argv=(("evaluation", ("policy", "info", "--ckpt", "{run}/policy")),))
+    monkeypatch.setitem(SHIPPED_POLICIES, REFINED, entry)
+    with pytest.raises(ValueError, match=r"\['evaluation'\] are stage names of the demo"):
+        stages("--from-scratch", "--policy", REFINED)
 
 
 def test_training_options_without_from_scratch_are_refused(tmp_path):
