@@ -10,12 +10,14 @@ file is refused, never used.
 
 Example:
     >>> sorted(SHIPPED_POLICIES)
-    ['transfer_cube_pixels']
+    ['transfer_cube_keypoints', 'transfer_cube_pixels']
     >>> entry = SHIPPED_POLICIES["transfer_cube_pixels"]
     >>> entry.task, entry.variant
     ('aloha/transfer_cube', 'rgb_only')
     >>> shipped_policy_dir("transfer_cube_pixels").name  # both sha256 digests checked
     'transfer_cube_pixels'
+    >>> shipped_policy_dir(DEFAULT_POLICY).name  # the main job's
+    'transfer_cube_keypoints'
     >>> entry.final_policy_dir(demos="DEMOS", run="RUN", work="WORK").as_posix()  # no refinement stage
     'RUN/policy'
 """
@@ -28,8 +30,8 @@ from pathlib import Path
 
 from geoalign_rl.run_dir import file_sha256
 
-__all__ = ["ShippedPolicy", "SHIPPED_POLICIES", "WEIGHTS_DIR", "PLACEHOLDERS", "ShippedWeightsError",
-           "shipped_policy_dir"]
+__all__ = ["ShippedPolicy", "SHIPPED_POLICIES", "DEFAULT_POLICY", "WEIGHTS_DIR", "PLACEHOLDERS",
+           "ShippedWeightsError", "shipped_policy_dir"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 # The folders a refinement stage's argv and an entry's final_policy name as {demos}, {run}, {work}:
@@ -109,8 +111,14 @@ def _check_placeholders(text: str, what: str) -> None:
 # The pixel policy of the learning ladder's rung 2 (benchmarks/LADDER.md, "Rung 2"): an image
 # policy (no privileged state) on two cameras at 112x112, 100 scripted demonstrations (seeds 0-136,
 # of which 100 succeeded), 12,000 steps of the cpu preset with absolute joint targets and an EMA of
-# the weights; evaluated with ACT temporal ensembling (k = 0.01) from zero initial noise. Below the
-# main job's 50% goal: the best pixel policy trained so far, to be replaced by a better one.
+# the weights; evaluated with ACT temporal ensembling (k = 0.01) from zero initial noise. The main
+# job's policy until 2026-12-24, kept selectable (`geoalign demo --policy transfer_cube_pixels`).
+# The evaluation settings of both entries: ACT temporal ensembling (k = 0.01), the flow from zeros.
+_ENSEMBLED = ("--ensemble-decay", "0.01", "--initial-noise", "zeros")
+# The keypoint-readout trainings' shared flags (benchmarks/LADDER.md, "A keypoint readout").
+_KEYPOINT_RUN = ("--variant", "rgb_only", "--absolute-actions", "--ema-decay", "0.999", "--val-episodes", "10",
+                 "--val-every", "500", "--initial-noise", "zeros", "--object-pose-readout", "--pose-readout",
+                 "keypoints", "--pose-teacher", "0.5", "--pose-teacher-noise", "0.2")
 SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
     p.name: p
     for p in (
@@ -127,13 +135,67 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
             train_argv=("--threads", "1", "train", "--variant", "rgb_only", "--steps", "12000", "--absolute-actions",
                         "--ema-decay", "0.999", "--val-episodes", "10", "--val-every", "1000",
                         "--initial-noise", "zeros"),
-            eval_argv=("--ensemble-decay", "0.01", "--initial-noise", "zeros"),
+            eval_argv=_ENSEMBLED,
             demo_seeds=(0, 136),
             result="6/50 = 12.0% [5.6, 23.8] on held-out seeds 1000-1049 (2-core AMD EPYC, 2026-12-17; "
                    "12,000 steps took 104 min on a shared machine); the 20 seeds of the demo: 3/20",
         ),
+        # The keypoint-readout policy of the learning ladder's rung 2 (benchmarks/LADDER.md, "A keypoint
+        # readout"): the same two cameras at 112x112 and the 14-D joint state at run time (no privileged
+        # input); trained with the cube's true pose as an auxiliary target (100 demonstrations collected
+        # with --oracle, seeds 0-136), teacher forcing, the token readout's rollouts and 2,000 start
+        # frames, then a spatial-softmax keypoint readout on the other weights, a DAgger round on its own
+        # rollouts. Seeds of the refinement stages: rollouts 3000-3299, start frames 10000-11999.
+        ShippedPolicy(
+            name="transfer_cube_keypoints",
+            task="aloha/transfer_cube",
+            variant="rgb_only",
+            sha256={
+                "config.json": "3e348286d652f5d46fa87586e26fafce44a12b40462c674e177bd72af9d9df26",
+                "model.safetensors": "b155bba4d76e693c0febc7972adf5a5c8487335f79c38f7436b3b78636b96afd",
+            },
+            collect_argv=("demos", "collect", "--task", "aloha/transfer_cube", "--num", "100", "--seed", "0",
+                          "--cameras", "cam_high", "cam_right_wrist", "--image-size", "112", "--oracle"),
+            train_argv=("--threads", "1", "train", "--variant", "rgb_only", "--steps", "12000", "--absolute-actions",
+                        "--ema-decay", "0.999", "--val-episodes", "10", "--val-every", "1000",
+                        "--initial-noise", "zeros", "--object-pose-readout", "--pose-teacher", "0.5",
+                        "--pose-teacher-noise", "0.2"),
+            refine_argv=(
+                ("rollouts of the token-readout policy", (
+                    "--threads", "1", "demos", "rollouts", "{run}/policy", "--task", "aloha/transfer_cube",
+                    "--seed", "3000", "--episodes", "150", "--max-steps", "96", *_ENSEMBLED, "--out",
+                    "{work}/rollouts_teach")),
+                ("start frames", (
+                    "--threads", "1", "demos", "rollouts", "{run}/policy", "--task", "aloha/transfer_cube",
+                    "--seed", "10000", "--episodes", "2000", "--max-steps", "1", *_ENSEMBLED, "--out",
+                    "{work}/starts")),
+                ("keypoint readout", (
+                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/kp_3k", "--steps", "3000",
+                    "--lr", "1e-4", *_KEYPOINT_RUN, "--pose-readout-lr-scale", "10",
+                    "--pose-demos", "{work}/rollouts_teach", "{work}/starts", "--pose-share", "0.25", "0.25",
+                    "--init-from", "{run}/policy")),
+                ("rollouts of the keypoint policy", (
+                    "--threads", "1", "demos", "rollouts", "{work}/kp_3k/policy", "--task", "aloha/transfer_cube",
+                    "--seed", "3150", "--episodes", "150", "--max-steps", "96", *_ENSEMBLED, "--out",
+                    "{work}/rollouts_kp")),
+                ("keypoint readout DAgger", (
+                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/kp_dagger", "--steps", "2500",
+                    "--lr", "1e-4", *_KEYPOINT_RUN, "--pose-readout-lr-scale", "5",
+                    "--pose-demos", "{work}/rollouts_teach", "{work}/rollouts_kp", "{work}/starts",
+                    "--pose-share", "0.125", "0.125", "0.25", "--init-from", "{work}/kp_3k/policy")),
+            ),
+            final_policy="{work}/kp_dagger/policy",
+            eval_argv=_ENSEMBLED,
+            demo_seeds=(0, 136),
+            result="18/50 = 36.0% [24.1, 49.9] on held-out seeds 1000-1049 (2-core AMD EPYC, 2026-12-24; the last "
+                   "two trainings took 29 and 20 min); the 20 seeds of the demo: 11/20. Chosen for shipping by this "
+                   "result, so those seeds saw that choice",
+
+        ),
     )
 }
+
+DEFAULT_POLICY = "transfer_cube_keypoints"  # the one `geoalign demo` loads (its --policy default)
 
 
 def shipped_policy_dir(name: str) -> Path:

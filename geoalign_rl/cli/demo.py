@@ -6,7 +6,7 @@ The default (about 15 minutes on a 2-core CPU machine; the stages print their ow
 2. The policy: an image policy this project trained with its own commands and ships with its sha256
    (:mod:`geoalign_rl.pretrained`; two cameras at 112x112, no privileged state), checked and loaded.
    ``--from-scratch`` runs the commands that made it instead (its demonstrations, its training and the
-   refinement stages its entry declares, if any; about 2 hours here) and uses the policy they train.
+   refinement stages its entry declares, if any; about 3 hours here for the default) and uses the policy they train.
 3. ``geoalign geometry render`` + ``train`` + ``eval`` + ``figures depth``: a small robot-domain RGB-D set
    rendered from the ALOHA scenes, a short SiLog post-training of the DA-V2-Small branch from random
    weights (no official file here), the held-out depth metrics before and after, and a depth panel
@@ -51,7 +51,7 @@ class Stage:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from geoalign_rl.pretrained import SHIPPED_POLICIES
+    from geoalign_rl.pretrained import DEFAULT_POLICY, SHIPPED_POLICIES
 
     p = sub.add_parser(
         "demo",
@@ -64,10 +64,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                episodes={"default": 20, "help": f"evaluation episodes, seeds {EVAL_SEED}, {EVAL_SEED + 1}, ... "
                          "(default: 20)"},
                num={"help": "with --from-scratch: demonstrations to collect (default: the shipped policy's)"})
-    p.add_argument("--policy", default="transfer_cube_pixels", choices=sorted(SHIPPED_POLICIES),
+    p.add_argument("--policy", default=DEFAULT_POLICY, choices=sorted(SHIPPED_POLICIES),
                    help="the shipped policy to load, or whose commands --from-scratch runs (default: %(default)s)")
     p.add_argument("--from-scratch", action="store_true",
-                   help="train the policy here with the commands that made the shipped one (about 2 hours on 2 cores)")
+                   help="train the policy here with the commands that made the shipped one (about 3 hours on 2 cores for the default)")
     p.add_argument("--steps", type=positive_int,
                    help="with --from-scratch: steps of the policy training (default: the shipped policy's; its "
                    "refinement stages keep theirs)")

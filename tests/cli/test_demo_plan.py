@@ -9,7 +9,7 @@ import pytest
 
 from geoalign_rl.cli import build_parser, main
 from geoalign_rl.cli.demo import CONTROL_TASK, EVAL_SEED, _made_by, plan, policy_dir
-from geoalign_rl.pretrained import SHIPPED_POLICIES
+from geoalign_rl.pretrained import DEFAULT_POLICY, SHIPPED_POLICIES
 
 REFINED = "refined_for_test"  # a shipped entry with refinement stages, registered by the `refined` fixture
 
@@ -19,7 +19,7 @@ def stages(*argv):
 
 
 def test_the_default_loads_the_shipped_policy_and_evaluates_it_on_held_out_seeds():
-    entry = SHIPPED_POLICIES["transfer_cube_pixels"]
+    entry = SHIPPED_POLICIES[DEFAULT_POLICY]
     plan_ = stages()
     assert "policy: shipped weights" in plan_ and "policy training" not in plan_ and "demonstrations" not in plan_
     ev = plan_["evaluation"].argv
@@ -33,16 +33,34 @@ def test_the_default_loads_the_shipped_policy_and_evaluates_it_on_held_out_seeds
     assert control[control.index("--ensemble-decay") + 1] == "0.01"  # rung 1's execution (benchmarks/LADDER.md)
 
 
+def test_the_default_policys_recipe_parses_and_ends_at_its_final_policy(tmp_path):
+    """Every command of the default entry's from-scratch plan is a valid geoalign command line (a typo in
+    a refinement stage would otherwise show only hours into --from-scratch), and the evaluation reads
+    the last refinement's policy."""
+    entry = SHIPPED_POLICIES[DEFAULT_POLICY]
+    plan_ = stages("--from-scratch", "--out", str(tmp_path), "--skip-control", "--skip-doctor")
+    names = list(plan_)
+    assert names[:2] == ["demonstrations", "policy training"] and len(entry.refine_argv) >= 1
+    assert names[2:2 + len(entry.refine_argv)] == [name for name, _ in entry.refine_argv]
+    for stage in plan_.values():
+        build_parser().parse_args(list(stage.argv))  # exits on an unknown flag or a bad value
+    ev = plan_["evaluation"].argv
+    final = entry.final_policy_dir(demos=tmp_path / "demos", run=tmp_path / "policy_run", work=tmp_path / "refine")
+    assert ev[ev.index("--ckpt") + 1] == str(final) and final != tmp_path / "policy_run" / "policy"
+    trained = [s.name for s in plan_.values() if s.trained]
+    assert trained[:2] == ["policy training", "keypoint readout"] and "start frames" not in trained
+
+
 def test_from_scratch_runs_the_commands_that_made_the_shipped_policy(tmp_path):
     entry = SHIPPED_POLICIES["transfer_cube_pixels"]
-    plan_ = stages("--from-scratch", "--out", str(tmp_path), "--skip-control", "--skip-doctor")
+    plan_ = stages("--from-scratch", "--policy", entry.name, "--out", str(tmp_path), "--skip-control", "--skip-doctor")
     assert list(plan_)[:2] == ["demonstrations", "policy training"]
     assert plan_["demonstrations"].argv == (*entry.collect_argv, "--out", str(tmp_path / "demos"))
     assert plan_["policy training"].argv == (*entry.train_argv, "--demos", str(tmp_path / "demos"),
                                              "--out", str(tmp_path / "policy_run"))
     ev = plan_["evaluation"].argv
     assert ev[ev.index("--ckpt") + 1] == str(tmp_path / "policy_run" / "policy")
-    shorter = stages("--from-scratch", "--steps", "50", "--num", "20", "--seed", "7")
+    shorter = stages("--from-scratch", "--policy", entry.name, "--steps", "50", "--num", "20", "--seed", "7")
     train, collect = shorter["policy training"].argv, shorter["demonstrations"].argv
     assert train[train.index("--steps") + 1] == "50"
     assert collect[collect.index("--num") + 1] == "20" and collect[collect.index("--seed") + 1] == "7"
