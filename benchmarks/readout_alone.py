@@ -35,9 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
-    for name in ("steps", "batch_size", "every", "held_out_starts", "val_episodes"):
-        if getattr(args, name) < (0 if name in ("held_out_starts", "val_episodes") else 1):
-            p.error(f"--{name.replace('_', '-')} {getattr(args, name)} is invalid: expected a positive number")
+    for name, least in (("steps", 1), ("batch_size", 1), ("every", 1), ("held_out_starts", 0), ("val_episodes", 0)):
+        if getattr(args, name) < least:
+            p.error(f"--{name.replace('_', '-')} {getattr(args, name)} is invalid: expected a number >= {least}")
     if not (0 <= args.start_share < 1) or (args.start_share > 0 and not args.starts):
         p.error(f"--start-share {args.start_share} is invalid: expected a share in [0, 1), with --starts when above 0")
 
@@ -84,9 +84,10 @@ def main(argv: list[str] | None = None) -> int:
         n = starts.num_episodes
         if args.held_out_starts >= n:
             p.error(f"--held-out-starts {args.held_out_starts} is invalid for {args.starts}: it has {n} episodes")
-        held = ActionChunkSampler(starts, 1, obs_keys=obs, episodes=range(n - args.held_out_starts, n),
-                                  successful_only=False)
-        start_images, start_poses = frames(held.sample_at(held.rows)) if args.held_out_starts else (None, None)
+        if args.held_out_starts:
+            held = ActionChunkSampler(starts, 1, obs_keys=obs, episodes=range(n - args.held_out_starts, n),
+                                      successful_only=False)
+            start_images, start_poses = frames(held.sample_at(held.rows))
         if n_start:
             start_train = ActionChunkSampler(starts, 1, obs_keys=obs, episodes=range(n - args.held_out_starts),
                                              successful_only=False, seed=args.seed + 2)

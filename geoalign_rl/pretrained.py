@@ -119,6 +119,14 @@ _ENSEMBLED = ("--ensemble-decay", "0.01", "--initial-noise", "zeros")
 _KEYPOINT_RUN = ("--variant", "rgb_only", "--absolute-actions", "--ema-decay", "0.999", "--val-episodes", "10",
                  "--val-every", "500", "--initial-noise", "zeros", "--object-pose-readout", "--pose-readout",
                  "keypoints", "--pose-teacher", "0.5", "--pose-teacher-noise", "0.2")
+
+
+def _rollouts(policy: str, seed: int, episodes: int, max_steps: int, out: str) -> tuple[str, ...]:
+    """``geoalign demos rollouts`` of ``policy`` on transfer_cube, executed as evaluated (``_ENSEMBLED``)."""
+    return ("--threads", "1", "demos", "rollouts", policy, "--task", "aloha/transfer_cube", "--seed", str(seed),
+            "--episodes", str(episodes), "--max-steps", str(max_steps), *_ENSEMBLED, "--out", out)
+
+
 SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
     p.name: p
     for p in (
@@ -161,23 +169,14 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
                         "--initial-noise", "zeros", "--object-pose-readout", "--pose-teacher", "0.5",
                         "--pose-teacher-noise", "0.2"),
             refine_argv=(
-                ("rollouts of the token-readout policy", (
-                    "--threads", "1", "demos", "rollouts", "{run}/policy", "--task", "aloha/transfer_cube",
-                    "--seed", "3000", "--episodes", "150", "--max-steps", "96", *_ENSEMBLED, "--out",
-                    "{work}/rollouts_teach")),
-                ("start frames", (
-                    "--threads", "1", "demos", "rollouts", "{run}/policy", "--task", "aloha/transfer_cube",
-                    "--seed", "10000", "--episodes", "2000", "--max-steps", "1", *_ENSEMBLED, "--out",
-                    "{work}/starts")),
+                ("rollouts of the token-readout policy", _rollouts("{run}/policy", 3000, 150, 96, "{work}/rollouts_teach")),
+                ("start frames", _rollouts("{run}/policy", 10000, 2000, 1, "{work}/starts")),
                 ("keypoint readout", (
                     "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/kp_3k", "--steps", "3000",
                     "--lr", "1e-4", *_KEYPOINT_RUN, "--pose-readout-lr-scale", "10",
                     "--pose-demos", "{work}/rollouts_teach", "{work}/starts", "--pose-share", "0.25", "0.25",
                     "--init-from", "{run}/policy")),
-                ("rollouts of the keypoint policy", (
-                    "--threads", "1", "demos", "rollouts", "{work}/kp_3k/policy", "--task", "aloha/transfer_cube",
-                    "--seed", "3150", "--episodes", "150", "--max-steps", "96", *_ENSEMBLED, "--out",
-                    "{work}/rollouts_kp")),
+                ("rollouts of the keypoint policy", _rollouts("{work}/kp_3k/policy", 3150, 150, 96, "{work}/rollouts_kp")),
                 ("keypoint readout DAgger", (
                     "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/kp_dagger", "--steps", "2500",
                     "--lr", "1e-4", *_KEYPOINT_RUN, "--pose-readout-lr-scale", "5",
@@ -190,7 +189,6 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
             result="18/50 = 36.0% [24.1, 49.9] on held-out seeds 1000-1049 (2-core AMD EPYC, 2026-12-24; the last "
                    "two trainings took 29 and 20 min); the 20 seeds of the demo: 11/20. Chosen for shipping by this "
                    "result, so those seeds saw that choice",
-
         ),
     )
 }

@@ -34,6 +34,16 @@ def one_thread():
     torch.set_num_threads(before)
 
 
+def bright_square_batch(n, generator, low, high, size=32):
+    """``n`` one-view images ``uint8 [n, 1, 3, size, size]``, black with one white 4x4 square centred at
+    ``(x, y)`` drawn in ``[low, high)``, and those positions ``[n, 2]`` (float): a readout's toy target."""
+    xy = torch.randint(low, high, (n, 2), generator=generator)
+    images = torch.zeros(n, 1, 3, size, size, dtype=torch.uint8)
+    for i, (x, y) in enumerate(xy.tolist()):
+        images[i, 0, :, y - 2:y + 2, x - 2:x + 2] = 255
+    return images, xy.float()
+
+
 def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "cam_right_wrist"),
                              task="aloha/plate_top", oracle_dims=0):
     """Writes random ALOHA-shaped episodes (14-D state and action, 28x28 uint8 cameras) to a store at ``root``.

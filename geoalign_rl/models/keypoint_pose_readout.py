@@ -47,9 +47,10 @@ _IMAGENET_STD = (0.229, 0.224, 0.225)
 class SpatialSoftmax(nn.Module):
     """``maps [N, K, h, w] -> keypoints [N, K, 2]``: the expected ``(x, y)`` of ``softmax(maps / T)``
     over the pixels, pixel centres spanning [-1, 1] (``x`` left to right, ``y`` top to bottom), with a
-    learned temperature ``T`` per keypoint, started at ``temperature`` (0.1: on this project's
-    transfer_cube frames the readout alone learned faster from 0.1 than from 1 or 0.01, and a map of
-    near-zero logits at 1 is almost uniform, its keypoint stuck at the centre).
+    learned temperature ``T`` per keypoint, started at ``temperature`` (0.1: a map of near-zero logits at
+    1 is almost uniform and its keypoint starts at the centre; single runs of the readout alone on
+    transfer_cube favoured 0.1 at 400 steps and 1 at 1,500, so no measured advantage either way:
+    benchmarks/LADDER.md rung 2, "A keypoint readout").
 
     Example:
         >>> import torch

@@ -16,5 +16,9 @@ def test_it_trains_and_reports_held_out_frames_and_start_frames(benchmark_script
     assert [r.split("|")[1].strip() for r in rows] == ["2", "3"]
     assert all(float(r.split("|")[2]) >= 0 and float(r.split("|")[3]) >= 0 for r in rows)
     assert "threads" in out and "(1 of 4 rows)" in out
+    assert script.main(["--demos", str(demos), "--starts", str(starts), "--held-out-starts", "0", "--val-episodes", "1",
+                        "--steps", "1", "--batch-size", "4"]) == 0  # no held-out start frames: that column is empty
+    last = capsys.readouterr().out.rstrip().splitlines()[-1].split("|")
+    assert last[1].strip() == "1" and float(last[2]) >= 0 and last[3].strip() == "-"
     with pytest.raises(SystemExit):
         script.main(["--demos", str(demos), "--start-share", "0.5"])  # a share without --starts

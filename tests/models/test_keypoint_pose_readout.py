@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from geoalign_rl.models.keypoint_pose_readout import KeypointPoseReadout, SpatialSoftmax
+from tests.conftest import bright_square_batch
 
 
 def test_spatial_softmax_gives_the_expected_coordinates():
@@ -45,11 +46,7 @@ def test_it_learns_the_position_of_a_bright_square_to_a_fraction_of_a_pixel_cell
     readout = KeypointPoseReadout(num_views=1, pose_dim=2, num_keypoints=4, width=8, hidden=32)
 
     def batch(n, g):
-        xy = torch.randint(3, 29, (n, 2), generator=g)
-        images = torch.zeros(n, 1, 3, 32, 32, dtype=torch.uint8)
-        for i, (x, y) in enumerate(xy.tolist()):
-            images[i, 0, :, y - 2:y + 2, x - 2:x + 2] = 255
-        return images, xy.float()
+        return bright_square_batch(n, g, low=3, high=29)
 
     g = torch.Generator().manual_seed(0)
     readout.fit(batch(512, g)[1])

@@ -7,6 +7,7 @@ import torch
 
 from geoalign_rl.models.object_pose_readout import ObjectPoseReadout
 from geoalign_rl.models.semantic_encoder import SemanticConfig, build_semantic_encoder
+from tests.conftest import bright_square_batch
 
 
 def test_fit_sets_the_statistics_and_round_trips():
@@ -43,11 +44,7 @@ def test_it_learns_the_position_of_a_bright_square():
     readout = ObjectPoseReadout(d_v=32, pose_dim=2, num_heads=2)
 
     def batch(n, g):
-        xy = torch.randint(2, 28, (n, 2), generator=g)
-        images = torch.zeros(n, 1, 3, 32, 32, dtype=torch.uint8)
-        for i, (x, y) in enumerate(xy.tolist()):
-            images[i, 0, :, y - 2:y + 2, x - 2:x + 2] = 255
-        return images, xy.float()
+        return bright_square_batch(n, g, low=2, high=28)
 
     g = torch.Generator().manual_seed(0)
     readout.fit(batch(512, g)[1])
