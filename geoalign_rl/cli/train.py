@@ -57,6 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pose-readout-lr-scale", type=float, metavar="X",
                    help="with --pose-readout keypoints: the readout learns at --lr times this (default 1), e.g. a "
                    "fresh readout on a policy loaded with --init-from")
+    p.add_argument("--no-head-images", action="store_true",
+                   help="with --pose-readout keypoints and --variant rgb_only: the action head reads no image token, "
+                   "only the instruction, the joint state and the readout's poses (perception, then control; "
+                   "train it with --pose-teacher 1 as a state-only policy on the true poses)")
     p.add_argument("--pose-teacher", type=float, metavar="P",
                    help="with --object-pose-readout: the share of training samples whose action head reads the true "
                    "poses (plus --pose-teacher-noise) instead of the readout's prediction (default 0)")
@@ -70,7 +74,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="share of each batch drawn from each --pose-demos store, one per store, in (0, 1)")
     p.add_argument("--init-from", type=Path, metavar="POLICY",
                    help="start from this policy's weights (a policy/ directory of a run with the same policy settings; "
-                   "with another --pose-readout, every weight but the readout's, which starts fresh)")
+                   "with another --pose-readout, every weight but the readout's, which starts fresh; with another "
+                   "--no-head-images, the readout and the state normalization only)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
@@ -107,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
                                           ("pose_readout", args.pose_readout),
                                           ("pose_teacher_prob", args.pose_teacher),
                                           ("pose_teacher_noise", args.pose_teacher_noise)) if v is not None}
+    if args.no_head_images:
+        policy_overrides["head_reads_images"] = False
     if args.absolute_actions:
         policy_overrides["processor"] = {"relative_action_dims": ()}
     if args.state_dropout is not None:

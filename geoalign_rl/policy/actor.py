@@ -11,7 +11,9 @@ Every model module is wrapped once as a ``TensorDictModule``; the named children
     head        STATE_NORMALIZED (HEAD_STATE with pose), VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
     postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (ActionCodec: absolute targets)
 
-``rgb_only`` has no ``gep`` and ``aligner``; ``pose`` exists only with ``config.object_pose_dim > 0``. With ``use_cached_features=True`` the ``gep`` stage reads
+``rgb_only`` has no ``gep`` and ``aligner``; ``pose`` exists only with ``config.object_pose_dim > 0``. With
+``config.head_reads_images=False`` the ``semantic`` stage encodes the instruction alone (it reads ``STATE``
+for the batch shape, as in a camera-less actor), so only the keypoint readout sees the images. With ``use_cached_features=True`` the ``gep`` stage reads
 precomputed frozen GEP features from ``GEP_FEATURES`` (``[*B, V, 96, h, w]``) and only runs the
 trainable projection, so a frozen-GEP training run never executes the DA-V2 backbone.
 
@@ -154,7 +156,8 @@ def _instruction_list(instruction: Any, n: int) -> list[str]:
 class SemanticStage(nn.Module):
     """Plumbing around a :class:`SemanticEncoder`: instruction strings -> cached embeddings, stacked views.
 
-    A state-only actor (no camera) reads the state instead of images, only for the batch shape.
+    An actor whose head reads no image (no camera, or ``head_reads_images=False``) gives it the state instead,
+    only for the batch shape.
     """
 
     def __init__(self, encoder: SemanticEncoder, instruction_encoder: InstructionEncoder):
@@ -390,9 +393,10 @@ def make_policy(
             AlignerStage(aligner), in_keys=[keys.GEO_GRID, keys.STATE_NORMALIZED], out_keys=[keys.GEO_TOKENS, keys.GEO_ATTENTION]
         )
         head_in.append(keys.GEO_TOKENS)
-    semantic = build_semantic_encoder(config.semantic, len(config.camera_names), config.d_v)
+    head_images = image_keys if config.head_reads_images else []  # the views in the head's context
+    semantic = build_semantic_encoder(config.semantic, len(head_images), config.d_v)
     stages[keys.SEMANTIC_STAGE] = TensorDictModule(
-        SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *(image_keys or [keys.STATE])],
+        SemanticStage(semantic, instruction_encoder), in_keys=[keys.INSTRUCTION, *(head_images or [keys.STATE])],
         out_keys=[keys.VLM_TOKENS, keys.VLM_MASK],
     )
     if config.object_pose_dim:  # the head reads the state and the poses predicted from the images

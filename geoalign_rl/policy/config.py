@@ -134,6 +134,12 @@ class GeoAlignConfig(PresetConfig):
     # closed-loop error (2-4 cm early in those rollouts).
     pose_teacher_prob: float = 0.0
     pose_teacher_noise: float = 0.0
+    # Whether the action head's context holds image tokens. False (with a keypoint readout, rgb_only):
+    # the head reads only the instruction, the joint state and the readout's poses, and the images reach
+    # it only through the readout: perception, then control. The rung-1 oracle controller fed the keypoint
+    # readout's predictions solved 20/20 validation episodes where the same readout policy's own
+    # image-reading head solved 6/20, 9/20 fed the true poses (benchmarks/LADDER.md rung 2).
+    head_reads_images: bool = True
     horizon: int = 16  # action chunk length H
     replan_every: int = 8  # actions executed from a chunk before replanning (not given in the paper)
     # Where the flow sampler starts at evaluation (deterministic exploration): "gaussian", the paper's
@@ -207,7 +213,8 @@ class GeoAlignConfig(PresetConfig):
     # Fields added since runs were first saved, with the value that is what older code did (no zoom):
     # a run.json saved before a field existed resumes with it (see upgraded()).
     ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}, "object_pose_dim": 0, "pose_teacher_prob": 0.0,
-                                              "pose_teacher_noise": 0.0, "pose_readout": "tokens"}
+                                              "pose_teacher_noise": 0.0, "pose_readout": "tokens",
+                                              "head_reads_images": True}
 
     @classmethod
     def upgraded(cls, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -216,7 +223,7 @@ class GeoAlignConfig(PresetConfig):
 
         Example:
             >>> GeoAlignConfig.upgraded({"horizon": 16, "lr": 1e-4})
-            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0, 'pose_readout': 'tokens'}
+            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0, 'pose_readout': 'tokens', 'head_reads_images': True}
         """
         return {**cls.without_retired(values), **{k: v for k, v in cls.ADDED_FIELDS.items() if k not in values}}
 
@@ -336,6 +343,11 @@ class GeoAlignConfig(PresetConfig):
               self.pose_teacher_prob, "0 for a policy without an object-pose readout")
         check(not (self.pose_teacher_noise and not self.pose_teacher_prob), "pose_teacher_noise",
               self.pose_teacher_noise, "0 when pose_teacher_prob is 0 (the noise is added to the taught poses only)")
+        check(isinstance(self.head_reads_images, bool), "head_reads_images", self.head_reads_images, "True or False")
+        check(self.head_reads_images or (self.pose_readout == "keypoints" and not self.uses_geometry()),
+              "head_reads_images", self.head_reads_images, "True unless the policy has a keypoint object-pose readout "
+              "(object_pose_dim > 0, pose_readout='keypoints') and the rgb_only variant: without images the head "
+              "sees the scene only through that readout")
         check(self.horizon >= 1, "horizon", self.horizon, "at least 1")
         check(1 <= self.replan_every <= self.horizon, "replan_every", self.replan_every,
               f"an integer in [1, horizon={self.horizon}]")

@@ -375,25 +375,38 @@ def _pose_rows(shares: Sequence[float], batch_size: int) -> list[int]:
 
 def _load_initial_weights(actor, init_from) -> None:
     """Loads the weights of the policy at ``init_from`` into ``actor``, whose config must equal its own,
-    except for ``pose_readout``: a run that swaps the object-pose readout (e.g. tokens -> keypoints) takes
-    every other stage's weights and the source's pose normalization, and starts its readout fresh."""
+    except for ``pose_readout`` and ``head_reads_images`` and the training-only ``pose_teacher_prob`` and
+    ``pose_teacher_noise`` (how the head is taught, not what the weights are). A run that swaps the object-pose readout (e.g.
+    tokens -> keypoints) takes every other stage's weights and the source's pose normalization, and starts
+    its readout fresh. A run that changes what the head reads (``head_reads_images``) takes the source's
+    state normalization and object-pose stage (its readout) and starts the semantic encoder and the head fresh."""
     from geoalign_rl.policy.checkpoint import load_policy
 
     source = load_policy(init_from)
     mine, theirs = actor.config.to_dict(), source.config.to_dict()
     changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-    if set(changed) - {"pose_readout"}:
+    may_differ = {"pose_readout", "head_reads_images", "pose_teacher_prob", "pose_teacher_noise"}
+    if set(changed) - may_differ:
         raise ConfigError(f"init_from={str(init_from)!r} is invalid: its policy config differs from the run's in "
                           f"{changed} (expected the same policy settings, e.g. the flags it was trained with; only "
-                          "pose_readout may differ)")
+                          f"{sorted(may_differ)} may differ)")
+    fresh = []  # the state-dict prefixes this run starts fresh
+    if "head_reads_images" in changed:
+        fresh += [f"module.{keys.SEMANTIC_STAGE}.", f"module.{keys.HEAD_STAGE}."]
+    pose = f"module.{keys.POSE_STAGE}."
+    kept = {f"{pose}module.readout.mean", f"{pose}module.readout.std"}  # the units the source's head was trained on
     weights = source.state_dict()
-    if changed:  # a new readout: every weight but the pose stage's, and the source's pose normalization
-        prefix = f"module.{keys.POSE_STAGE}."  # (its head was trained on poses in those units)
-        kept = {f"{prefix}module.readout.mean", f"{prefix}module.readout.std"}
-        weights = {k: v for k, v in weights.items() if not k.startswith(prefix) or k in kept}
-        weights.update({k: v for k, v in actor.state_dict().items() if k.startswith(prefix) and k not in kept})
-        log.info("starting from the weights of %s, with a fresh %r object-pose readout", init_from,
-                 actor.config.pose_readout)
+    mine_weights = actor.state_dict()
+
+    def is_fresh(name: str) -> bool:
+        return any(name.startswith(p) for p in fresh) or ("pose_readout" in changed and name.startswith(pose)
+                                                           and name not in kept)
+
+    weights = {k: v for k, v in weights.items() if not is_fresh(k)}
+    weights.update({k: v for k, v in mine_weights.items() if is_fresh(k)})
+    if fresh or "pose_readout" in changed:
+        log.info("starting from the weights of %s; fresh: %s", init_from,
+                 sorted({k.split(".")[1] for k in mine_weights if is_fresh(k)}))
     else:
         log.info("starting from the weights of %s", init_from)
     actor.load_state_dict(weights)

@@ -138,3 +138,41 @@ def test_unfrozen_encoder_trains_the_backbone_at_the_lower_lr(tiny_policy):
     scaled = {g["name"]: g["lr"] for g in train.replace(lr=1e-3).optimizer_groups(actor.parameter_groups())}
     assert scaled == {keys.POLICY_PARAMS: 1e-3, keys.GEP_BACKBONE_PARAMS: pytest.approx(1e-3 * train.encoder_lr_scale)}
     torch.optim.AdamW(actor.parameter_groups())  # accepted as is
+
+
+def test_a_head_without_images_sees_the_scene_only_through_the_keypoint_readout():
+    """head_reads_images=False: the semantic stage encodes the instruction alone, so with the readout's
+    poses held fixed the chunk does not change when the images do; with its poses free it does."""
+    import torch
+    from tensordict import TensorDict
+
+    from geoalign_rl import keys
+    from geoalign_rl.policy.actor import make_policy, tiny_config
+
+    torch.manual_seed(0)
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=3, pose_readout="keypoints",
+                                    head_reads_images=False, initial_noise="zeros"), keep_intermediates=True).eval()
+    assert actor.module["semantic"].in_keys == [keys.INSTRUCTION, keys.STATE]
+    assert actor.stage("semantic").encoder.num_views == 0
+
+    def observe(seed):
+        g = torch.Generator().manual_seed(seed)
+        td = TensorDict({keys.image_key(c): torch.randint(0, 256, (2, 3, 28, 28), dtype=torch.uint8, generator=g)
+                         for c in actor.config.camera_names}, [2])
+        td[keys.STATE] = torch.zeros(2, actor.config.state_dim)
+        td[keys.INSTRUCTION] = "pick"
+        return td
+
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC):  # the flow starts at zero: no random draw
+        a, b = actor(observe(0)), actor(observe(1))
+        assert not torch.allclose(a[keys.OBJECT_POSE_NORMALIZED], b[keys.OBJECT_POSE_NORMALIZED])
+        assert not torch.allclose(a[keys.ACTION_CHUNK], b[keys.ACTION_CHUNK])
+        pose = actor.stage("pose")
+        hook = pose.register_forward_hook(lambda m, i, out: (out[0], a[keys.HEAD_STATE]))  # image 0's poses
+        try:
+            fixed = actor(observe(1))
+        finally:
+            hook.remove()
+    torch.testing.assert_close(fixed[keys.ACTION_CHUNK], a[keys.ACTION_CHUNK])

@@ -147,3 +147,15 @@ def test_pose_readout_names_a_known_readout_and_needs_one():
         GeoAlignConfig.from_preset("tiny", object_pose_dim=13, pose_readout="pixels")
     with pytest.raises(ConfigError, match="pose_readout='keypoints' is invalid.*object_pose_dim=0"):
         GeoAlignConfig.from_preset("tiny", pose_readout="keypoints")
+
+
+def test_a_head_without_images_needs_a_keypoint_readout_and_rgb_only():
+    cfg = GeoAlignConfig.from_preset("tiny", variant="rgb_only", object_pose_dim=13, pose_readout="keypoints",
+                                     head_reads_images=False)
+    assert not cfg.head_reads_images and GeoAlignConfig.from_preset("tiny").head_reads_images
+    for bad in ({}, {"object_pose_dim": 13}, {"object_pose_dim": 13, "pose_readout": "keypoints", "variant": "geoalign"}):
+        with pytest.raises(ConfigError, match="head_reads_images=False is invalid.*keypoint object-pose readout"):
+            GeoAlignConfig.from_preset("tiny", **{"variant": "rgb_only", **bad}, head_reads_images=False)
+    with pytest.raises(ConfigError, match="head_reads_images=0 is invalid: expected True or False"):
+        GeoAlignConfig.from_preset("tiny", head_reads_images=0)
+    assert GeoAlignConfig.upgraded({"horizon": 16})["head_reads_images"] is True  # older runs: the head read images

@@ -289,6 +289,35 @@ def test_init_from_may_swap_the_readout_and_keeps_every_other_weight(tmp_path):
                      show_progress=False)
 
 
+def test_init_from_may_drop_the_heads_images_and_keeps_the_readout(tmp_path):
+    """A run with head_reads_images=False from a keypoint policy takes its state normalization and its
+    pose stage (the readout) and starts the semantic encoder and the head fresh."""
+    import dataclasses
+
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    root, _, cfg = _readout_setup(tmp_path)
+    cfg = dataclasses.replace(cfg, pose_readout="keypoints")
+    first = train_policy(root, tmp_path / "a", policy_config=cfg, train_config=config(3), show_progress=False)
+    still = TrainConfig.from_preset("tiny", steps=1, lr=1e-12, ckpt_every=2, log_every=1)
+    blind = dataclasses.replace(cfg, head_reads_images=False, horizon=cfg.horizon + 1)
+    with pytest.raises(ConfigError, match=r"differs from the run's in \['head_reads_images', 'horizon'\]"):
+        train_policy(root, tmp_path / "x", policy_config=blind, train_config=still, show_progress=False, init_from=first)
+    blind = dataclasses.replace(cfg, head_reads_images=False, pose_teacher_prob=1.0)  # taught otherwise: allowed
+    second = train_policy(root, tmp_path / "b", policy_config=blind, train_config=still, show_progress=False,
+                          init_from=first)
+    a, b = load_policy(first), load_policy(second)
+    assert not b.config.head_reads_images
+    wa, wb = a.state_dict(), b.state_dict()
+    kept = [k for k in wb if k.startswith(("module.pose.", "module.preprocess."))]
+    assert any(k.startswith("module.pose.module.readout.trunk") for k in kept)
+    assert all(torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6) for k in kept)
+    head = [k for k in wb if k.startswith("module.head.")]
+    assert head and not all(torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6) for k in head if k in wa)
+    assert sum(v.numel() for k, v in wb.items() if k.startswith("module.semantic.")) < sum(
+        v.numel() for k, v in wa.items() if k.startswith("module.semantic."))
+
+
 def test_each_batch_ends_with_the_share_of_rollout_rows(tmp_path, monkeypatch):
     """The batches the trainer gets: round(share * B) rows from the rollout store, all padding; the rest
     from the demonstrations, with their chunks."""
