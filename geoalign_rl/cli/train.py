@@ -74,8 +74,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="share of each batch drawn from each --pose-demos store, one per store, in (0, 1)")
     p.add_argument("--init-from", type=Path, metavar="POLICY",
                    help="start from this policy's weights (a policy/ directory of a run with the same policy settings; "
-                   "with another --pose-readout, every weight but the readout's, which starts fresh; with another "
-                   "--no-head-images, the readout and the state normalization only)")
+                   "with another --pose-readout, every weight but the readout's, which starts fresh; where only one "
+                   "of the two has --no-head-images, its object-pose readout only)")
     p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",

@@ -11,9 +11,10 @@ Every model module is wrapped once as a ``TensorDictModule``; the named children
     head        STATE_NORMALIZED (HEAD_STATE with pose), VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
     postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (ActionCodec: absolute targets)
 
-``rgb_only`` has no ``gep`` and ``aligner``; ``pose`` exists only with ``config.object_pose_dim > 0``. With
-``config.head_reads_images=False`` the ``semantic`` stage encodes the instruction alone (it reads ``STATE``
-for the batch shape, as in a camera-less actor), so only the keypoint readout sees the images. With ``use_cached_features=True`` the ``gep`` stage reads
+``rgb_only`` has no ``gep`` and ``aligner``; ``pose`` exists only with ``config.object_pose_dim > 0``.
+With ``config.head_reads_images=False`` the ``semantic`` stage encodes the instruction alone (it reads
+``STATE`` for the batch shape, as in a camera-less actor), so only the keypoint readout sees the images.
+With ``use_cached_features=True`` the ``gep`` stage reads
 precomputed frozen GEP features from ``GEP_FEATURES`` (``[*B, V, 96, h, w]``) and only runs the
 trainable projection, so a frozen-GEP training run never executes the DA-V2 backbone.
 

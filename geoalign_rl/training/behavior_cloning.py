@@ -160,7 +160,8 @@ def train_policy(
         init_from: a policy directory (``save_policy``) whose weights (and normalization statistics) the run
             starts from instead of fresh ones, e.g. to fine-tune on rollouts; its config must equal the
             run's, except ``pose_readout`` (then the readout starts fresh; every other stage and the pose
-            normalization are loaded).
+            normalization are loaded), ``head_reads_images`` (then only the pose stage is loaded) and the
+            pose-teacher settings (see ``_load_initial_weights``).
             A resumed run starts from its checkpoint.
     """
     from geoalign_rl.demos import ActionChunkSampler, DemoStore, DemoStoreError
@@ -375,11 +376,15 @@ def _pose_rows(shares: Sequence[float], batch_size: int) -> list[int]:
 
 def _load_initial_weights(actor, init_from) -> None:
     """Loads the weights of the policy at ``init_from`` into ``actor``, whose config must equal its own,
-    except for ``pose_readout`` and ``head_reads_images`` and the training-only ``pose_teacher_prob`` and
-    ``pose_teacher_noise`` (how the head is taught, not what the weights are). A run that swaps the object-pose readout (e.g.
-    tokens -> keypoints) takes every other stage's weights and the source's pose normalization, and starts
-    its readout fresh. A run that changes what the head reads (``head_reads_images``) takes the source's
-    state normalization and object-pose stage (its readout) and starts the semantic encoder and the head fresh."""
+    except for ``pose_readout``, ``head_reads_images`` and the training-only ``pose_teacher_prob`` and
+    ``pose_teacher_noise`` (how the head is taught, not what the weights are).
+
+    - Another ``pose_readout`` (e.g. tokens -> keypoints): every other stage's weights and the source's pose
+      normalization are loaded (the units its head was trained on); the readout starts fresh.
+    - Another ``head_reads_images``: the source's object-pose stage (readout and pose normalization) is
+      loaded; the semantic encoder and the head start fresh, with this run's own state and action
+      normalization (fitted on its store), as a fresh head has no other to keep.
+    - Both: only the pose normalization is loaded."""
     from geoalign_rl.policy.checkpoint import load_policy
 
     source = load_policy(init_from)
@@ -392,7 +397,8 @@ def _load_initial_weights(actor, init_from) -> None:
                           f"{sorted(may_differ)} may differ)")
     fresh = []  # the state-dict prefixes this run starts fresh
     if "head_reads_images" in changed:
-        fresh += [f"module.{keys.SEMANTIC_STAGE}.", f"module.{keys.HEAD_STAGE}."]
+        fresh += [f"module.{stage}." for stage in (keys.PREPROCESS_STAGE, keys.SEMANTIC_STAGE, keys.HEAD_STAGE,
+                                                   keys.POSTPROCESS_STAGE)]
     pose = f"module.{keys.POSE_STAGE}."
     kept = {f"{pose}module.readout.mean", f"{pose}module.readout.std"}  # the units the source's head was trained on
     weights = source.state_dict()

@@ -146,6 +146,19 @@ def _shard_units(module: nn.Module) -> list[nn.Module]:
     return [m for m in module.modules() if isinstance(m, DiTBlock)]
 
 
+def ddp_options(module: nn.Module) -> dict[str, bool]:
+    """``DistributedDataParallel`` keywords for ``module``: ``static_graph`` where a part of it never gets
+    a gradient, which DDP's reducer otherwise waits for (it fails at the second step). That is a semantic
+    encoder built without views (a camera-less policy, or ``GeoAlignConfig.head_reads_images=False``): its
+    image tokenizer exists, so the state dict keeps one layout, but never runs. A static graph (the same
+    parameters used at every step) lets DDP learn which ones on the first step; ``find_unused_parameters``
+    cannot, as it looks for the graph's tensors in the forward's output, here a TensorDict."""
+    from geoalign_rl.models.semantic_encoder import SemanticEncoder
+
+    unused = any(isinstance(m, SemanticEncoder) and m.num_views == 0 for m in module.modules())
+    return {"static_graph": unused}
+
+
 def wrap_model(module: nn.Module, ctx: DistributedContext, strategy: str) -> nn.Module:
     """Moves ``module`` to ``ctx.device`` and wraps it for data parallelism; returns what to call.
 
@@ -162,7 +175,7 @@ def wrap_model(module: nn.Module, ctx: DistributedContext, strategy: str) -> nn.
         from torch.nn.parallel import DistributedDataParallel
 
         ids = [ctx.device.index] if ctx.device.type == "cuda" else None
-        return DistributedDataParallel(module, device_ids=ids, gradient_as_bucket_view=True)
+        return DistributedDataParallel(module, device_ids=ids, gradient_as_bucket_view=True, **ddp_options(module))
     from torch.distributed.device_mesh import init_device_mesh
     from torch.distributed.fsdp import fully_shard
 
@@ -306,7 +319,8 @@ def policy_activation_bytes(config, precision: str = "float32") -> float:
     GEP backbone runs without storing activations; the aligner and the small MLPs are left out.
     """
     sem, head = config.semantic, config.head
-    vision = len(config.camera_names) * (sem.image_size // sem.patch_size) ** 2 + sem.num_instruction_tokens
+    views = len(config.camera_names) if config.head_reads_images else 0  # the views the semantic encoder reads
+    vision = views * (sem.image_size // sem.patch_size) ** 2 + sem.num_instruction_tokens
     geo = config.aligner.num_queries if config.variant != "rgb_only" else 0
     tokens = 1 + head.num_future_tokens + config.horizon
     total = sem.width_layers * _layer_bytes(vision, config.d_v, sem.num_heads)

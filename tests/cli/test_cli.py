@@ -96,7 +96,7 @@ def test_state_dropout_flag_reaches_the_head_config_and_a_bad_value_is_named(tmp
     assert "error: FlowHeadConfig.state_dropout=1.0 is invalid: expected a probability in [0, 1)" in capsys.readouterr().err
 
 
-def test_pose_teacher_flags_reach_the_policy_config_and_need_the_readout(tmp_path, monkeypatch, capsys):
+def test_readout_flags_reach_the_policy_config_and_need_the_readout(tmp_path, monkeypatch, capsys):
     from geoalign_rl.policy.config import GeoAlignConfig
 
     seen = {}
@@ -116,6 +116,12 @@ def test_pose_teacher_flags_reach_the_policy_config_and_need_the_readout(tmp_pat
     assert main(argv) == 2
     assert "pose_teacher_prob=0.5 is invalid: expected 0 for a policy without an object-pose readout" \
         in capsys.readouterr().err
+    blind = [*argv, "--object-pose-readout", "--pose-readout", "keypoints", "--no-head-images"]
+    seen.clear()
+    assert main(blind) == 0
+    assert seen["config"].head_reads_images is False and seen["config"].pose_readout == "keypoints"
+    assert main(blind[:-3] + ["--no-head-images"]) == 2  # the token readout reads the head's image tokens
+    assert "head_reads_images=False is invalid" in capsys.readouterr().err
 
 
 def test_demos_rollouts_records_a_readout_policys_episodes(tmp_path):

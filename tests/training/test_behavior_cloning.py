@@ -290,13 +290,14 @@ def test_init_from_may_swap_the_readout_and_keeps_every_other_weight(tmp_path):
 
 
 def test_init_from_may_drop_the_heads_images_and_keeps_the_readout(tmp_path):
-    """A run with head_reads_images=False from a keypoint policy takes its state normalization and its
-    pose stage (the readout) and starts the semantic encoder and the head fresh."""
+    """A run with head_reads_images=False from a keypoint policy takes its pose stage (the readout and its
+    normalization) and starts the semantic encoder and the head fresh, with the run's own state and action
+    normalization; a change of the teacher settings alone loads everything; any other change is refused."""
     import dataclasses
 
     from geoalign_rl.policy.checkpoint import load_policy
 
-    root, _, cfg = _readout_setup(tmp_path)
+    root, other, cfg = _readout_setup(tmp_path)
     cfg = dataclasses.replace(cfg, pose_readout="keypoints")
     first = train_policy(root, tmp_path / "a", policy_config=cfg, train_config=config(3), show_progress=False)
     still = TrainConfig.from_preset("tiny", steps=1, lr=1e-12, ckpt_every=2, log_every=1)
@@ -304,18 +305,26 @@ def test_init_from_may_drop_the_heads_images_and_keeps_the_readout(tmp_path):
     with pytest.raises(ConfigError, match=r"differs from the run's in \['head_reads_images', 'horizon'\]"):
         train_policy(root, tmp_path / "x", policy_config=blind, train_config=still, show_progress=False, init_from=first)
     blind = dataclasses.replace(cfg, head_reads_images=False, pose_teacher_prob=1.0)  # taught otherwise: allowed
-    second = train_policy(root, tmp_path / "b", policy_config=blind, train_config=still, show_progress=False,
-                          init_from=first)
-    a, b = load_policy(first), load_policy(second)
-    assert not b.config.head_reads_images
-    wa, wb = a.state_dict(), b.state_dict()
-    kept = [k for k in wb if k.startswith(("module.pose.", "module.preprocess."))]
-    assert any(k.startswith("module.pose.module.readout.trunk") for k in kept)
-    assert all(torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6) for k in kept)
-    head = [k for k in wb if k.startswith("module.head.")]
-    assert head and not all(torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6) for k in head if k in wa)
-    assert sum(v.numel() for k, v in wb.items() if k.startswith("module.semantic.")) < sum(
-        v.numel() for k, v in wa.items() if k.startswith("module.semantic."))
+    runs = {name: train_policy(other, tmp_path / name, policy_config=blind, train_config=still, show_progress=False,
+                               init_from=source) for name, source in (("b", first), ("refit", None))}
+    a, b, refit = (load_policy(p).state_dict() for p in (first, runs["b"], runs["refit"]))
+
+    def same(x, y, prefix):
+        names = [k for k in y if k.startswith(prefix)]
+        assert names, prefix
+        return all(k in x and x[k].shape == y[k].shape and torch.allclose(x[k].float(), y[k].float(), atol=1e-6)
+                   for k in names)
+
+    assert same(a, b, "module.pose.") and not same(refit, b, "module.pose.module.readout.trunk")
+    for stage in ("module.preprocess.", "module.postprocess."):  # this run's own fit, not the source's
+        assert same(refit, b, stage) and not same(a, b, stage)
+    for stage in ("module.head.", "module.semantic."):  # fresh: the same draw as the run without init_from
+        assert same(refit, b, stage) and not same(a, b, stage)
+    assert load_policy(runs["b"]).stage("semantic").encoder.num_views == 0
+
+    taught = train_policy(root, tmp_path / "t", policy_config=dataclasses.replace(cfg, pose_teacher_prob=0.5),
+                          train_config=still, show_progress=False, init_from=first)
+    assert same(a, load_policy(taught).state_dict(), "module.")  # the teacher settings alone: every weight
 
 
 def test_each_batch_ends_with_the_share_of_rollout_rows(tmp_path, monkeypatch):

@@ -170,3 +170,38 @@ def test_cli_runs_as_a_module_with_the_scale_out_flags():
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "--strategy" in done.stdout and "--grad-accum" in done.stdout and "torchrun" in done.stdout
+
+
+@pytest.mark.parametrize("head_reads_images", [True, False])
+def test_ddp_trains_a_policy_whose_semantic_encoder_reads_no_view(tmp_path, head_reads_images):
+    """A head that reads no image (head_reads_images=False) leaves the semantic encoder's image tokenizer
+    without a gradient; DDP's reducer then fails on the second step unless told (ddp_options)."""
+    import torch.distributed as dist
+    from torch.nn.parallel import DistributedDataParallel
+    from tensordict import TensorDict
+
+    from geoalign_rl import keys
+    from geoalign_rl.policy.actor import make_policy, tiny_config
+    from geoalign_rl.policy.loss import FlowMatchingLoss
+    from geoalign_rl.training.distributed import ddp_options
+
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=3, pose_readout="keypoints",
+                                    head_reads_images=head_reads_images))
+    loss = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0))
+    assert ddp_options(loss) == {"static_graph": not head_reads_images}
+    cfg = actor.config
+    td = TensorDict({keys.image_key(c): torch.randint(0, 256, (4, 3, 28, 28), dtype=torch.uint8)
+                     for c in cfg.camera_names}, [4])
+    td[keys.STATE] = torch.randn(4, cfg.state_dim)
+    td[keys.INSTRUCTION] = "pick"
+    td[keys.ACTION_CHUNK] = torch.randn(4, cfg.horizon, cfg.action_dim)
+    td[keys.ACTION_IS_PAD] = torch.zeros(4, cfg.horizon, dtype=torch.bool)
+    td[keys.OBJECT_POSE] = torch.randn(4, 3)
+    dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'group'}", rank=0, world_size=1)
+    try:
+        ddp = DistributedDataParallel(loss, **ddp_options(loss))
+        for _ in range(3):  # the reducer's check of the previous step runs at the second
+            out = ddp(td.clone())
+            sum(v for k, v in out.items() if k.startswith("loss_")).backward()  # as the trainer does
+    finally:
+        dist.destroy_process_group()
