@@ -10,14 +10,14 @@ file is refused, never used.
 
 Example:
     >>> sorted(SHIPPED_POLICIES)
-    ['transfer_cube_keypoints', 'transfer_cube_pixels']
+    ['transfer_cube_keypoints', 'transfer_cube_perception_control', 'transfer_cube_pixels']
     >>> entry = SHIPPED_POLICIES["transfer_cube_pixels"]
     >>> entry.task, entry.variant
     ('aloha/transfer_cube', 'rgb_only')
     >>> shipped_policy_dir("transfer_cube_pixels").name  # both sha256 digests checked
     'transfer_cube_pixels'
     >>> shipped_policy_dir(DEFAULT_POLICY).name  # the main job's
-    'transfer_cube_keypoints'
+    'transfer_cube_perception_control'
     >>> entry.final_policy_dir(demos="DEMOS", run="RUN", work="WORK").as_posix()  # no refinement stage
     'RUN/policy'
 """
@@ -120,6 +120,12 @@ _KEYPOINT_RUN = ("--variant", "rgb_only", "--absolute-actions", "--ema-decay", "
                  "--val-every", "500", "--initial-noise", "zeros", "--object-pose-readout", "--pose-readout",
                  "keypoints", "--pose-teacher", "0.5", "--pose-teacher-noise", "0.2")
 
+# The perception-then-control trainings' shared flags: the keypoint readout, a head without image tokens
+# taught on the true poses.
+_BLIND_RUN = ("--variant", "rgb_only", "--absolute-actions", "--ema-decay", "0.999", "--val-episodes", "10",
+              "--val-every", "1000", "--initial-noise", "zeros", "--object-pose-readout", "--pose-readout",
+              "keypoints", "--no-head-images", "--pose-teacher", "1")
+
 
 def _rollouts(policy: str, seed: int, episodes: int, max_steps: int, out: str) -> tuple[str, ...]:
     """``geoalign demos rollouts`` of ``policy`` on transfer_cube, executed as evaluated (``_ENSEMBLED``)."""
@@ -153,7 +159,8 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
         # input); trained with the cube's true pose as an auxiliary target (100 demonstrations collected
         # with --oracle, seeds 0-136), teacher forcing, the token readout's rollouts and 2,000 start
         # frames, then a spatial-softmax keypoint readout on the other weights, a DAgger round on its own
-        # rollouts. Seeds of the refinement stages: rollouts 3000-3299, start frames 10000-11999.
+        # rollouts. Seeds of the refinement stages: rollouts 3000-3299, start frames 10000-11999. The main
+        # job's policy on 2026-12-24 (session 18), kept selectable (`geoalign demo --policy transfer_cube_keypoints`).
         ShippedPolicy(
             name="transfer_cube_keypoints",
             task="aloha/transfer_cube",
@@ -190,10 +197,49 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
                    "two trainings took 29 and 20 min); the 20 seeds of the demo: 11/20. Chosen for shipping by this "
                    "result, so those seeds saw that choice",
         ),
+        # Perception, then control (benchmarks/LADDER.md, "Perception, then control"): the keypoint readout
+        # predicts the cube's pose from the two cameras, and an action head that reads no image token acts on
+        # the joint state and that pose (--no-head-images), trained on the true poses (--pose-teacher 1) as
+        # the rung-1 oracle controller was. From scratch on the oracle demonstrations (seeds 0-136), then two
+        # DAgger rounds for the readout on its own rollouts (seeds 3000-3299) and 2,000 start frames
+        # (seeds 10000-11999).
+        ShippedPolicy(
+            name="transfer_cube_perception_control",
+            task="aloha/transfer_cube",
+            variant="rgb_only",
+            sha256={
+                "config.json": "c94b4351a2be78b58698301f4039a1868ff88a1e7c847fbd7da67721358196ce",
+                "model.safetensors": "1a7ab89d498c50ab711e6b034efedb4c76855986bf5b27103172f2b58940bc0d",
+            },
+            collect_argv=("demos", "collect", "--task", "aloha/transfer_cube", "--num", "100", "--seed", "0",
+                          "--cameras", "cam_high", "cam_right_wrist", "--image-size", "112", "--oracle"),
+            train_argv=("--threads", "1", "train", "--steps", "6000", *_BLIND_RUN, "--pose-readout-lr-scale", "3"),
+            refine_argv=(
+                ("start frames", _rollouts("{run}/policy", 10000, 2000, 1, "{work}/starts")),
+                ("rollouts of the first policy", _rollouts("{run}/policy", 3000, 150, 96, "{work}/rollouts_1")),
+                ("readout DAgger 1", (
+                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/dagger_1", "--steps", "4000",
+                    "--lr", "1e-4", *_BLIND_RUN, "--pose-readout-lr-scale", "5",
+                    "--pose-demos", "{work}/rollouts_1", "{work}/starts", "--pose-share", "0.25", "0.25",
+                    "--init-from", "{run}/policy")),
+                ("rollouts of the DAgger policy", _rollouts("{work}/dagger_1/policy", 3150, 150, 96, "{work}/rollouts_2")),
+                ("readout DAgger 2", (
+                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/dagger_2", "--steps", "2500",
+                    "--lr", "1e-4", *_BLIND_RUN, "--pose-readout-lr-scale", "5",
+                    "--pose-demos", "{work}/rollouts_1", "{work}/rollouts_2", "{work}/starts",
+                    "--pose-share", "0.125", "0.125", "0.25", "--init-from", "{work}/dagger_1/policy")),
+            ),
+            final_policy="{work}/dagger_2/policy",
+            eval_argv=_ENSEMBLED,
+            demo_seeds=(0, 136),
+            result="42/50 = 84.0% [71.5, 91.7] on held-out seeds 1000-1049, 38/50 = 76.0% [62.6, 85.7] on fresh "
+                   "seeds 5000-5049 (2-core AMD EPYC, 2026-12-24; 30 min of training, 21 min of rollouts); the 20 "
+                   "seeds of the demo: 18/20. Chosen on validation seeds 2000-2049 (44/50) before any of them",
+        ),
     )
 }
 
-DEFAULT_POLICY = "transfer_cube_keypoints"  # the one `geoalign demo` loads (its --policy default)
+DEFAULT_POLICY = "transfer_cube_perception_control"  # the one `geoalign demo` loads (its --policy default)
 
 
 def shipped_policy_dir(name: str) -> Path:

@@ -136,9 +136,10 @@ class GeoAlignConfig(PresetConfig):
     pose_teacher_noise: float = 0.0
     # Whether the action head's context holds image tokens. False (with a keypoint readout, rgb_only):
     # the head reads only the instruction, the joint state and the readout's poses, and the images reach
-    # it only through the readout: perception, then control. The rung-1 oracle controller fed the keypoint
-    # readout's predictions solved 20/20 validation episodes where the same readout policy's own
-    # image-reading head solved 6/20, 9/20 fed the true poses (benchmarks/LADDER.md rung 2).
+    # it only through the readout: perception, then control (train it with pose_teacher_prob=1, on the
+    # true poses, as the rung-1 oracle controller was). On transfer_cube the same keypoint readout scored
+    # 6/20 validation episodes beside its own image-reading head, and 20/20 (45/50 on test seeds) feeding
+    # the oracle controller; as one policy with this head, 17/20 (benchmarks/LADDER.md rung 2).
     head_reads_images: bool = True
     horizon: int = 16  # action chunk length H
     replan_every: int = 8  # actions executed from a chunk before replanning (not given in the paper)

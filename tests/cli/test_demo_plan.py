@@ -48,7 +48,9 @@ def test_the_default_policys_recipe_parses_and_ends_at_its_final_policy(tmp_path
     final = entry.final_policy_dir(demos=tmp_path / "demos", run=tmp_path / "policy_run", work=tmp_path / "refine")
     assert ev[ev.index("--ckpt") + 1] == str(final) and final != tmp_path / "policy_run" / "policy"
     trained = [s.name for s in plan_.values() if s.trained]
-    assert trained[:2] == ["policy training", "keypoint readout"] and "start frames" not in trained
+    retrained = [name for name, argv in entry.refine_argv if "train" in argv and "rollouts" not in argv]
+    assert retrained and trained[:1 + len(retrained)] == ["policy training", *retrained]
+    assert "start frames" in plan_ and "start frames" not in trained  # rollouts train nothing
 
 
 def test_from_scratch_runs_the_commands_that_made_the_shipped_policy(tmp_path):
