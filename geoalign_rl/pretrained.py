@@ -120,6 +120,9 @@ _KEYPOINT_RUN = ("--variant", "rgb_only", "--absolute-actions", "--ema-decay", "
                  "--val-every", "500", "--initial-noise", "zeros", "--object-pose-readout", "--pose-readout",
                  "keypoints", "--pose-teacher", "0.5", "--pose-teacher-noise", "0.2")
 
+# The oracle demonstrations both readout entries start from (the cube's pose a training target only).
+_COLLECT_ORACLE = ("demos", "collect", "--task", "aloha/transfer_cube", "--num", "100", "--seed", "0",
+                   "--cameras", "cam_high", "cam_right_wrist", "--image-size", "112", "--oracle")
 # The perception-then-control trainings' shared flags: the keypoint readout, a head without image tokens
 # taught on the true poses.
 _BLIND_RUN = ("--variant", "rgb_only", "--absolute-actions", "--ema-decay", "0.999", "--val-episodes", "10",
@@ -131,6 +134,14 @@ def _rollouts(policy: str, seed: int, episodes: int, max_steps: int, out: str) -
     """``geoalign demos rollouts`` of ``policy`` on transfer_cube, executed as evaluated (``_ENSEMBLED``)."""
     return ("--threads", "1", "demos", "rollouts", policy, "--task", "aloha/transfer_cube", "--seed", str(seed),
             "--episodes", str(episodes), "--max-steps", str(max_steps), *_ENSEMBLED, "--out", out)
+
+
+def _refit(flags: tuple[str, ...], out: str, steps: int, lr_scale: str, pose_demos: tuple[str, ...],
+           shares: tuple[str, ...], init_from: str) -> tuple[str, ...]:
+    """A ``geoalign train`` at lr 1e-4 from ``init_from`` on ``{demos}`` with readout-only ``pose_demos``."""
+    return ("--threads", "1", "train", "--demos", "{demos}", "--out", out, "--steps", str(steps), "--lr", "1e-4",
+            *flags, "--pose-readout-lr-scale", lr_scale, "--pose-demos", *pose_demos, "--pose-share", *shares,
+            "--init-from", init_from)
 
 
 SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
@@ -169,8 +180,7 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
                 "config.json": "3e348286d652f5d46fa87586e26fafce44a12b40462c674e177bd72af9d9df26",
                 "model.safetensors": "b155bba4d76e693c0febc7972adf5a5c8487335f79c38f7436b3b78636b96afd",
             },
-            collect_argv=("demos", "collect", "--task", "aloha/transfer_cube", "--num", "100", "--seed", "0",
-                          "--cameras", "cam_high", "cam_right_wrist", "--image-size", "112", "--oracle"),
+            collect_argv=_COLLECT_ORACLE,
             train_argv=("--threads", "1", "train", "--variant", "rgb_only", "--steps", "12000", "--absolute-actions",
                         "--ema-decay", "0.999", "--val-episodes", "10", "--val-every", "1000",
                         "--initial-noise", "zeros", "--object-pose-readout", "--pose-teacher", "0.5",
@@ -178,17 +188,12 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
             refine_argv=(
                 ("rollouts of the token-readout policy", _rollouts("{run}/policy", 3000, 150, 96, "{work}/rollouts_teach")),
                 ("start frames", _rollouts("{run}/policy", 10000, 2000, 1, "{work}/starts")),
-                ("keypoint readout", (
-                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/kp_3k", "--steps", "3000",
-                    "--lr", "1e-4", *_KEYPOINT_RUN, "--pose-readout-lr-scale", "10",
-                    "--pose-demos", "{work}/rollouts_teach", "{work}/starts", "--pose-share", "0.25", "0.25",
-                    "--init-from", "{run}/policy")),
+                ("keypoint readout", _refit(_KEYPOINT_RUN, "{work}/kp_3k", 3000, "10",
+                                            ("{work}/rollouts_teach", "{work}/starts"), ("0.25", "0.25"), "{run}/policy")),
                 ("rollouts of the keypoint policy", _rollouts("{work}/kp_3k/policy", 3150, 150, 96, "{work}/rollouts_kp")),
-                ("keypoint readout DAgger", (
-                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/kp_dagger", "--steps", "2500",
-                    "--lr", "1e-4", *_KEYPOINT_RUN, "--pose-readout-lr-scale", "5",
-                    "--pose-demos", "{work}/rollouts_teach", "{work}/rollouts_kp", "{work}/starts",
-                    "--pose-share", "0.125", "0.125", "0.25", "--init-from", "{work}/kp_3k/policy")),
+                ("keypoint readout DAgger", _refit(
+                    _KEYPOINT_RUN, "{work}/kp_dagger", 2500, "5", ("{work}/rollouts_teach", "{work}/rollouts_kp",
+                    "{work}/starts"), ("0.125", "0.125", "0.25"), "{work}/kp_3k/policy")),
             ),
             final_policy="{work}/kp_dagger/policy",
             eval_argv=_ENSEMBLED,
@@ -211,23 +216,17 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
                 "config.json": "c94b4351a2be78b58698301f4039a1868ff88a1e7c847fbd7da67721358196ce",
                 "model.safetensors": "1a7ab89d498c50ab711e6b034efedb4c76855986bf5b27103172f2b58940bc0d",
             },
-            collect_argv=("demos", "collect", "--task", "aloha/transfer_cube", "--num", "100", "--seed", "0",
-                          "--cameras", "cam_high", "cam_right_wrist", "--image-size", "112", "--oracle"),
+            collect_argv=_COLLECT_ORACLE,
             train_argv=("--threads", "1", "train", "--steps", "6000", *_BLIND_RUN, "--pose-readout-lr-scale", "3"),
             refine_argv=(
                 ("start frames", _rollouts("{run}/policy", 10000, 2000, 1, "{work}/starts")),
                 ("rollouts of the first policy", _rollouts("{run}/policy", 3000, 150, 96, "{work}/rollouts_1")),
-                ("readout DAgger 1", (
-                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/dagger_1", "--steps", "4000",
-                    "--lr", "1e-4", *_BLIND_RUN, "--pose-readout-lr-scale", "5",
-                    "--pose-demos", "{work}/rollouts_1", "{work}/starts", "--pose-share", "0.25", "0.25",
-                    "--init-from", "{run}/policy")),
+                ("readout DAgger 1", _refit(_BLIND_RUN, "{work}/dagger_1", 4000, "5", ("{work}/rollouts_1", "{work}/starts"),
+                                            ("0.25", "0.25"), "{run}/policy")),
                 ("rollouts of the DAgger policy", _rollouts("{work}/dagger_1/policy", 3150, 150, 96, "{work}/rollouts_2")),
-                ("readout DAgger 2", (
-                    "--threads", "1", "train", "--demos", "{demos}", "--out", "{work}/dagger_2", "--steps", "2500",
-                    "--lr", "1e-4", *_BLIND_RUN, "--pose-readout-lr-scale", "5",
-                    "--pose-demos", "{work}/rollouts_1", "{work}/rollouts_2", "{work}/starts",
-                    "--pose-share", "0.125", "0.125", "0.25", "--init-from", "{work}/dagger_1/policy")),
+                ("readout DAgger 2", _refit(
+                    _BLIND_RUN, "{work}/dagger_2", 2500, "5", ("{work}/rollouts_1", "{work}/rollouts_2", "{work}/starts"),
+                    ("0.125", "0.125", "0.25"), "{work}/dagger_1/policy")),
             ),
             final_policy="{work}/dagger_2/policy",
             eval_argv=_ENSEMBLED,
