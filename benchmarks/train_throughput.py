@@ -286,8 +286,10 @@ def main_eval(args: argparse.Namespace) -> None:
         checkpoints[v] = args.work / f"eval_policy_{preset}_{v}"
         if not (checkpoints[v] / "config.json").is_file():
             print(f"saving a fresh {preset} {v} policy to {checkpoints[v]} ...", flush=True)
-            eval_child("now", REPO, ["--make-checkpoint", "--preset", preset, "--variant", v, "--tasks", tasks[0],
-                                     "--out", str(checkpoints[v])], args, log)
+            # made by the baseline tree: the newer tree reads an older config (GeoAlignConfig.ADDED_FIELDS), an
+            # older tree refuses the fields added since
+            eval_child("base", base_tree, ["--make-checkpoint", "--preset", preset, "--variant", v, "--tasks", tasks[0],
+                                           "--out", str(checkpoints[v])], args, log)
     print(f"machine: {machine()}")
     print(f"torch threads per run: {args.threads or 'torch default'}; {episodes} episodes (seeds {args.seed}..) per task, "
           f"max steps {max_steps or 'the task budget'}; {repeats} repeats; modes {', '.join(modes)} "
