@@ -18,7 +18,10 @@ camera costs a fixed ~70-80 ms per step under lavapipe whatever its resolution.
 **State layout (Panda).** 16 values: the 9 joint positions ``panda_joint1..7``,
 ``panda_finger_joint1..2`` (rad, m), then the TCP pose in the robot base frame's world coordinates
 ``tcp_x, tcp_y, tcp_z`` (m) and ``tcp_qw, tcp_qx, tcp_qy, tcp_qz``. A robot without a TCP link
-serves its joint positions only. ``env.state_layout`` names every entry.
+serves its joint positions only. ``env.state_layout`` names every entry. With ``oracle=True``
+(:data:`ORACLE_OBJECTS` tasks) the task objects' true poses follow, ManiSkill's privileged state:
+``oracle/<object>/<coordinate>`` in world metres (PushCube-v1: the cube's ``x, y, z``, then the
+target's ``x, y``), the labels of a learned pose readout and the input of a state-only policy.
 
 **Control modes.** ``pd_ee_delta_pose`` (default, 7-D: xyz delta, axis-angle delta, gripper),
 ``pd_ee_delta_pos`` (4-D), ``pd_joint_delta_pos`` (8-D), and ``pd_joint_pos`` (8-D, what ManiSkill's
@@ -53,11 +56,37 @@ from geoalign_rl.config import ConfigError, PresetConfig, check
 from geoalign_rl.envs.schema import action_spec, as_image_size, done_spec, observation_spec, reward_spec
 from geoalign_rl.envs.schema import hwc_to_chw, observation_tensordict, reset_output, reset_seed, step_output
 
-__all__ = ["ManiSkillWrapper", "ManiSkillEnv", "ManiSkillConfig", "CameraPose", "CONTROL_MODES"]
+__all__ = ["ManiSkillWrapper", "ManiSkillEnv", "ManiSkillConfig", "CameraPose", "CONTROL_MODES", "ORACLE_OBJECTS",
+           "oracle_layout"]
 
 # Control modes this project uses (the demos are converted to one of these).
 CONTROL_MODES = ("pd_ee_delta_pose", "pd_ee_delta_pos", "pd_joint_delta_pos", "pd_joint_pos")
 _TCP_LAYOUT = ("tcp_x", "tcp_y", "tcp_z", "tcp_qw", "tcp_qx", "tcp_qy", "tcp_qz")
+_POSE_COORDINATES = ("x", "y", "z", "qw", "qx", "qy", "qz")  # an actor's raw_pose, in this order
+
+# ManiSkill env id -> the objects its oracle observation serves: (name, the task's actor attribute, the
+# coordinates of the actor's world pose served). Each is what the task randomizes and its success reads
+# (mani_skill/envs/tasks/tabletop): PushCube/PullCube place an unrotated cube and the target disc
+# (whose height is fixed, so x, y); PickCube and StackCube also turn the cubes about z (so the quaternion).
+ORACLE_OBJECTS: Mapping[str, tuple[tuple[str, str, tuple[str, ...]], ...]] = MappingProxyType({
+    "PushCube-v1": (("cube", "obj", ("x", "y", "z")), ("goal", "goal_region", ("x", "y"))),
+    "PullCube-v1": (("cube", "obj", ("x", "y", "z")), ("goal", "goal_region", ("x", "y"))),
+    "PickCube-v1": (("cube", "cube", _POSE_COORDINATES), ("goal", "goal_site", ("x", "y", "z"))),
+    "StackCube-v1": (("cube_a", "cubeA", _POSE_COORDINATES), ("cube_b", "cubeB", _POSE_COORDINATES)),
+})
+
+
+def oracle_layout(env_id: str) -> tuple[str, ...]:
+    """The names of the oracle entries ``ManiSkillEnv(env_id, oracle=True)`` appends to its state.
+
+    Example:
+        >>> oracle_layout("PushCube-v1")
+        ('oracle/cube/x', 'oracle/cube/y', 'oracle/cube/z', 'oracle/goal/x', 'oracle/goal/y')
+    """
+    if env_id not in ORACLE_OBJECTS:
+        raise ConfigError(f"oracle=True is invalid for {env_id!r}: the oracle observation exists for "
+                          f"{sorted(ORACLE_OBJECTS)}")
+    return tuple(f"oracle/{name}/{c}" for name, _, coords in ORACLE_OBJECTS[env_id] for c in coords)
 
 
 @dataclass(frozen=True)
@@ -74,10 +103,11 @@ class ManiSkillConfig(PresetConfig):
     """Settings of a ManiSkill env (everything :class:`ManiSkillEnv` takes besides the env id)."""
 
     # What the policy sees.
-    cameras: tuple[str, ...] = ("base_camera", "hand_camera")  # served in this order
+    cameras: tuple[str, ...] = ("base_camera", "hand_camera")  # served in this order; (): no image (nothing rendered)
     image_size: tuple[int, int] = (128, 128)  # (H, W) of every camera
     depth: bool = False  # also serve metric depth per camera (float32 metres)
     camera_params: bool = True  # also serve intrinsics / extrinsics per camera
+    oracle: bool = False  # append the task objects' true poses to the state (ORACLE_OBJECTS; privileged)
     # What the policy does.
     control_mode: str = "pd_ee_delta_pose"  # one of CONTROL_MODES
     # ManiSkill reward mode (normalized_dense, dense, sparse); None: normalized_dense where the task
@@ -98,7 +128,7 @@ class ManiSkillConfig(PresetConfig):
     def __post_init__(self):
         self.image_size = as_image_size(self.image_size)
         self.cameras = tuple(self.cameras)
-        check(len(self.cameras) > 0, "cameras", self.cameras, "at least one camera name")
+        check(not self.depth or len(self.cameras) > 0, "depth", self.depth, "False without a camera")
         check(len(set(self.cameras)) == len(self.cameras), "cameras", self.cameras, "distinct names")
         check(self.control_mode in CONTROL_MODES, "control_mode", self.control_mode, f"one of {CONTROL_MODES}")
         check(self.backend in ("auto", "cpu", "cuda"), "backend", self.backend, "'auto', 'cpu' or 'cuda'")
@@ -142,6 +172,7 @@ class ManiSkillWrapper(_EnvWrapper):
         max_episode_steps: episode budget (``truncated`` once reached); ``None`` keeps the env's.
         depth: serve metric depth (the env's obs mode must include depth).
         camera_params: serve intrinsics and extrinsics.
+        oracle: append the task objects' true poses to the state (:data:`ORACLE_OBJECTS`).
 
     Attributes:
         camera_names, image_size, camera_zoom (none), state_layout, action_dim, action_layout, instruction, max_episode_steps.
@@ -169,8 +200,10 @@ class ManiSkillWrapper(_EnvWrapper):
             raise ConfigError(
                 f"env.num_envs={base.num_envs} is invalid: expected 1 (batch with make_batched_env)"
             )
-        if "rgb" not in str(base.obs_mode):
-            raise ConfigError(f"env obs_mode={base.obs_mode!r} is invalid: expected 'rgb' or 'rgb+depth'")
+        cameras = kwargs.get("cameras")
+        if "rgb" not in str(base.obs_mode) and not (cameras is not None and len(cameras) == 0):
+            raise ConfigError(f"env obs_mode={base.obs_mode!r} is invalid: expected 'rgb' or 'rgb+depth' "
+                              "(or cameras=() for a state-only env)")
         if kwargs.get("depth") and "depth" not in str(base.obs_mode):
             raise ConfigError(
                 f"depth=True needs an obs_mode with depth, got obs_mode={base.obs_mode!r}: use 'rgb+depth'"
@@ -184,6 +217,7 @@ class ManiSkillWrapper(_EnvWrapper):
         max_episode_steps: int | None = None,
         depth: bool = False,
         camera_params: bool = True,
+        oracle: bool = False,
     ):
         base = env.unwrapped
         available = tuple(base._sensors)
@@ -194,11 +228,20 @@ class ManiSkillWrapper(_EnvWrapper):
                 f"cameras {missing} are not on {base.spec.id if base.spec else type(base).__name__}: it has "
                 f"{available} (hand_camera needs robot_uids='panda_wristcam'; add others with extra_cameras)"
             )
-        sizes = {(base._sensors[c].config.height, base._sensors[c].config.width) for c in cameras}
+        # (): no image is served, and the size is the sensors' (the one a camera policy would see)
+        sizes = {(base._sensors[c].config.height, base._sensors[c].config.width) for c in cameras or available[:1]}
         if len(sizes) != 1:
             raise ConfigError(f"cameras {cameras} have different image sizes {sorted(sizes)}: expected one size")
         self.camera_names = cameras
         self.image_size = sizes.pop()
+        env_id = base.spec.id if base.spec else type(base).__name__
+        # (actor, indices into its raw pose) per object; the layout checks the env id
+        self._oracle = ()
+        if oracle:
+            oracle_layout(env_id)  # a clear error for a task without the oracle observation
+            self._oracle = tuple((getattr(base, attr), [_POSE_COORDINATES.index(c) for c in coords])
+                                 for _, attr, coords in ORACLE_OBJECTS[env_id])
+        self._oracle_layout = oracle_layout(env_id) if oracle else ()
         self.instruction = instruction
         self.depth = bool(depth)
         self.camera_params = bool(camera_params)
@@ -219,7 +262,7 @@ class ManiSkillWrapper(_EnvWrapper):
         base = env.unwrapped
         joints = tuple(j.name for j in base.agent.robot.get_active_joints())
         self._has_tcp = hasattr(base.agent, "tcp")
-        self.state_layout = joints + (_TCP_LAYOUT if self._has_tcp else ())
+        self.state_layout = joints + (_TCP_LAYOUT if self._has_tcp else ()) + self._oracle_layout
         space = base.single_action_space
         self.action_dim = int(np.prod(space.shape))
         self.action_layout = _action_layout(base.agent.controller)
@@ -277,6 +320,8 @@ class ManiSkillWrapper(_EnvWrapper):
         state = [obs["agent"]["qpos"][0]]
         if self._has_tcp:
             state.append(self._env.unwrapped.agent.tcp.pose.raw_pose[0])
+        for actor, coordinates in self._oracle:
+            state.append(actor.pose.raw_pose[0, coordinates])
         return observation_tensordict(
             images,
             torch.cat(state),
@@ -342,7 +387,8 @@ class ManiSkillEnv(ManiSkillWrapper):
             instruction=instruction,
             max_episode_steps=config.max_episode_steps,
             depth=config.depth,
-            camera_params=config.camera_params,
+            camera_params=config.camera_params and bool(config.cameras),
+            oracle=config.oracle,
             device=device,
         )
 
@@ -369,7 +415,7 @@ class ManiSkillEnv(ManiSkillWrapper):
         robot = config.robot_uids or ("panda_wristcam" if "hand_camera" in config.cameras else None)
         h, w = config.image_size
         kwargs = dict(
-            obs_mode="rgb+depth" if config.depth else "rgb",
+            obs_mode=("rgb+depth" if config.depth else "rgb") if config.cameras else "state_dict",
             control_mode=config.control_mode,
             reward_mode=reward_mode,
             sim_backend=sim_backend,

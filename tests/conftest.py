@@ -45,8 +45,9 @@ def bright_square_batch(n, generator, low, high, size=32):
 
 
 def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "cam_right_wrist"),
-                             task="aloha/plate_top", oracle_dims=0):
-    """Writes random ALOHA-shaped episodes (14-D state and action, 28x28 uint8 cameras) to a store at ``root``.
+                             task="aloha/plate_top", oracle_dims=0, state_dim=14, action_dim=14):
+    """Writes random ALOHA-shaped episodes (14-D state and action, 28x28 uint8 cameras) to a store at ``root``
+    (another robot's with ``state_dim``, ``action_dim``: ManiSkill's Panda has 16 and 7).
 
     With the tiny policy's horizon 16 most of their chunks are padded, which the training tests rely on.
     ``oracle_dims > 0``: the state has that many more (random) entries and the store says it was collected
@@ -61,7 +62,8 @@ def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "ca
     metadata = {"collect": {"oracle": True}} if oracle_dims else None
     with DemoWriter(root, metadata=metadata) as writer:
         for seed, T in enumerate(lengths):
-            frames = {keys.STATE: torch.randn(T, 14 + oracle_dims, generator=g), keys.ACTION: torch.randn(T, 14, generator=g),
+            frames = {keys.STATE: torch.randn(T, state_dim + oracle_dims, generator=g),
+                      keys.ACTION: torch.randn(T, action_dim, generator=g),
                       ("next", keys.DONE): torch.arange(T).eq(T - 1).unsqueeze(-1)}
             for cam in cameras:
                 frames[keys.image_key(cam)] = torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8, generator=g)

@@ -113,7 +113,8 @@ def _add_env_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-size", type=positive_int, help="square image size (default: the env preset's)")
     p.add_argument("--no-depth", action="store_true", help="do not record depth")
     p.add_argument("--oracle", action="store_true",
-                   help="ALOHA tasks: append the task objects' poses to the state (privileged, for state-only policies)")
+                   help="ALOHA and ManiSkill tasks: append the task objects' poses to the state (privileged: a state-only "
+                        "policy's input, a pose readout's labels)")
 
 
 def _env_overrides(args: argparse.Namespace) -> dict:

@@ -47,8 +47,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--state-dropout", type=float, metavar="P",
                    help="probability of replacing the head's state token by a learned mask token in training, so the "
                    "policy cannot lean on its joint state alone (GR00T N1.6; paper preset 0.8, cpu preset 0)")
+    p.add_argument("--cameras", nargs="+", metavar="NAME",
+                   help="the store's cameras the policy reads, in this order (default: all of them)")
+    p.add_argument("--no-images", action="store_true",
+                   help="read no camera of the store: a state-only policy (--variant rgb_only), e.g. the oracle "
+                   "controller of a store collected with cameras and --oracle")
     p.add_argument("--object-pose-readout", action="store_true",
-                   help="an ALOHA store collected with cameras and --oracle: read the joint state only and predict the "
+                   help="a store collected with cameras and --oracle (ALOHA, ManiSkill): read the robot's own state "
+                   "only and predict the "
                    "objects' poses from the images (an auxiliary loss), feeding the prediction to the action head as "
                    "the oracle policy is fed the true poses; the policy needs no privileged input at evaluation")
     p.add_argument("--pose-readout", metavar="KIND",
@@ -95,6 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from geoalign_rl.config import ConfigError
     from geoalign_rl.training.behavior_cloning import policy_config_for_store, train_policy
     from geoalign_rl.training.config import TrainConfig
     from geoalign_rl.training.distributed import destroy_distributed, init_distributed, launched_by_torchrun
@@ -112,6 +119,10 @@ def run(args: argparse.Namespace) -> int:
                                           ("pose_readout", args.pose_readout),
                                           ("pose_teacher_prob", args.pose_teacher),
                                           ("pose_teacher_noise", args.pose_teacher_noise)) if v is not None}
+    if args.no_images and args.cameras:
+        raise ConfigError(f"--cameras {' '.join(args.cameras)} and --no-images contradict each other: give one")
+    if args.no_images or args.cameras:
+        policy_overrides["camera_names"] = () if args.no_images else tuple(args.cameras)
     if args.no_head_images:
         policy_overrides["head_reads_images"] = False
     if args.absolute_actions:

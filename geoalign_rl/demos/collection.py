@@ -93,7 +93,7 @@ class CollectConfig(PresetConfig):
     image_size: int | tuple[int, int] | None = None  # None: the env preset's (128 cpu, 224 paper)
     camera_zoom: dict[str, float] | None = None  # MuJoCo envs: {camera: zoom factor} (MujocoConfig.camera_zoom)
     depth: bool = True  # record metric depth per camera (the geometry pipeline needs it)
-    oracle: bool = False  # ALOHA: append the task objects' poses to the state (privileged observation)
+    oracle: bool = False  # append the task objects' poses to the state (privileged; ALOHA, ManiSkill ORACLE_OBJECTS)
     env_preset: str = "cpu"  # the env's preset (image size)
     # DART noise injection (ALOHA's scripted experts, registered policy experts): the std (rad) of the
     # correlated noise added to the executed arm-joint targets (grippers untouched); frames keep the
@@ -124,8 +124,12 @@ class CollectConfig(PresetConfig):
         check(self.num is not None, "num", self.num, "a number of demonstrations (or a regime that names this task)")
         check(self.num > 0, "num", self.num, "a positive number of demonstrations")
         check(self.seed >= 0, "seed", self.seed, "a non-negative seed")
-        check(not self.oracle or self.task.startswith("aloha/"), "oracle", self.oracle,
-              f"False for {self.task!r}: the oracle observation exists for aloha/ tasks only")
+        check(not self.oracle or self.task.startswith(("aloha/", "maniskill/")), "oracle", self.oracle,
+              f"False for {self.task!r}: the oracle observation exists for aloha/ and maniskill/ tasks only")
+        if self.oracle and self.task.startswith("maniskill/"):
+            from geoalign_rl.envs.maniskill import oracle_layout
+
+            oracle_layout(self.task.split("/", 1)[1])  # a clear error for a ManiSkill task without it
         check(not self.camera_zoom or self.task.startswith("aloha/"), "camera_zoom", self.camera_zoom,
               f"None for {self.task!r}: camera zoom exists for the MuJoCo (aloha/) tasks only")
         check(isinstance(self.action_noise, (int, float)) and math.isfinite(self.action_noise) and self.action_noise >= 0,

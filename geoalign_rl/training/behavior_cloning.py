@@ -56,9 +56,10 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     relative to the state only for ALOHA stores (absolute joint targets: ``ALOHA_RELATIVE_DIMS``), and
     absolute otherwise (ManiSkill's and LIBERO's delta actions). ``overrides`` win over both.
 
-    ``object_pose_readout=True`` (an ALOHA store collected with cameras and ``--oracle``): the policy
-    reads the 14-D joint state only and predicts the store's oracle entries (the objects' poses) from
-    its images (``GeoAlignConfig.object_pose_dim``), instead of reading them as an oracle policy does.
+    ``object_pose_readout=True`` (an ALOHA or ManiSkill store collected with cameras and ``--oracle``):
+    the policy reads the robot's own state only (ALOHA's 14 joints; ManiSkill's joints and TCP pose)
+    and predicts the store's oracle entries (the objects' poses) from its images
+    (``GeoAlignConfig.object_pose_dim``), instead of reading them as an oracle policy does.
     """
     from geoalign_rl.demos import DemoStore
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -95,15 +96,14 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     overrides.setdefault("camera_zoom", _store_camera_zoom(store, cameras))
     state_dim = schema["/".join(keys.STATE)]["shape"][-1]
     if object_pose_readout:
-        from geoalign_rl.envs.aloha import ALOHA_STATE_LAYOUT
-
-        if not (oracle and cameras and all(e.task.startswith("aloha/") for e in store.episodes)):
-            raise ConfigError(f"object_pose_readout=True is invalid for {store.root}: expected an ALOHA store collected "
-                              f"with cameras and --oracle (the poses it predicts are the oracle entries), got "
-                              f"oracle={oracle}, cameras={cameras}")
-        proprio = len(ALOHA_STATE_LAYOUT)
-        overrides.setdefault("object_pose_dim", int(state_dim) - proprio)
-        state_dim, oracle = proprio, False
+        tasks = {e.task for e in store.episodes}
+        if not (oracle and cameras and len(tasks) == 1):
+            raise ConfigError(f"object_pose_readout=True is invalid for {store.root}: expected a store of one task "
+                              f"collected with cameras and --oracle (the poses it predicts are the oracle entries), "
+                              f"got oracle={oracle}, cameras={cameras}, tasks={sorted(tasks)}")
+        pose_dim = _oracle_dim(tasks.pop(), int(state_dim))
+        overrides.setdefault("object_pose_dim", pose_dim)
+        state_dim, oracle = int(state_dim) - pose_dim, False
     overrides.setdefault("oracle_state", oracle)
     action_dim = schema[keys.ACTION]["shape"][-1]
     return GeoAlignConfig.from_preset(
@@ -114,6 +114,20 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
         action_dim=int(action_dim),
         **overrides,
     )
+
+
+def _oracle_dim(task: str, state_dim: int) -> int:
+    """How many of a ``state_dim``-D oracle state of ``task`` are oracle entries (the objects' poses): all but
+    ALOHA's 14 joints, or ManiSkill's :func:`~geoalign_rl.envs.maniskill.oracle_layout` of the env."""
+    if task.startswith("aloha/"):
+        from geoalign_rl.envs.aloha import ALOHA_STATE_LAYOUT
+
+        return state_dim - len(ALOHA_STATE_LAYOUT)
+    if task.startswith("maniskill/"):
+        from geoalign_rl.envs.maniskill import oracle_layout
+
+        return len(oracle_layout(task.split("/", 1)[1]))
+    raise ConfigError(f"task {task!r} has no oracle observation: expected an aloha/ or maniskill/ task")
 
 
 def train_policy(

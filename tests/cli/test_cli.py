@@ -124,6 +124,25 @@ def test_readout_flags_reach_the_policy_config_and_need_the_readout(tmp_path, mo
     assert "head_reads_images=False is invalid" in capsys.readouterr().err
 
 
+def test_train_cameras_pick_the_stores_views_and_no_images_trains_a_state_only_policy(
+        tmp_path, monkeypatch, capsys, aloha_shaped_store):
+    """One store with cameras trains the camera policy, a one-camera policy or a state-only controller."""
+    seen = {}
+    monkeypatch.setattr("geoalign_rl.training.behavior_cloning.train_policy",
+                        lambda demos, out, *, policy_config, **kw: seen.setdefault("config", policy_config) and out)
+    argv = ["train", "--demos", str(aloha_shaped_store), "--out", str(tmp_path / "run"), "--preset", "tiny",
+            "--variant", "rgb_only"]
+    for extra, cameras in (([], ("cam_high", "cam_right_wrist")), (["--cameras", "cam_right_wrist"], ("cam_right_wrist",)),
+                           (["--no-images"], ())):
+        seen.clear()
+        assert main([*argv, *extra]) == 0
+        assert seen["config"].camera_names == cameras
+    assert main([*argv, "--cameras", "cam_low"]) == 2
+    assert "cameras ['cam_low'] are not in the demonstrations" in capsys.readouterr().err
+    assert main([*argv, "--cameras", "cam_high", "--no-images"]) == 2
+    assert "--cameras cam_high and --no-images contradict each other" in capsys.readouterr().err
+
+
 def test_demos_rollouts_records_a_readout_policys_episodes(tmp_path):
     """`demos rollouts` records a readout policy's episodes on the oracle env (the joint state, then the poses)."""
     import json

@@ -152,9 +152,12 @@ def test_the_oracle_observation_is_refused_before_collecting_for_a_task_without_
     from geoalign_rl.config import ConfigError
     from geoalign_rl.demos.collection import CollectConfig
 
-    with pytest.raises(ConfigError, match="aloha/ tasks only"):
-        CollectConfig(task="maniskill/PushCube-v1", num=1, oracle=True)
+    with pytest.raises(ConfigError, match="aloha/ and maniskill/ tasks only"):
+        CollectConfig(task="libero_goal/open_the_top_drawer", num=1, oracle=True)
+    with pytest.raises(ConfigError, match="oracle=True is invalid for 'PlugCharger-v1'"):
+        CollectConfig(task="maniskill/PlugCharger-v1", num=1, oracle=True)
     assert CollectConfig(task="aloha/transfer_cube", num=1, oracle=True).env_overrides()["oracle"] is True
+    assert CollectConfig(task="maniskill/PushCube-v1", num=1, oracle=True).env_overrides()["oracle"] is True
 
 
 def test_noise_injection_perturbs_what_runs_and_keeps_the_experts_action(toy_task, tmp_path):

@@ -149,3 +149,33 @@ def test_bad_settings_are_clear_errors():
         ManiSkillConfig(image_size=(0, 8))
     with pytest.raises(KeyError, match="close matches"):
         make_env("maniskill/PickCub-v1")
+
+
+def test_a_state_only_oracle_env_serves_the_true_poses_and_renders_nothing():
+    """cameras=() builds ManiSkill without a sensor observation (state_dict); oracle=True appends the cube's
+    and the target's positions, read from the simulator, after the 16 robot entries."""
+    from geoalign_rl.envs.maniskill import oracle_layout
+
+    env = make_env("maniskill/PushCube-v1", cameras=(), oracle=True, depth=False)
+    try:
+        check_env_specs(env)
+        assert env.camera_names == () and env._env.unwrapped.obs_mode == "state_dict"
+        assert env.state_layout[16:] == oracle_layout("PushCube-v1") == (
+            "oracle/cube/x", "oracle/cube/y", "oracle/cube/z", "oracle/goal/x", "oracle/goal/y")
+        for seed in (3, 4):
+            env.set_seed(seed)
+            td = env.reset()
+            assert list(td.get(keys.IMAGE, {}).keys()) == []  # no camera served
+            base = env._env.unwrapped
+            state = td[keys.STATE]
+            assert state.shape == (21,)
+            torch.testing.assert_close(state[16:19], base.obj.pose.p[0])
+            torch.testing.assert_close(state[19:], base.goal_region.pose.p[0, :2])
+            td = env.rand_step(td)
+            torch.testing.assert_close(td["next", *keys.STATE][16:19], base.obj.pose.p[0])
+    finally:
+        env.close()
+    with pytest.raises(ConfigError, match="oracle=True is invalid for 'PegInsertionSide-v1'"):
+        oracle_layout("PegInsertionSide-v1")
+    with pytest.raises(ConfigError, match="depth"):
+        ManiSkillConfig(cameras=(), depth=True)

@@ -148,6 +148,15 @@ def test_an_object_pose_readout_trains_on_the_oracle_entries_and_evaluates_witho
     with pytest.raises(ConfigError, match="collected with cameras and --oracle"):
         policy_config_for_store(DemoStore(write_aloha_shaped_store(tmp_path / "plain")), "tiny", "rgb_only",
                                 object_pose_readout=True)
+    # ManiSkill: the robot's 16 entries (joints, TCP pose) stay the state, the env's oracle layout is predicted
+    pushcube = write_aloha_shaped_store(tmp_path / "pushcube", cameras=("base_camera",), task="maniskill/PushCube-v1",
+                                        state_dim=16, action_dim=7, oracle_dims=5)
+    ms = policy_config_for_store(DemoStore(pushcube), "tiny", "rgb_only", object_pose_readout=True)
+    assert (ms.state_dim, ms.object_pose_dim, ms.action_dim, ms.oracle_state) == (16, 5, 7, False)
+    libero = write_aloha_shaped_store(tmp_path / "libero", cameras=("agentview",), task="libero_goal/open_the_top_drawer",
+                                      oracle_dims=5)
+    with pytest.raises(ConfigError, match="has no oracle observation"):
+        policy_config_for_store(DemoStore(libero), "tiny", "rgb_only", object_pose_readout=True)
 
     train = TrainConfig.from_preset("tiny", steps=4, ckpt_every=2, log_every=1, val_episodes=1, val_every=2)
     policy_dir = train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False)
