@@ -10,7 +10,7 @@ file is refused, never used.
 
 Example:
     >>> sorted(SHIPPED_POLICIES)
-    ['transfer_cube_keypoints', 'transfer_cube_perception_control', 'transfer_cube_pixels']
+    ['push_cube_perception_control', 'transfer_cube_keypoints', 'transfer_cube_perception_control', 'transfer_cube_pixels']
     >>> entry = SHIPPED_POLICIES["transfer_cube_pixels"]
     >>> entry.task, entry.variant
     ('aloha/transfer_cube', 'rgb_only')
@@ -234,6 +234,27 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
             result="42/50 = 84.0% [71.5, 91.7] on held-out seeds 1000-1049, 38/50 = 76.0% [62.6, 85.7] on fresh "
                    "seeds 5000-5049 (2-core AMD EPYC, 2026-12-24; 30 min of training, 21 min of rollouts); the 20 "
                    "seeds of the demo: 18/20. Chosen on validation seeds 2000-2049 (44/50) before any of them",
+        ),
+        # The same recipe on ManiSkill (benchmarks/LADDER.md, rung 2, "ManiSkill PushCube-v1"): 150 motion-planner
+        # demonstrations with the oracle observation (the cube's and the target's positions: training targets
+        # only), base_camera at 128x128 (the ManiSkill cpu preset's size), one training from scratch; no DAgger.
+        ShippedPolicy(
+            name="push_cube_perception_control",
+            task="maniskill/PushCube-v1",
+            variant="rgb_only",
+            sha256={
+                "config.json": "b303888a3edf473a91d6a7715c78f0c92b8ec6e08d7019d7d959d9ed02181fdf",
+                "model.safetensors": "a21080525f13371058085fd46c2e2b4dd3f51fe711788942849f9c8e88ce6ef6",
+            },
+            collect_argv=("demos", "collect", "--task", "maniskill/PushCube-v1", "--num", "150", "--seed", "0",
+                          "--cameras", "base_camera", "--image-size", "128", "--oracle", "--no-depth"),
+            train_argv=("--threads", "1", "train", "--steps", "6000", *_BLIND_RUN, "--pose-readout-lr-scale", "3"),
+            eval_argv=_ENSEMBLED,
+            demo_seeds=(0, 152),
+            result="45/50 = 90.0% [78.6, 95.7] on held-out seeds 1000-1049, 41/50 = 82.0% [69.2, 90.2] on fresh "
+                   "seeds 5000-5049 (2-core AMD EPYC, 2026-12-24; 10 min of training, 18.5 min of demonstrations). "
+                   "Its execution (ACT ensembling) was kept on validation seeds 2000-2049, 44/50 against 43/50 with "
+                   "8-step chunks, measured after the test seeds had been evaluated with ensembling",
         ),
     )
 }

@@ -63,3 +63,25 @@ def test_a_store_of_expert_demonstrations_is_not_appended_to(tmp_path):
     root = write_aloha_shaped_store(tmp_path / "demos", lengths=(3,))
     with pytest.raises(ConfigError, match="is not a rollout store"):
         record_rollouts(_actor(object_pose_dim=13), "aloha/transfer_cube", root, seeds=[0], max_episode_steps=2)
+
+
+def test_a_maniskill_readout_policys_rollouts_hold_the_true_cube_and_target(tmp_path):
+    """PushCube-v1 (sapien_cpu): the perception-then-control policy of the ManiSkill rung (a keypoint readout,
+    a head without images) rolls out on the oracle env; each frame keeps the 16 robot entries, then the
+    cube's and the target's true positions (the readout's DAgger labels)."""
+    pytest.importorskip("mani_skill")
+    torch.manual_seed(0)
+    cfg = tiny_config(variant="rgb_only", camera_names=("base_camera",), image_size=(32, 32), state_dim=16,
+                      action_dim=7, processor={"relative_action_dims": ()}, initial_noise="zeros",
+                      object_pose_dim=5, pose_readout="keypoints", head_reads_images=False, gep={"num_views": 1})
+    actor = make_policy(cfg).eval()
+    report = record_rollouts(actor, "maniskill/PushCube-v1", tmp_path / "rollouts", seeds=[3000], ensemble_decay=0.01,
+                             max_episode_steps=3, policy_name="tiny")
+    assert (report.episodes, report.successes) == (1, 0)
+    frames = DemoStore(tmp_path / "rollouts").frames
+    state = frames[keys.STATE]  # [3, 16 + 5]
+    assert state.shape == (3, 21) and frames[keys.image_key("base_camera")].shape == (3, 3, 32, 32)
+    cube, goal = state[:, 16:19], state[:, 19:]
+    assert bool((cube[:, 2] > 0.015).all()) and bool((cube[:, :2].abs() <= 0.1 + 1e-4).all())  # on the table
+    torch.testing.assert_close(goal[:, 1], cube[:, 1], atol=1e-4, rtol=0)  # PushCube: the target beside the cube
+    assert bool((goal[:, 0] - cube[:, 0] > 0.1).all())
