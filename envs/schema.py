@@ -95,14 +95,20 @@ def observation_spec(
     camera_params: bool,
     instruction: str,
 ) -> Composite:
-    """The observation spec: images (+ depth, + calibration), state, instruction, success, seed."""
+    """The observation spec: images (+ depth, + calibration), state, instruction, success, seed.
+
+    Without a camera there is no image, depth or calibration entry at all: an empty nested entry is
+    dropped by TorchRL's step bookkeeping at some steps and not others, which breaks the stacking of
+    collectors and ``ParallelEnv``.
+    """
     h, w = image_size
     spec = Composite()
-    spec[keys.IMAGE] = Composite({cam: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for cam in cameras})
+    if cameras:
+        spec[keys.IMAGE] = Composite({cam: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for cam in cameras})
     spec[keys.STATE] = Unbounded(shape=(state_dim,), dtype=torch.float32)
-    if depth:
+    if depth and cameras:
         spec[keys.DEPTH] = Composite({cam: Unbounded(shape=(h, w), dtype=torch.float32) for cam in cameras})
-    if camera_params:
+    if camera_params and cameras:
         spec[keys.CAMERA] = Composite()
         for cam in cameras:
             spec[keys.intrinsic_key(cam)] = Unbounded(shape=(3, 3), dtype=torch.float32)
@@ -212,26 +218,23 @@ def observation_tensordict(
     """One observation of the schema, every entry at its key from :mod:`geoalign_rl.keys`.
 
     Args:
-        images: ``{camera: uint8 [3, H, W]}`` in serving order (``{}`` serves an empty image entry).
+        images: ``{camera: uint8 [3, H, W]}`` in serving order (``{}``: no image entry, as in the spec).
         state: the proprioceptive state (array or tensor), served as float32 ``[state_dim]``.
         success: the task's success now (bool, or a one-element tensor).
         seed: the episode's seed (``-1`` when it was reset without one).
         instruction: the language instruction (a ``NonTensorData`` entry).
-        depths: ``{camera: float32 [H, W] metres}``; ``None`` serves no depth entry.
-        calibration: ``{camera: (intrinsic [3, 3], extrinsic [4, 4])}``; ``None`` serves none.
+        depths: ``{camera: float32 [H, W] metres}``; ``None`` (or ``{}``) serves no depth entry.
+        calibration: ``{camera: (intrinsic [3, 3], extrinsic [4, 4])}``; ``None`` (or ``{}``) serves none.
         device: moves the tensors there (before the instruction is set) unless it is already theirs.
     """
     td = TensorDict(batch_size=())
-    td[keys.IMAGE] = TensorDict(batch_size=())
     for cam, image in images.items():
         td[keys.image_key(cam)] = image
     td[keys.STATE] = torch.as_tensor(state, dtype=torch.float32)
-    if depths is not None:
-        td[keys.DEPTH] = TensorDict(batch_size=())
+    if depths:
         for cam, depth in depths.items():
             td[keys.depth_key(cam)] = depth
-    if calibration is not None:
-        td[keys.CAMERA] = TensorDict(batch_size=())
+    if calibration:
         for cam, (intrinsic, extrinsic) in calibration.items():
             td[keys.intrinsic_key(cam)] = intrinsic
             td[keys.extrinsic_key(cam)] = extrinsic

@@ -137,3 +137,19 @@ def test_sac_on_aloha_with_a_geometry_policy(tmp_path):
     for name, value in frozen.items():
         assert torch.equal(after[name], value), name
     assert any(not torch.equal(v, latent_before[k]) for k, v in snapshot(t.actor).items())
+
+
+def test_sac_on_a_state_only_oracle_policy(tmp_path):
+    """A state-only base (no camera; ManiSkill PushCube's oracle state, nothing rendered) through the
+    collector: with no camera the env serves no empty image entry, which TorchRL's step bookkeeping dropped
+    where an episode ended inside a chunk, and the collector's stacking then refused."""
+    pytest.importorskip("mani_skill")
+    torch.manual_seed(0)
+    cfg = tiny_config(variant="rgb_only", camera_names=(), state_dim=21, action_dim=7, horizon=8, replan_every=8,
+                      oracle_state=True, processor={"relative_action_dims": ()})
+    base_dir = save_policy(make_policy(cfg), tmp_path / "base")
+    ft = FinetuneConfig.from_preset("tiny", total_transitions=8, frames_per_batch=4, warmup_transitions=4, batch_size=4)
+    t = DSRLTrainer(base_dir, tmp_path / "run", ft, task="maniskill/PushCube-v1", env_overrides={"max_episode_steps": 12},
+                    show_progress=False)  # episodes end inside their second chunk
+    result = t.train()
+    assert result["transitions"] == 8 and result["updates"] > 0
