@@ -174,7 +174,7 @@ def plan(args: argparse.Namespace) -> list[Stage]:
             Stage("control: evaluation", (
                 "--threads", "1", "eval", "--ckpt", str(control / "policy_run" / "policy"), "--task", CONTROL_TASK,
                 "--episodes", "20", "--seed", str(EVAL_SEED), "--ensemble-decay", "0.01", "--out",
-                str(control / "eval"))),  # ACT's temporal ensembling, rung 1's execution (LADDER.md); one env:
+                str(control / "eval"))),  # ACT's temporal ensembling, rung 1's execution (LADDER.md); one env
             # (a camera-less env serves no empty image entry since 2026-12-24, so --num-envs 2 would work too)
         ]
     names = [s.name for s in stages]
