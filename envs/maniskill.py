@@ -234,14 +234,13 @@ class ManiSkillWrapper(_EnvWrapper):
             raise ConfigError(f"cameras {cameras} have different image sizes {sorted(sizes)}: expected one size")
         self.camera_names = cameras
         self.image_size = sizes.pop()
-        env_id = base.spec.id if base.spec else type(base).__name__
-        # (actor, indices into its raw pose) per object; the layout checks the env id
-        self._oracle = ()
+        # The oracle entries' names, and per object (its actor, the indices of its raw pose served)
+        self._oracle_layout, self._oracle = (), ()
         if oracle:
-            oracle_layout(env_id)  # a clear error for a task without the oracle observation
+            env_id = base.spec.id if base.spec else type(base).__name__
+            self._oracle_layout = oracle_layout(env_id)  # a clear error for a task without the oracle observation
             self._oracle = tuple((getattr(base, attr), [_POSE_COORDINATES.index(c) for c in coords])
                                  for _, attr, coords in ORACLE_OBJECTS[env_id])
-        self._oracle_layout = oracle_layout(env_id) if oracle else ()
         self.instruction = instruction
         self.depth = bool(depth)
         self.camera_params = bool(camera_params)
