@@ -165,7 +165,7 @@ def test_a_state_only_oracle_env_serves_the_true_poses_and_renders_nothing():
         for seed in (3, 4):
             env.set_seed(seed)
             td = env.reset()
-            assert list(td.get(keys.IMAGE, {}).keys()) == []  # no camera served
+            assert keys.IMAGE not in td.keys(include_nested=True)  # no camera, no (empty) image entry
             base = env._env.unwrapped
             state = td[keys.STATE]
             assert state.shape == (21,)
