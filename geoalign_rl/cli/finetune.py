@@ -37,6 +37,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-seed", type=seed_arg, help="first evaluation seed (default: 1000, as geoalign ablate)")
     p.add_argument("--noise-bound", type=float, help="latent noise box [-b, b] (default: 1.5)")
     p.add_argument("--utd", type=float, help="SAC gradient steps per transition (default: the preset's)")
+    p.add_argument("--gamma", type=float, help="discount per transition, i.e. per chunk (default: 0.99)")
+    p.add_argument("--critics", type=positive_int,
+                   help="SAC Q-networks; the target takes the min over all of them (default: 2)")
+    p.add_argument("--warmup", type=non_negative_int,
+                   help="transitions of the base policy's own noise before the first update (default: the preset's)")
+    p.add_argument("--lr", type=float, help="Adam learning rate of actor, critics and temperature (default: 3e-4)")
+    p.add_argument("--hidden", type=positive_int, help="width of the noise policy's and critics' layers (default: the preset's)")
+    p.add_argument("--layers", type=positive_int, help="hidden layers of those MLPs (default: the preset's)")
     p.add_argument("--max-steps", type=positive_int, help="cap on steps per episode (default: the task's budget)")
     p.set_defaults(func=run)
 
@@ -48,7 +56,9 @@ def run(args: argparse.Namespace) -> int:
 
     given = (("algorithm", args.algo), ("reward", args.reward), ("total_transitions", args.transitions),
              ("eval_every", args.eval_every), ("eval_episodes", args.eval_episodes), ("eval_seed", args.eval_seed),
-             ("noise_bound", args.noise_bound), ("utd_ratio", args.utd), ("seed", args.seed))
+             ("noise_bound", args.noise_bound), ("utd_ratio", args.utd), ("seed", args.seed),
+             ("gamma", args.gamma), ("num_qvalue_nets", args.critics), ("warmup_transitions", args.warmup),
+             ("lr", args.lr), ("hidden", args.hidden), ("layers", args.layers))
     config = FinetuneConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     overrides = {"max_episode_steps": args.max_steps} if args.max_steps else {}
     trainer = DSRLTrainer(checkpoint_dir(args.ckpt), args.out, config, task=args.task, env_overrides=overrides)

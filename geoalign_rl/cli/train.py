@@ -47,6 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--state-dropout", type=float, metavar="P",
                    help="probability of replacing the head's state token by a learned mask token in training, so the "
                    "policy cannot lean on its joint state alone (GR00T N1.6; paper preset 0.8, cpu preset 0)")
+    p.add_argument("--head-width", type=positive_int, metavar="D",
+                   help="token width of the flow head's DiT, a multiple of its heads (default: the preset's; cpu 64)")
+    p.add_argument("--head-depth", type=positive_int, metavar="N",
+                   help="DiT blocks of the flow head; the odd ones self-attend (default: the preset's; cpu 4)")
     p.add_argument("--cameras", nargs="+", metavar="NAME",
                    help="the store's cameras the policy reads, in this order (default: all of them)")
     p.add_argument("--no-images", action="store_true",
@@ -127,8 +131,10 @@ def run(args: argparse.Namespace) -> int:
         policy_overrides["head_reads_images"] = False
     if args.absolute_actions:
         policy_overrides["processor"] = {"relative_action_dims": ()}
-    if args.state_dropout is not None:
-        policy_overrides["head"] = {"state_dropout": args.state_dropout}  # merged into the preset's head
+    head = {k: v for k, v in (("state_dropout", args.state_dropout), ("width", args.head_width),
+                              ("depth", args.head_depth)) if v is not None}
+    if head:
+        policy_overrides["head"] = head  # merged into the preset's head
     # --preset names a preset of both configs (GeoAlignConfig and TrainConfig have the same preset names).
     policy_config = policy_config_for_store(args.demos, args.preset, args.variant,
                                             object_pose_readout=args.object_pose_readout, **policy_overrides)

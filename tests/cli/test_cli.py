@@ -73,7 +73,7 @@ def test_camera_zoom_flag_parses_camera_factor_pairs_and_names_a_bad_one():
         parse_camera_zoom(["cam_high=2", "cam_high=3"])
 
 
-def test_state_dropout_flag_reaches_the_head_config_and_a_bad_value_is_named(tmp_path, monkeypatch, capsys):
+def test_head_flags_reach_the_head_config_and_a_bad_value_is_named(tmp_path, monkeypatch, capsys):
     from geoalign_rl.policy.config import GeoAlignConfig
 
     seen = {}
@@ -94,6 +94,14 @@ def test_state_dropout_flag_reaches_the_head_config_and_a_bad_value_is_named(tmp
     assert main(argv) == 0 and "head" not in seen["overrides"]
     assert main([*argv, "--state-dropout", "1.0"]) == 2
     assert "error: FlowHeadConfig.state_dropout=1.0 is invalid: expected a probability in [0, 1)" in capsys.readouterr().err
+    seen.clear()
+    tiny_head = GeoAlignConfig.from_preset("tiny").head
+    assert main([*argv, "--head-width", str(2 * tiny_head.width), "--head-depth", "3"]) == 0
+    head = seen["config"].head
+    assert (head.width, head.depth, head.num_heads) == (2 * tiny_head.width, 3, tiny_head.num_heads)
+    assert main([*argv, "--head-width", str(tiny_head.num_heads + 1)]) == 2
+    assert f"error: FlowHeadConfig.width={tiny_head.num_heads + 1} is invalid: expected a positive multiple of num_heads" \
+        in capsys.readouterr().err
 
 
 def test_readout_flags_reach_the_policy_config_and_need_the_readout(tmp_path, monkeypatch, capsys):

@@ -28,3 +28,20 @@ def test_finetune_then_eval_finetuned(tmp_path, capsys):
                  "--episodes", "2", "--max-steps", "6"]) == 0
     records = [json.loads(line) for line in (tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()]
     assert [(r["seed"], r["steps"], r["variant"]) for r in records] == [(0, 6, "rgb_only+dsrl"), (1, 6, "rgb_only+dsrl")]
+
+
+def test_the_sac_settings_reach_the_run_config(tmp_path):
+    """--critics, --gamma, --warmup, --lr, --hidden and --layers override the preset and are saved in run.json."""
+    torch.manual_seed(0)
+    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, horizon=4, replan_every=2,
+                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
+    base = save_policy(make_policy(cfg, variant="rgb_only"), tmp_path / "base")
+    run = tmp_path / "run"
+    assert main(["finetune", "--ckpt", str(base), "--task", "aloha/transfer_cube", "--out", str(run), "--preset", "tiny",
+                 "--transitions", "12", "--eval-every", "0", "--max-steps", "6", "--critics", "3", "--gamma", "0.9",
+                 "--warmup", "4", "--lr", "0.001", "--hidden", "8", "--layers", "2"]) == 0
+    config = json.loads((run / "run.json").read_text())["config"]
+    assert (config["num_qvalue_nets"], config["gamma"], config["warmup_transitions"], config["lr"],
+            config["hidden"], config["layers"]) == (3, 0.9, 4, 0.001, 8, 2)
+    state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
+    assert state["updates"] > 0  # the updates started after the 4 warm-up transitions

@@ -121,6 +121,7 @@ ZERO_COUNTS = [
     ["finetune", "--ckpt", "c", "--task", "t", "--out", "o", "--transitions", "0"],
     ["finetune", "--ckpt", "c", "--task", "t", "--out", "o", "--eval-episodes", "0"],
     ["finetune", "--ckpt", "c", "--task", "t", "--out", "o", "--eval-seed", "-1"],
+    ["finetune", "--ckpt", "c", "--task", "t", "--out", "o", "--critics", "0"],
     ["figures", "depth", "--ckpt", "c", "--task", "t", "--out", "o", "--steps", "-1"],
 ]
 
