@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--algo", choices=("sac", "ppo"), help="RL algorithm (default: sac)")
     p.add_argument("--reward", choices=("dense", "sparse", "both"),
                    help="dense: the task's normalized dense reward; sparse: success; both: dense + success bonus (default: dense)")
+    p.add_argument("--step-penalty", type=float, metavar="P",
+                   help="subtracted from every env step's reward, so that finishing sooner pays (default: 0; "
+                   "with --reward sparse, e.g. 1 / the chunk length: -1 per chunk until success)")
     p.add_argument("--transitions", type=positive_int,
                    help="total RL transitions, one chunk each (default: the preset's)")
     p.add_argument("--eval-every", type=non_negative_int,
@@ -54,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     from geoalign_rl.finetune.dsrl import DSRLTrainer
     from geoalign_rl.policy.checkpoint import checkpoint_dir
 
-    given = (("algorithm", args.algo), ("reward", args.reward), ("total_transitions", args.transitions),
+    given = (("algorithm", args.algo), ("reward", args.reward), ("step_penalty", args.step_penalty),
+             ("total_transitions", args.transitions),
              ("eval_every", args.eval_every), ("eval_episodes", args.eval_episodes), ("eval_seed", args.eval_seed),
              ("noise_bound", args.noise_bound), ("utd_ratio", args.utd), ("seed", args.seed),
              ("gamma", args.gamma), ("num_qvalue_nets", args.critics), ("warmup_transitions", args.warmup),

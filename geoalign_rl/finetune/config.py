@@ -37,6 +37,11 @@ class FinetuneConfig(PresetConfig):
     algorithm: str = "sac"  # sac (off-policy, replay buffer; the DSRL default) | ppo (on-policy, GAE)
     reward: str = "dense"  # dense: the task's normalized dense reward | sparse: 1 on success steps | both: dense + success_bonus
     success_bonus: float = 1.0  # added to the dense reward on success steps when reward="both"
+    # A time cost subtracted from every env step's reward. Where success ends the episode (ManiSkill, ALOHA),
+    # a reward that is never negative pays the policy for *not* finishing: a failing episode collects more
+    # dense reward than a quick success, and SAC's entropy bonus (alpha * entropy per transition) is a
+    # survival reward of its own. With "sparse" and a penalty, the return is minus the time to success.
+    step_penalty: float = 0.0
     # Noise action space.
     noise_bound: float = 1.5  # the latent noise is squashed (tanh) to [-noise_bound, noise_bound] per dimension
     execute_steps: int | None = None  # actions executed per chunk; None: the base policy's replan_every
@@ -100,6 +105,7 @@ class FinetuneConfig(PresetConfig):
     def __post_init__(self):
         check(self.algorithm in ALGORITHMS, "algorithm", self.algorithm, f"one of {ALGORITHMS}")
         check(self.reward in REWARDS, "reward", self.reward, f"one of {REWARDS}")
+        check(self.step_penalty >= 0, "step_penalty", self.step_penalty, ">= 0")
         check(self.noise_bound > 0, "noise_bound", self.noise_bound, "> 0")
         check(self.execute_steps is None or self.execute_steps >= 1, "execute_steps", self.execute_steps, "None or >= 1")
         check(self.hidden >= 1 and self.layers >= 1, "hidden/layers", (self.hidden, self.layers), "positive integers")

@@ -360,6 +360,7 @@ class DSRLTrainer:
             result.update(transitions=self.transitions, updates=self.updates)
             return result
         env = make_noise_env(self.env_factory(), self.base, reward=c.reward, success_bonus=c.success_bonus,
+                             step_penalty=c.step_penalty,
                              noise_bound=c.noise_bound, execute_steps=self.execute_steps)
         env.set_seed(c.seed + 100_003 * self.transitions)  # fresh training episodes after a resume
         behavior = _BehaviorPolicy(self.actor, c.noise_bound, self.base.latent_dim)

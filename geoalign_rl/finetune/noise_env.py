@@ -3,7 +3,7 @@
 :func:`make_noise_env` wraps a task env (unbatched, this package's schema) in one
 ``Compose`` of TorchRL transforms, innermost first::
 
-    TaskReward            reward <- dense | success | dense + bonus * success   (every env step)
+    TaskReward            reward <- dense | success | dense + bonus * success, minus step_penalty (every env step)
     RewardSum             episode_reward += reward                              (every env step)
     ChunkAction           executes ACTION_CHUNK [k, A] as k env steps; stops at done (TorchRL's MultiAction)
     ChunkReturn           reward <- episode_reward after the chunk - before it  (once per chunk)
@@ -55,20 +55,25 @@ __all__ = ["make_noise_env", "TaskReward", "ChunkAction", "ChunkReturn", "Latent
 
 
 class TaskReward(Transform):
-    """Per-step reward of the run: the env's dense reward, its success as 0/1, or dense + bonus * success."""
+    """Per-step reward of the run: the env's dense reward, its success as 0/1, or dense + bonus * success;
+    ``step_penalty`` is then subtracted from every step (a time cost: see ``FinetuneConfig.step_penalty``)."""
 
-    def __init__(self, mode: str = "dense", success_bonus: float = 1.0):
+    def __init__(self, mode: str = "dense", success_bonus: float = 1.0, step_penalty: float = 0.0):
         if mode not in REWARDS:
             raise ConfigError(f"reward={mode!r} is invalid: expected one of {REWARDS}")
+        if not step_penalty >= 0:
+            raise ConfigError(f"step_penalty={step_penalty!r} is invalid: expected a number >= 0")
         super().__init__(in_keys=[keys.REWARD, keys.SUCCESS], out_keys=[keys.REWARD])
-        self.mode, self.success_bonus = mode, float(success_bonus)
+        self.mode, self.success_bonus, self.step_penalty = mode, float(success_bonus), float(step_penalty)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        if self.mode == "dense":
-            return next_tensordict
-        success = next_tensordict.get(keys.SUCCESS).to(torch.float32)  # [*B, 1]
-        reward = next_tensordict.get(keys.REWARD)
-        next_tensordict.set(keys.REWARD, success if self.mode == "sparse" else reward + self.success_bonus * success)
+        reward = next_tensordict.get(keys.REWARD)  # [*B, 1]
+        if self.mode != "dense":
+            success = next_tensordict.get(keys.SUCCESS).to(reward.dtype)  # [*B, 1]
+            reward = success if self.mode == "sparse" else reward + self.success_bonus * success
+        if self.step_penalty:
+            reward = reward - self.step_penalty
+        next_tensordict.set(keys.REWARD, reward)
         return next_tensordict
 
 
@@ -187,7 +192,8 @@ def _feature_specs(env: EnvBase, base: FrozenBase) -> Composite:
 
 
 def make_noise_env(env: EnvBase, base: FrozenBase, *, reward: str = "dense", success_bonus: float = 1.0,
-                   noise_bound: float = 1.5, execute_steps: int | None = None) -> TransformedEnv:
+                   step_penalty: float = 0.0, noise_bound: float = 1.5,
+                   execute_steps: int | None = None) -> TransformedEnv:
     """The DSRL env over ``env``: action ``LATENT_ACTION``, one chunk per step, summed rewards.
 
     Args:
@@ -195,6 +201,7 @@ def make_noise_env(env: EnvBase, base: FrozenBase, *, reward: str = "dense", suc
         base: the frozen base policy.
         reward: ``dense`` (the env's reward: the task's normalized dense reward), ``sparse``
             (success 0/1 per step) or ``both`` (dense + ``success_bonus`` on success steps).
+        step_penalty: subtracted from every executed step's reward.
         noise_bound: the box ``[-b, b]`` of the latent action.
         execute_steps: actions executed per chunk (default: the base policy's ``replan_every``).
     """
@@ -207,7 +214,7 @@ def make_noise_env(env: EnvBase, base: FrozenBase, *, reward: str = "dense", suc
         raise ConfigError(f"execute_steps={k} is invalid: expected an integer in [1, horizon={base.horizon}]")
     after_chunk = [ChunkReturn(), LatentObservation(base, _feature_specs(env, base))]
     transforms = Compose(
-        TaskReward(reward, success_bonus),
+        TaskReward(reward, success_bonus, step_penalty),
         RewardSum(in_keys=[keys.REWARD], out_keys=[keys.EPISODE_RETURN]),
         ChunkAction(action_key=keys.ACTION, chunk_key=keys.ACTION_CHUNK, stack_rewards=False, finish=after_chunk),
         *after_chunk,

@@ -19,7 +19,8 @@ def base():
     return FrozenBase(make_policy(tiny_config(), variant="rgb_only"))
 
 
-def expected_chunks(length: int, k: int, episodes: int, success_at: int | None = None, mode: str = "dense"):
+def expected_chunks(length: int, k: int, episodes: int, success_at: int | None = None, mode: str = "dense",
+                    penalty: float = 0.0):
     """Per-chunk (reward, done) of CountingEnv episodes (step t rewards t), chunks of k steps."""
     end = min(length, success_at) if success_at else length
     out = []
@@ -29,7 +30,7 @@ def expected_chunks(length: int, k: int, episodes: int, success_at: int | None =
             success = [success_at is not None and t >= success_at for t in steps]
             dense = float(sum(steps))
             reward = {"dense": dense, "sparse": float(sum(success)), "both": dense + float(sum(success))}[mode]
-            out.append((reward, steps[-1] == end))
+            out.append((reward - penalty * len(steps), steps[-1] == end))
     return out
 
 
@@ -58,6 +59,20 @@ def test_sparse_and_both_rewards(counting_env, base, mode):
     td = noise_env.rollout(len(expected))
     assert list(zip(td[keys.NEXT, keys.REWARD].flatten().tolist(), td[keys.NEXT, keys.DONE].flatten().tolist())) == expected
     assert bool(td[keys.NEXT, keys.TERMINATED][-1])
+
+
+@pytest.mark.parametrize("mode", ["dense", "sparse"])
+def test_the_step_penalty_is_paid_on_every_executed_step(counting_env, base, mode):
+    # Success at step 5, chunks of 3: the second chunk runs 2 steps, so it pays the penalty twice.
+    noise_env = make_noise_env(counting_env(length=9, success_at=5), base, execute_steps=3, reward=mode,
+                               step_penalty=0.25)
+    expected = expected_chunks(9, 3, episodes=1, success_at=5, mode=mode, penalty=0.25)
+    td = noise_env.rollout(len(expected))
+    assert list(zip(td[keys.NEXT, keys.REWARD].flatten().tolist(), td[keys.NEXT, keys.DONE].flatten().tolist())) == expected
+    if mode == "sparse":
+        assert [r for r, _ in expected] == [-0.75, 0.5]  # 3 and 2 steps of time cost, then the success
+    with pytest.raises(ConfigError, match="step_penalty=-1.0 is invalid: expected a number >= 0"):
+        make_noise_env(counting_env(), base, step_penalty=-1.0)
 
 
 def test_specs_and_latent_action(counting_env, base):
