@@ -82,7 +82,7 @@ def main() -> None:
     p.add_argument("--ckpt", type=Path, required=True, help="base policy checkpoint directory")
     p.add_argument("--task", required=True)
     p.add_argument("--out", type=Path, required=True, help="run directory (resumed when it exists)")
-    p.add_argument("--preset", default="cpu", choices=("cpu", "paper", "tiny"))
+    p.add_argument("--preset", default="cpu", choices=("cpu", "cpu_dense", "paper", "tiny"))
     p.add_argument("--transitions", type=int, help="total transitions (default: the preset's)")
     p.add_argument("--eval-episodes", type=int)
     p.add_argument("--eval-every", type=int)

@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_common(p, "ckpt", "task", "out", "preset", "seed",
                ckpt={"required": True, "help": "the base policy checkpoint directory (geoalign train's policy/)"},
                task={"required": True}, out={"required": True, "help": "run directory"},
-               preset={"choices": ("cpu", "paper", "tiny"), "help": "FinetuneConfig preset (default: cpu)"},
+               preset={"choices": ("cpu", "cpu_dense", "paper", "tiny"), "help": "FinetuneConfig preset (default: cpu)"},
                seed={"default": None, "help": "run seed (default: the preset's, 0)"})
     p.add_argument("--algo", choices=("sac", "ppo"), help="RL algorithm (default: sac)")
     p.add_argument("--reward", choices=("dense", "sparse", "both"),

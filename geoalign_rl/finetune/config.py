@@ -2,8 +2,10 @@
 
 Example:
     >>> cfg = FinetuneConfig.from_preset("cpu")
-    >>> cfg.algorithm, cfg.reward, cfg.noise_bound
-    ('sac', 'dense', 1.5)
+    >>> cfg.algorithm, cfg.reward, cfg.step_penalty, cfg.noise_bound
+    ('sac', 'sparse', 0.125, 1.5)
+    >>> FinetuneConfig.from_preset("cpu_dense").reward
+    'dense'
     >>> FinetuneConfig.from_preset("tiny").total_transitions
     24
     >>> FinetuneConfig(reward="shaped")
@@ -88,14 +90,25 @@ class FinetuneConfig(PresetConfig):
             "warmup_transitions": 1501, "eval_every": 3000, "eval_episodes": 200, "total_transitions": 1_000_000,
             "ckpt_every": 10_000,
         },
-        # This machine (2 CPU cores, ~10 env steps/s with rendering): small nets, UTD 2, a few thousand chunks.
+        # This machine (2 CPU cores): small nets and a few thousand chunks. The recipe that beat its base on
+        # held-out seeds (benchmarks/FINETUNE.md, session 21: PushCube, state-only base, 58% -> 86%, 36 min):
+        # the success as the reward with a time cost of 1 per 8-step chunk (step_penalty 0.125), so that a
+        # quick success is worth most; 10 critics (the target's min over them), UTD 8 and 500 warm-up chunks
+        # (DSRL uses 1501 warm-up steps and UTD 20-30); evaluations on 50 episodes every 1000 chunks.
         # The noise has H * A dims (112 for H=16, A=7): with alpha 1 and SAC's default target -dim, the
-        # entropy bonus (~alpha * 120 per chunk) dwarfs chunk rewards of at most execute_steps and Q-losses
-        # reached 2e4 in the first 240 transitions on PushCube; a small alpha and DSRL's target 0 fix that.
-        "cpu": {"hidden": 256, "layers": 2, "utd_ratio": 2.0, "buffer_size": 50_000, "batch_size": 128,
-                "alpha_init": 0.01, "target_entropy": 0.0,
-                "warmup_transitions": 128, "total_transitions": 3000, "eval_every": 500, "eval_episodes": 20,
-                "ckpt_every": 100},
+        # entropy bonus (~alpha * 120 per chunk) dwarfs chunk rewards and Q-losses reached 2e4 in the first
+        # 240 transitions on PushCube; a small alpha and DSRL's target 0 fix that.
+        "cpu": {"hidden": 256, "layers": 2, "utd_ratio": 8.0, "buffer_size": 50_000, "batch_size": 128,
+                "alpha_init": 0.01, "target_entropy": 0.0, "reward": "sparse", "step_penalty": 0.125,
+                "num_qvalue_nets": 10, "warmup_transitions": 500, "total_transitions": 4000, "eval_every": 1000,
+                "eval_episodes": 50, "ckpt_every": 100},
+        # The cpu preset before session 21 (the runs of benchmarks/FINETUNE.md until then): the dense reward,
+        # 2 critics, UTD 2. Kept to reproduce them; where success ends the episode it pays the policy for
+        # not finishing (FINETUNE.md, "Why the dense reward could not work").
+        "cpu_dense": {"hidden": 256, "layers": 2, "utd_ratio": 2.0, "buffer_size": 50_000, "batch_size": 128,
+                      "alpha_init": 0.01, "target_entropy": 0.0,
+                      "warmup_transitions": 128, "total_transitions": 3000, "eval_every": 500, "eval_episodes": 20,
+                      "ckpt_every": 100},
         # Tests: a handful of updates.
         "tiny": {"hidden": 16, "layers": 1, "utd_ratio": 1.0, "buffer_size": 256, "batch_size": 8,
                  "warmup_transitions": 8, "frames_per_batch": 4, "total_transitions": 24, "eval_every": 0,

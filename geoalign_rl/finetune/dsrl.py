@@ -152,6 +152,9 @@ class DSRLTrainer:
             saved = json.loads(run_json.read_text())
             if saved.get("format") != FORMAT:
                 raise ConfigError(f"{run_json} has format {saved.get('format')!r}: expected {FORMAT!r}")
+            # A setting added after the run started was, for that run, its default.
+            defaults = FinetuneConfig().to_dict()
+            saved["config"] = {**{k: defaults[k] for k in meta["config"] if k not in saved["config"]}, **saved["config"]}
             diff = {k: (saved["config"].get(k), v) for k, v in meta["config"].items()
                     if saved["config"].get(k) != v and k not in _SCHEDULE_FIELDS}
             if diff or saved["task"] != task:

@@ -45,3 +45,23 @@ def test_the_sac_settings_reach_the_run_config(tmp_path):
             config["hidden"], config["layers"]) == (3, 0.9, 4, 0.001, 8, 2)
     state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
     assert state["updates"] > 0  # the updates started after the 4 warm-up transitions
+
+
+def test_a_run_saved_before_a_setting_existed_resumes(tmp_path, capsys):
+    """run.json written without step_penalty (older runs): the missing setting counts as its default, 0."""
+    torch.manual_seed(0)
+    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, horizon=4, replan_every=2,
+                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
+    base = save_policy(make_policy(cfg, variant="rgb_only"), tmp_path / "base")
+    run = tmp_path / "run"
+    argv = ["finetune", "--ckpt", str(base), "--task", "aloha/transfer_cube", "--out", str(run), "--preset", "tiny",
+            "--transitions", "4", "--eval-every", "0", "--max-steps", "6"]
+    assert main(argv) == 0
+    meta = json.loads((run / "run.json").read_text())
+    del meta["config"]["step_penalty"]
+    (run / "run.json").write_text(json.dumps(meta))
+    capsys.readouterr()
+    assert main([*argv[:-6], "--transitions", "8", "--eval-every", "0", "--max-steps", "6"]) == 0  # resumes
+    assert "finetune done: 8 of 8 transitions" in capsys.readouterr().out
+    assert main([*argv, "--step-penalty", "0.5"]) == 2  # a setting that differs is still refused
+    assert "was started with other settings" in capsys.readouterr().err
