@@ -11,11 +11,16 @@ from geoalign_rl.policy.actor import make_policy, tiny_config
 from geoalign_rl.policy.checkpoint import save_policy
 
 
-def test_finetune_then_eval_finetuned(tmp_path, capsys):
+def tiny_base(tmp_path):
+    """A tiny one-camera ALOHA base policy, saved under tmp_path/base."""
     torch.manual_seed(0)
     cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, horizon=4, replan_every=2,
                       gep={"num_views": 1}, processor={"relative_action_dims": ()})
-    base = save_policy(make_policy(cfg, variant="rgb_only"), tmp_path / "base")
+    return save_policy(make_policy(cfg, variant="rgb_only"), tmp_path / "base")
+
+
+def test_finetune_then_eval_finetuned(tmp_path, capsys):
+    base = tiny_base(tmp_path)
     run = tmp_path / "run"
     argv = ["finetune", "--ckpt", str(base), "--task", "aloha/transfer_cube", "--out", str(run), "--preset", "tiny",
             "--transitions", "4", "--eval-every", "4", "--eval-episodes", "1", "--max-steps", "6"]
@@ -32,10 +37,7 @@ def test_finetune_then_eval_finetuned(tmp_path, capsys):
 
 def test_the_sac_settings_reach_the_run_config(tmp_path):
     """--critics, --gamma, --warmup, --lr, --hidden and --layers override the preset and are saved in run.json."""
-    torch.manual_seed(0)
-    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, horizon=4, replan_every=2,
-                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
-    base = save_policy(make_policy(cfg, variant="rgb_only"), tmp_path / "base")
+    base = tiny_base(tmp_path)
     run = tmp_path / "run"
     assert main(["finetune", "--ckpt", str(base), "--task", "aloha/transfer_cube", "--out", str(run), "--preset", "tiny",
                  "--transitions", "12", "--eval-every", "0", "--max-steps", "6", "--critics", "3", "--gamma", "0.9",
@@ -49,10 +51,7 @@ def test_the_sac_settings_reach_the_run_config(tmp_path):
 
 def test_a_run_saved_before_a_setting_existed_resumes(tmp_path, capsys):
     """run.json written without step_penalty (older runs): the missing setting counts as its default, 0."""
-    torch.manual_seed(0)
-    cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, horizon=4, replan_every=2,
-                      gep={"num_views": 1}, processor={"relative_action_dims": ()})
-    base = save_policy(make_policy(cfg, variant="rgb_only"), tmp_path / "base")
+    base = tiny_base(tmp_path)
     run = tmp_path / "run"
     argv = ["finetune", "--ckpt", str(base), "--task", "aloha/transfer_cube", "--out", str(run), "--preset", "tiny",
             "--transitions", "4", "--eval-every", "0", "--max-steps", "6"]
