@@ -28,10 +28,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                seed={"default": None, "help": "run seed (default: the preset's, 0)"})
     p.add_argument("--algo", choices=("sac", "ppo"), help="RL algorithm (default: sac)")
     p.add_argument("--reward", choices=("dense", "sparse", "both"),
-                   help="dense: the task's normalized dense reward; sparse: success; both: dense + success bonus (default: dense)")
+                   help="dense: the task's normalized dense reward; sparse: success; both: dense + success bonus "
+                   "(default: the preset's; cpu: sparse)")
     p.add_argument("--step-penalty", type=float, metavar="P",
-                   help="subtracted from every env step's reward, so that finishing sooner pays (default: 0; "
-                   "with --reward sparse, e.g. 1 / the chunk length: -1 per chunk until success)")
+                   help="subtracted from every env step's reward, so that finishing sooner pays (default: the preset's; "
+                   "cpu: 0.125, with --reward sparse -1 per 8-step chunk until success)")
     p.add_argument("--transitions", type=positive_int,
                    help="total RL transitions, one chunk each (default: the preset's)")
     p.add_argument("--eval-every", type=non_negative_int,
@@ -42,11 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--utd", type=float, help="SAC gradient steps per transition (default: the preset's)")
     p.add_argument("--gamma", type=float, help="discount per transition, i.e. per chunk (default: 0.99)")
     p.add_argument("--critics", type=positive_int,
-                   help="SAC Q-networks; the target takes the min over all of them (default: 2)")
+                   help="SAC Q-networks; the target takes the min over all of them (default: the preset's; cpu: 10)")
     p.add_argument("--warmup", type=non_negative_int,
                    help="transitions of the base policy's own noise before the first update (default: the preset's)")
     p.add_argument("--lr", type=float, help="Adam learning rate of actor, critics and temperature (default: 3e-4)")
-    p.add_argument("--hidden", type=positive_int, help="width of the noise policy's and critics' layers (default: the preset's)")
+    p.add_argument("--hidden", type=positive_int,
+                   help="width of the noise policy's and critics' layers (default: the preset's)")
     p.add_argument("--layers", type=positive_int, help="hidden layers of those MLPs (default: the preset's)")
     p.add_argument("--max-steps", type=positive_int, help="cap on steps per episode (default: the task's budget)")
     p.set_defaults(func=run)

@@ -90,8 +90,10 @@ class FinetuneConfig(PresetConfig):
             "warmup_transitions": 1501, "eval_every": 3000, "eval_episodes": 200, "total_transitions": 1_000_000,
             "ckpt_every": 10_000,
         },
-        # This machine (2 CPU cores): small nets and a few thousand chunks. The recipe that beat its base on
-        # held-out seeds (benchmarks/FINETUNE.md, session 21: PushCube, state-only base, 58% -> 86%, 36 min):
+        # This machine (2 CPU cores): small nets and a few thousand chunks. The recipe that beat a base under
+        # its zero-noise sampling on held-out seeds (benchmarks/FINETUNE.md, session 21: PushCube, state-only
+        # base, 58% -> 86%, 36 min; the same base with Gaussian noise scores 84%, and a base weak under both
+        # samplings went 36% / 30% -> 52%, intervals overlapping: no gain beyond sampling is shown yet):
         # the success as the reward with a time cost of 1 per 8-step chunk (step_penalty 0.125), so that a
         # quick success is worth most; 10 critics (the target's min over them), UTD 8 and 500 warm-up chunks
         # (DSRL uses 1501 warm-up steps and UTD 20-30); evaluations on 50 episodes every 1000 chunks.
