@@ -18,6 +18,8 @@ import json
 import time
 from pathlib import Path
 
+from geoalign_rl.policy.config import INITIAL_NOISE
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -26,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--seed", type=int, default=2000, help="first seed (validation seeds: keep them apart from the test seeds)")
     p.add_argument("--replan", type=int, nargs="+", default=[None], help="replan intervals (default: the policy's)")
-    p.add_argument("--noise", nargs="+", default=[None], choices=("gaussian", "zeros"), help="initial noise modes")
+    p.add_argument("--noise", nargs="+", default=[None], choices=INITIAL_NOISE, help="initial noise modes")
     p.add_argument("--ensemble", type=float, nargs="*", default=[],
                    help="also run ACT temporal ensembling with these decays (replans every step)")
     p.add_argument("--out", type=Path, help="append one JSON line per setting here")

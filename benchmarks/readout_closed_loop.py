@@ -21,6 +21,8 @@ import json
 import time
 from pathlib import Path
 
+from geoalign_rl.policy.config import INITIAL_NOISE
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pose", nargs="+", default=["predicted", "privileged"], choices=("predicted", "privileged"))
     p.add_argument("--ensemble-decay", type=float, default=None, help="ACT temporal ensembling (default: the policy's)")
     p.add_argument("--replan-every", type=int, default=None, help="default: the policy's")
-    p.add_argument("--initial-noise", choices=("gaussian", "zeros"), default=None, help="default: the policy's")
+    p.add_argument("--initial-noise", choices=INITIAL_NOISE, default=None, help="default: the policy's")
     p.add_argument("--controller", help="an oracle-state policy directory (rung 1): it acts on the joint state and "
                    "the readout's predicted poses (perception, then control); only with --pose predicted")
     p.add_argument("--out", type=Path, help="write <source>.json here (records and readout errors)")

@@ -82,7 +82,7 @@ class EvaluationJob:
     replan_every: int | None = None  # actions executed per predicted chunk (finetuned: as in training)
     max_steps: int | None = None  # cap on steps per episode (None: the task's budget)
     ensemble_decay: float | None = None  # ACT temporal ensembling (checkpoint only)
-    initial_noise: str | None = None  # where the flow sampler starts: "gaussian" or "zeros" (checkpoint only)
+    initial_noise: str | None = None  # where the flow sampler starts: one of INITIAL_NOISE (checkpoint only)
     # How fast (the records stay those of one env rendering every step; see the module docstring).
     num_envs: int = 1  # episodes at once, in ParallelEnv worker processes (1: one env in this process)
     skip_unread_frames: bool = False  # render only the steps the policy reads (its replans; ALOHA tasks)

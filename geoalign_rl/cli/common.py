@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_common", "seed_arg", "positive_int", "non_negative_int"]
+__all__ = ["INITIAL_NOISE_CHOICES", "add_common", "seed_arg", "positive_int", "non_negative_int"]
+
+# The --initial-noise choices: geoalign_rl.policy.config.INITIAL_NOISE, spelled here so that parsing
+# the command line imports no torch (tests/cli/test_cli.py checks that the two agree).
+INITIAL_NOISE_CHOICES = ("gaussian", "zeros", "episode")
 
 
 def seed_arg(text: str) -> int:

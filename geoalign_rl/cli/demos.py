@@ -21,7 +21,7 @@ import json
 import sys
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common, positive_int
+from geoalign_rl.cli.common import INITIAL_NOISE_CHOICES, add_common, positive_int
 
 __all__ = ["register"]
 
@@ -85,7 +85,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="what the head reads: its readout's prediction, as deployed (default), or the true pose")
     r.add_argument("--ensemble-decay", type=float, help="ACT temporal ensembling (default: the policy's)")
     r.add_argument("--replan-every", type=positive_int, help="default: the policy's")
-    r.add_argument("--initial-noise", choices=("gaussian", "zeros"), help="default: the policy's")
+    r.add_argument("--initial-noise", choices=INITIAL_NOISE_CHOICES, help="default: the policy's")
     r.add_argument("--max-steps", type=positive_int, help="episode length limit (default: the task's)")
     r.add_argument("--start-noise", type=float, default=0.0, metavar="STD",
                    help="ALOHA: start each arm joint N(0, STD^2) rad off the fixed pose (default 0: the fixed start)")

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from geoalign_rl.cli.common import add_common, non_negative_int, positive_int
+from geoalign_rl.cli.common import INITIAL_NOISE_CHOICES, add_common, non_negative_int, positive_int
 
 if TYPE_CHECKING:
     from geoalign_rl.evaluation_job import EvaluationJob
@@ -44,8 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=positive_int, help="cap on steps per episode (default: the task's budget)")
     p.add_argument("--ensemble-decay", type=float,
                    help="ACT temporal ensembling: query every step, older chunks weigh exp(k) more (default: the policy's)")
-    p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
-                   help="where the flow sampler starts (default: the policy's; gaussian is the paper's)")
+    p.add_argument("--initial-noise", choices=INITIAL_NOISE_CHOICES,
+                   help="where the flow sampler starts (default: the policy's): gaussian, the paper's, a fresh draw per "
+                   "chunk; zeros, the flow's origin; episode, one draw per episode seed for all its chunks")
     p.add_argument("--label", help="name of this policy in the tables (default: its variant)")
     p.add_argument("--num-envs", type=positive_int, default=1, metavar="N",
                    help="run N episodes at once, in env worker processes, the policy queried once per step for all "

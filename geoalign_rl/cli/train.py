@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoalign_rl.cli.common import add_common, positive_int
+from geoalign_rl.cli.common import INITIAL_NOISE_CHOICES, add_common, positive_int
 
 __all__ = ["register"]
 
@@ -86,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="start from this policy's weights (a policy/ directory of a run with the same policy settings; "
                    "with another --pose-readout, every weight but the readout's, which starts fresh; where only one "
                    "of the two has --no-head-images, its object-pose readout only)")
-    p.add_argument("--initial-noise", choices=("gaussian", "zeros"),
+    p.add_argument("--initial-noise", choices=INITIAL_NOISE_CHOICES,
                    help="where the flow sampler starts at evaluation (default: gaussian, the paper's)")
     p.add_argument("--ckpt-every", type=positive_int, metavar="N",
                    help="optimizer steps between resumable checkpoints (default: the preset's)")

@@ -27,7 +27,10 @@ starting point (RL fine-tuning needs this); otherwise it follows ``config.initia
   bytes of the current raw state, so the actor is repeatable and an episode stays a function of its
   seed while every chunk gets fresh noise; otherwise from the global RNG;
 * ``"zeros"``: the flow starts at the origin under a deterministic exploration type (Gaussian from
-  the global RNG otherwise), the project's convention before the paper's default was adopted.
+  the global RNG otherwise), the project's convention before the paper's default was adopted;
+* ``"episode"``: as ``"gaussian"``, but seeded by the episode's ``SEED`` alone: every chunk of an
+  episode starts from the same draw, so successive chunks pick the same mode of a multimodal action
+  distribution (Gaussian from the global RNG under a random exploration type).
 
 The actor never writes ``FLOW_NOISE`` back, so stale noise cannot be carried from one rollout step
 to the next.
@@ -233,7 +236,8 @@ class HeadStage(nn.Module):
         states = raw_state.detach().to("cpu", torch.float32).numpy()
         rows = []
         for episode_seed, s in zip(seeds, states):
-            digest = hashlib.blake2b(s.tobytes(), key=int(episode_seed).to_bytes(8, "little", signed=True),
+            message = b"" if self.noise_mode == "episode" else s.tobytes()  # "episode": the seed alone
+            digest = hashlib.blake2b(message, key=int(episode_seed).to_bytes(8, "little", signed=True),
                                      digest_size=8).digest()
             g = torch.Generator().manual_seed(int.from_bytes(digest, "little") & (2**63 - 1))
             rows.append(torch.randn(shape[1:], generator=g))

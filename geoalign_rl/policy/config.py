@@ -58,7 +58,7 @@ from geoalign_rl.policy.processor import ProcessorConfig, relative_dims_for_layo
 
 __all__ = ["GeoAlignConfig", "VARIANTS", "TINY_COMPONENTS", "POSE_READOUTS"]
 
-INITIAL_NOISE = ("gaussian", "zeros")
+INITIAL_NOISE = ("gaussian", "zeros", "episode")  # GeoAlignConfig.initial_noise
 POSE_READOUTS = ("tokens", "keypoints")  # what an object-pose readout reads (GeoAlignConfig.pose_readout)
 VARIANTS = ("geoalign", "no_state_queries", "no_spatial_query", "rgb_only", "no_post_training", "unfrozen_encoder")
 
@@ -144,8 +144,11 @@ class GeoAlignConfig(PresetConfig):
     horizon: int = 16  # action chunk length H
     replan_every: int = 8  # actions executed from a chunk before replanning (not given in the paper)
     # Where the flow sampler starts at evaluation (deterministic exploration): "gaussian", the paper's
-    # N(0, I), drawn from the episode seed and the state so an episode is a function of its seed; or
-    # "zeros", the flow's origin (this project's convention before; both are reported with the results).
+    # N(0, I), drawn from the episode seed and the state so an episode is a function of its seed;
+    # "zeros", the flow's origin (this project's convention before; both are reported with the results);
+    # or "episode", one N(0, I) draw per episode seed used by every chunk of the episode, so that where
+    # the demonstrations are multimodal (plate_top's wrist turns +-90 degrees near a 45-degree block
+    # yaw) the chunks of one episode sample the same mode instead of a fresh one each query.
     initial_noise: str = "gaussian"
     # ACT's temporal ensembling (None: off): query every step and average the overlapping chunks'
     # predictions for it, the chunk made at step s weighing exp(-ensemble_decay * s) (ACT: 0.01).

@@ -21,6 +21,16 @@ def test_every_subcommand_has_help(name, capsys):
     assert "usage: geoalign" in capsys.readouterr().out
 
 
+def test_the_initial_noise_choices_are_the_policy_configs():
+    """The CLI spells the modes without importing torch; the policy config owns them."""
+    from geoalign_rl.cli.common import INITIAL_NOISE_CHOICES
+    from geoalign_rl.policy.config import INITIAL_NOISE
+
+    assert INITIAL_NOISE_CHOICES == INITIAL_NOISE
+    for command in (["eval", "--ckpt", "x", "--out", "y"], ["train", "--demos", "x", "--out", "y"]):
+        assert build_parser().parse_args([*command, "--initial-noise", "episode"]).initial_noise == "episode"
+
+
 def test_unknown_flag_is_an_error(capsys):
     with pytest.raises(SystemExit) as exit_info:
         build_parser().parse_args(["doctor", "--no-such-flag"])

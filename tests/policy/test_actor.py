@@ -81,6 +81,24 @@ def test_deterministic_gaussian_noise_is_a_function_of_episode_seed_and_state(ti
     assert abs(float(a.mean())) < 0.1 and abs(float(a.std()) - 1.0) < 0.1  # 768 draws of N(0, 1)
 
 
+def test_episode_noise_is_one_draw_per_episode_seed(tiny_policy):
+    """"episode": the same N(0, 1) start for every state of an episode, another for another seed."""
+    head = tiny_policy().set_inference(initial_noise="episode").stage("head")
+    state = torch.randn(64, CFG.state_dim)
+    seed = torch.full((64,), 7)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        a = head.initial_noise(state, seed)
+        other_state = head.initial_noise(state + 1.0, seed)
+        other_seed = head.initial_noise(state, seed + 1)
+    torch.testing.assert_close(a, other_state, rtol=0, atol=0)
+    torch.testing.assert_close(a[0].expand_as(a), a, rtol=0, atol=0)  # every row: the episode's draw
+    assert not torch.allclose(a, other_seed)
+    gaussian = tiny_policy().set_inference(initial_noise="gaussian").stage("head")
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert not torch.allclose(gaussian.initial_noise(state, seed)[0], gaussian.initial_noise(state, seed)[1])
+    assert abs(float(a[0].mean())) < 0.5 and 0.5 < float(a[0].std()) < 1.5  # H x A draws of N(0, 1)
+
+
 def test_intermediates_and_attention_shapes(tiny_policy):
     actor = tiny_policy(keep_intermediates=True)
     out = actor(_obs())
