@@ -148,7 +148,8 @@ class GeoAlignConfig(PresetConfig):
     # "zeros", the flow's origin (this project's convention before; both are reported with the results);
     # or "episode", one N(0, I) draw per episode seed used by every chunk of the episode, so that where
     # the demonstrations are multimodal (plate_top's wrist turns +-90 degrees near a 45-degree block
-    # yaw) the chunks of one episode sample the same mode instead of a fresh one each query.
+    # yaw) the chunks of one episode sample the same mode instead of a fresh one each query. Measured
+    # worse there: 30% against 50% with zeros (benchmarks/LADDER.md, plate_top s4, validation seeds).
     initial_noise: str = "gaussian"
     # ACT's temporal ensembling (None: off): query every step and average the overlapping chunks'
     # predictions for it, the chunk made at step s weighing exp(-ensemble_decay * s) (ACT: 0.01).
