@@ -42,7 +42,6 @@ def main(argv: list[str] | None = None) -> int:
 
     from geoalign_rl.reporting.wilson import wilson_interval
     from geoalign_rl.tasks import make_env
-    from geoalign_rl.tasks.aloha._suite import quat_yaw
 
     records = []
     for log in args.logs:
@@ -62,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         for seed in sorted({int(r["seed"]) for r in records}):
             env.set_seed(seed)
             env.reset()
-            yaw[seed] = abs(yaw_mod_90(quat_yaw(env.physics.body_quat(args.body))))
+            w, x, y, z = env.physics.body_quat(args.body)  # heading about the table's z axis
+            yaw[seed] = abs(yaw_mod_90(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
     finally:
         env.close()
     print(f"{args.task}: {len(records)} episodes ({len(yaw)} seeds) from {len(args.logs)} logs")
