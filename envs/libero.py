@@ -374,8 +374,10 @@ class LiberoEnv(EnvBase):
         # The next reset uses `seed`, the one after `seed + 1`, and so on.
         self._next_seed = None if seed is None else int(seed)
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        seed, self._next_seed = reset_seed(tensordict, self._next_seed)
+    def _reset(
+        self, tensordict: TensorDictBase | None = None, *, seed: int | None = None, **kwargs
+    ) -> TensorDictBase:
+        seed, self._next_seed = reset_seed(tensordict, self._next_seed, seed)
         self._episode_seed = -1 if seed is None else seed
         index = (self._resets if seed is None else seed) % self.num_init_states
         self._resets += 1

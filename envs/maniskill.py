@@ -285,8 +285,10 @@ class ManiSkillWrapper(_EnvWrapper):
         self._next_seed = None if seed is None else int(seed)
 
     # -- stepping ---------------------------------------------------------------------------
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        seed, self._next_seed = reset_seed(tensordict, self._next_seed)
+    def _reset(
+        self, tensordict: TensorDictBase | None = None, *, seed: int | None = None, **kwargs
+    ) -> TensorDictBase:
+        seed, self._next_seed = reset_seed(tensordict, self._next_seed, seed)
         obs, info = self._env.reset(seed=seed)
         self._elapsed = 0
         self._episode_seed = -1 if seed is None else seed

@@ -358,8 +358,10 @@ class MujocoEnv(EnvBase):
         # The next reset uses `seed`, the one after `seed + 1`, and so on.
         self._next_seed = None if seed is None else int(seed)
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        seed, self._next_seed = reset_seed(tensordict, self._next_seed)
+    def _reset(
+        self, tensordict: TensorDictBase | None = None, *, seed: int | None = None, **kwargs
+    ) -> TensorDictBase:
+        seed, self._next_seed = reset_seed(tensordict, self._next_seed, seed)
         self._episode_seed = -1 if seed is None else seed
         physics = self.physics
         physics.reset()

@@ -175,11 +175,16 @@ def unnamed_action_layout(action_dim: int) -> tuple[str, ...]:
     return tuple(f"action/{i}" for i in range(action_dim))
 
 
-def reset_seed(tensordict: TensorDictBase | None, next_seed: int | None) -> tuple[int | None, int | None]:
+def reset_seed(
+    tensordict: TensorDictBase | None, next_seed: int | None, seed: int | None = None
+) -> tuple[int | None, int | None]:
     """The seed of the episode a reset starts, and the ``next_seed`` after it.
 
-    A non-negative ``keys.SEED`` in the reset tensordict wins (the evaluation schedule sets it);
-    otherwise the seed given to ``env.set_seed`` counts up by one per reset; otherwise ``None``.
+    ``seed`` (the ``env.reset(seed=...)`` keyword) wins; then a non-negative ``keys.SEED`` in the
+    reset tensordict (the evaluation schedule sets it); otherwise the seed given to ``env.set_seed``
+    counts up by one per reset; otherwise ``None``. Use the keyword through a ``TransformedEnv``:
+    TorchRL's ``TransformedEnv.reset`` keeps only the reset and state keys of the tensordict it is
+    given, so a ``keys.SEED`` entry never reaches the base env there, while keywords do.
 
     >>> import torch
     >>> from tensordict import TensorDict
@@ -187,8 +192,13 @@ def reset_seed(tensordict: TensorDictBase | None, next_seed: int | None) -> tupl
     (7, 3)
     >>> reset_seed(None, 3), reset_seed(TensorDict({keys.SEED: torch.tensor([-1])}, []), None)
     ((3, 4), (None, None))
+    >>> reset_seed(TensorDict({keys.SEED: torch.tensor([7])}, []), 3, seed=5)
+    (5, 3)
     """
-    seed = None
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed={seed!r} is invalid: expected None or an integer >= 0")
+        return int(seed), next_seed
     if tensordict is not None and keys.SEED in tensordict.keys():
         seed = int(tensordict.get(keys.SEED).reshape(-1)[0])
         seed = None if seed < 0 else seed

@@ -168,7 +168,8 @@ def record_episode(
         steps, replans, ret, success = 0, 0, 0.0, False
         chunk = None
         try:
-            td = env.reset(TensorDict({keys.SEED: torch.tensor([int(seed)])}, []))
+            # the keyword reaches the base env through a TransformedEnv too (which drops a keys.SEED entry)
+            td = env.reset(TensorDict({keys.SEED: torch.tensor([int(seed)])}, []), seed=int(seed))
             with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 while max_steps is None or steps < max_steps:
                     rec.set_time("step", sequence=steps)

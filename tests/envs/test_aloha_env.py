@@ -92,6 +92,25 @@ def test_seed_fixes_the_scene(env):
     np.testing.assert_array_equal(env.physics.body_pos("box"), a)
 
 
+def test_the_seed_keyword_reaches_the_env_through_a_transformed_env(env):
+    from tensordict import TensorDict
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    env.set_seed(None)
+    env.reset(seed=3)
+    a = env.physics.body_pos("box").copy()
+    wrapped = TransformedEnv(env, StepCounter())
+    td = wrapped.reset(seed=3)
+    assert int(td[keys.SEED]) == 3 and int(td["step_count"]) == 0
+    np.testing.assert_array_equal(env.physics.body_pos("box"), a)
+    # TorchRL's TransformedEnv drops a keys.SEED entry of the reset tensordict (it keeps reset and
+    # state keys only): why the keyword exists. Should TorchRL change that, this test says so.
+    td = wrapped.reset(TensorDict({keys.SEED: torch.tensor([3])}, []))
+    assert int(td[keys.SEED]) == -1
+    with pytest.raises(ValueError, match=r"seed=-2 is invalid"):
+        env.reset(seed=-2)
+
+
 def test_cam_high_is_gym_alohas_top_camera(env):
     import mujoco
 

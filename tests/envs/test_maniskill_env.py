@@ -68,6 +68,8 @@ def test_seed_fixes_the_scene_and_state_round_trips(env):
     restored = env._env.unwrapped.get_state_dict()
     for k, v in state["actors"].items():
         assert torch.allclose(restored["actors"][k], v)
+    d = env.reset(seed=11)  # the keyword wins over set_seed's count, and passes a TransformedEnv
+    assert torch.equal(a[keys.image_key("base_camera")], d[keys.image_key("base_camera")]) and int(d[keys.SEED]) == 11
 
 
 def test_calibration_and_depth_back_project_onto_the_scene(env):
