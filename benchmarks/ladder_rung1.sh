@@ -6,6 +6,8 @@
 #   bash benchmarks/ladder_rung1.sh ROOT [TASK ...]     (default: transfer_cube and the 8 geometry tasks)
 #   NUM=300 STEPS=24000 bash benchmarks/ladder_rung1.sh ROOT plate_top   (more demonstrations, longer)
 #   NUM=1000 STEPS=24000 HEAD_DEPTH=8 bash benchmarks/ladder_rung1.sh ROOT plate_top   (session 22's s5)
+#   ACTION_NOISE=0.02 ...   (DART: correlated noise of that std, rad, on the executed arm targets while
+#                            collecting; the frames keep the expert's actions; session 23's s7)
 #
 # Every stage resumes when rerun (collection skips tried seeds, training resumes from its checkpoint,
 # evaluation from its episode log). One task after the other: one heavy job at a time on 2 cores.
@@ -23,8 +25,11 @@ STEPS=${STEPS:-6000} # training steps (the geometry tasks were still learning at
 HEAD_DEPTH=${HEAD_DEPTH:-} # DiT blocks of the flow head (empty: the preset's 4; 8 scored best on plate_top, s5)
 HEAD=()
 [ -z "$HEAD_DEPTH" ] || HEAD=(--head-depth "$HEAD_DEPTH")
+ACTION_NOISE=${ACTION_NOISE:-} # DART noise std while collecting (empty: none); a store keeps the noise it was made with
+NOISE=()
+[ -z "$ACTION_NOISE" ] || NOISE=(--action-noise "$ACTION_NOISE")
 for t in "${TASKS[@]}"; do
-  $GEOALIGN demos collect --task "aloha/$t" --num "$NUM" --seed 0 --no-images --oracle --out "$ROOT/demos/$t"
+  $GEOALIGN demos collect --task "aloha/$t" --num "$NUM" --seed 0 --no-images --oracle "${NOISE[@]}" --out "$ROOT/demos/$t"
   $GEOALIGN --threads 1 train --demos "$ROOT/demos/$t" --out "$ROOT/train/$t" --variant rgb_only \
       --steps "$STEPS" --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every 1000 --initial-noise zeros "${HEAD[@]}"
   $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" --episodes 50 --seed 1000 \

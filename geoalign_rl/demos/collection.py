@@ -193,6 +193,11 @@ def collect(config: CollectConfig, out: str | os.PathLike) -> CollectReport:
                 raise ConfigError(f"start_pose_noise={config.start_pose_noise!r} is invalid for {out}: expected the "
                                   f"start noise its {writer.num_episodes} episodes were recorded with, "
                                   f"{recorded.get('start_pose_noise', 0.0)!r} (or another --out)")
+            for name in ("action_noise", "noise_correlation"):  # DART's noise: one setting per store
+                was, now = recorded.get(name, CollectConfig.__dataclass_fields__[name].default), getattr(config, name)
+                if writer.num_episodes and (name == "action_noise" or config.action_noise) and float(was) != float(now):
+                    raise ConfigError(f"{name}={now!r} is invalid for {out}: expected the value its "
+                                      f"{writer.num_episodes} episodes were recorded with, {was!r} (or another --out)")
     with DemoWriter(out, metadata={"collect": config.to_dict()}) as writer:
         before = _successes(writer, config.task)
     seed = config.seed

@@ -226,3 +226,7 @@ def test_perturbed_starts_are_planned_from_and_kept_by_a_top_up(tmp_path):
     with pytest.raises(ConfigError, match="start_pose_noise=0.2 is invalid for"):
         collect(CollectConfig(task="aloha/transfer_cube", num=3, cameras=(), depth=False, oracle=True,
                               start_pose_noise=0.2), root)
+    with pytest.raises(ConfigError, match="action_noise=0.02 is invalid for"):  # nor another DART noise
+        collect(CollectConfig(task="aloha/transfer_cube", num=3, cameras=(), depth=False, oracle=True,
+                              start_pose_noise=0.1, action_noise=0.02), root)
+    assert DemoStore(root).num_episodes == 2
