@@ -111,8 +111,8 @@ class EvaluationJob:
             value = getattr(self, name)
             check(value is None or _is_count(value, 1), name, value, "None or a positive integer")
         check(self.ensemble_decay is None or (isinstance(self.ensemble_decay, numbers.Real)
-                                              and math.isfinite(self.ensemble_decay) and self.ensemble_decay >= 0),
-              "ensemble_decay", self.ensemble_decay, "None or a finite number >= 0")
+                                              and math.isfinite(self.ensemble_decay)),
+              "ensemble_decay", self.ensemble_decay, "None or a finite number")
         check(self.initial_noise is None or self.initial_noise in INITIAL_NOISE, "initial_noise", self.initial_noise,
               f"None or one of {INITIAL_NOISE}")
         check(_is_count(self.num_envs, 1), "num_envs", self.num_envs, "a positive integer")

@@ -30,7 +30,7 @@ def _job(**changes) -> EvaluationJob:
     ({"shard": (2, 2)}, "shard", (2, 2)),
     ({"replan_every": 0}, "replan_every", 0),
     ({"max_steps": -3}, "max_steps", -3),
-    ({"ensemble_decay": -0.5}, "ensemble_decay", -0.5),
+    ({"ensemble_decay": float("nan")}, "ensemble_decay", float("nan")),
     ({"initial_noise": "uniform"}, "initial_noise", "uniform"),
     ({"num_envs": 0}, "num_envs", 0),
     ({"skip_unread_frames": 1}, "skip_unread_frames", 1),

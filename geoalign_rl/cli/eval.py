@@ -43,7 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--replan-every", type=positive_int, help="actions executed per predicted chunk (default: the policy's)")
     p.add_argument("--max-steps", type=positive_int, help="cap on steps per episode (default: the task's budget)")
     p.add_argument("--ensemble-decay", type=float,
-                   help="ACT temporal ensembling: query every step, older chunks weigh exp(k) more (default: the policy's)")
+                   help="ACT temporal ensembling: query every step, older chunks weigh exp(k) more per step (ACT: 0.01; "
+                        "k < 0 weighs the newer ones more; default: the policy's)")
     p.add_argument("--initial-noise", choices=INITIAL_NOISE_CHOICES,
                    help="where the flow sampler starts (default: the policy's): gaussian, the paper's, a fresh draw per "
                    "chunk; zeros, the flow's origin; episode, one draw per episode seed for all its chunks")

@@ -34,6 +34,7 @@ with ``rerun FILE.rrd``; check it with ``rerun rrd verify FILE.rrd``. Usage::
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -154,8 +155,8 @@ def record_episode(
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps={max_steps} is invalid: expected None or >= 1")
     decay = getattr(cfg, "ensemble_decay", None) if ensemble_decay is None else float(ensemble_decay)
-    if decay is not None and decay < 0:
-        raise ValueError(f"ensemble_decay={decay} is invalid: expected None (no ensembling) or >= 0")
+    if decay is not None and not math.isfinite(decay):
+        raise ValueError(f"ensemble_decay={decay} is invalid: expected None (no ensembling) or a finite decay")
     ensemble = None if decay is None else TemporalEnsemble(actor, decay)
     cams = list(cfg.camera_names)
     has_gep = keys.GEP_STAGE in actor.module

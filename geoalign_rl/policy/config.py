@@ -357,8 +357,9 @@ class GeoAlignConfig(PresetConfig):
         check(1 <= self.replan_every <= self.horizon, "replan_every", self.replan_every,
               f"an integer in [1, horizon={self.horizon}]")
         check(self.initial_noise in INITIAL_NOISE, "initial_noise", self.initial_noise, f"one of {INITIAL_NOISE}")
-        check(self.ensemble_decay is None or self.ensemble_decay >= 0, "ensemble_decay", self.ensemble_decay,
-              "None (execute chunks) or a decay >= 0")
+        check(self.ensemble_decay is None or math.isfinite(self.ensemble_decay), "ensemble_decay",
+              self.ensemble_decay, "None (execute chunks) or a finite decay (> 0: older chunks weigh more, ACT's; "
+              "< 0: newer ones)")
         check(self.d_v >= 1, "d_v", self.d_v, "a positive width")
         check(not self.uses_geometry() or self.gep.num_views == len(self.camera_names), "gep.num_views", self.gep.num_views,
               f"the number of cameras, {len(self.camera_names)} ({self.camera_names})")

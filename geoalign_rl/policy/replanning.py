@@ -67,8 +67,9 @@ class ReplanningPolicy(TensorDictModuleBase):
         if not 1 <= replan_every <= horizon:
             raise ValueError(f"replan_every={replan_every} is invalid: expected an integer in [1, horizon={horizon}]")
         ensemble_decay = getattr(actor.config, "ensemble_decay", None) if ensemble_decay is None else float(ensemble_decay)
-        if ensemble_decay is not None and ensemble_decay < 0:
-            raise ValueError(f"ensemble_decay={ensemble_decay} is invalid: expected None (no ensembling) or >= 0")
+        if ensemble_decay is not None and not math.isfinite(ensemble_decay):
+            raise ValueError(f"ensemble_decay={ensemble_decay} is invalid: expected None (no ensembling) or a finite "
+                             "decay (> 0: older chunks weigh more, as in ACT; < 0: newer ones)")
         self.ensemble = None if ensemble_decay is None else TemporalEnsemble(actor, ensemble_decay, init_key)
         self.replan_every = 1 if self.ensemble is not None else replan_every
         self.wrapper = MultiStepActorWrapper(
@@ -102,7 +103,9 @@ class TemporalEnsemble(TensorDictModuleBase):
     Keeps, per env, the weighted sum of the predictions for each of the next ``H`` steps
     (``[B, H, A]``) and their total weight (``[B, H]``), emptied where ``init_key`` is True. Weights
     are relative to the newest chunk (weight 1): every step the older ones are scaled by ``exp(k)``,
-    which keeps ``exp(-k s)`` ratios between chunks and stays below ``exp(k (H - 1))``.
+    which keeps ``exp(-k s)`` ratios between chunks and stays below ``exp(k (H - 1))``. ACT's ``k > 0``
+    weighs the older chunks more (smooth, but a chunk made ``H - 1`` steps ago counts nearly as much
+    as the newest at ``k = 0.01``); ``k < 0`` weighs the newer ones more (less lag).
     """
 
     def __init__(self, actor: GeoAlignActor, decay: float, init_key: str = "is_init"):

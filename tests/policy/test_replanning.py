@@ -73,7 +73,7 @@ def _ensemble_steps(policy, is_init_rows):
     return torch.stack(actions)
 
 
-@pytest.mark.parametrize("decay", [0.0, 0.7])
+@pytest.mark.parametrize("decay", [0.0, 0.7, -0.7])
 def test_temporal_ensemble_is_acts_weighted_mean_and_restarts_on_reset(decay):
     actor = StubChunkActor()
     policy = ReplanningPolicy(actor, ensemble_decay=decay)
@@ -94,8 +94,15 @@ def test_temporal_ensemble_is_acts_weighted_mean_and_restarts_on_reset(decay):
         torch.testing.assert_close(actions[t, 0], expected(t, start=0))
         torch.testing.assert_close(actions[t, 1], expected(t, start=0 if t < 3 else 3))
     assert torch.equal(actions[3, 1], torch.tensor([3.0, 0.0, 0.0]))  # reset: only the new chunk counts
-    if decay:  # not the plain mean: older chunks dominate
+    if decay > 0:  # not the plain mean: older chunks dominate
         assert actions[5, 0, 0] < sum(range(2, 6)) / 4
+    if decay < 0:  # newer chunks dominate
+        assert actions[5, 0, 0] > sum(range(2, 6)) / 4
+
+
+def test_a_non_finite_ensemble_decay_is_refused():
+    with pytest.raises(ValueError, match="ensemble_decay=inf is invalid"):
+        ReplanningPolicy(StubChunkActor(), ensemble_decay=float("inf"))
 
 
 def test_temporal_ensemble_on_an_unbatched_env_is_reset_by_is_init():
