@@ -6,6 +6,7 @@
 #   bash benchmarks/ladder_rung1.sh ROOT [TASK ...]     (default: transfer_cube and the 8 geometry tasks)
 #   NUM=300 STEPS=24000 bash benchmarks/ladder_rung1.sh ROOT plate_top   (more demonstrations, longer)
 #   NUM=1000 STEPS=24000 HEAD_DEPTH=8 bash benchmarks/ladder_rung1.sh ROOT plate_top   (session 22's s5)
+#   ORACLE_TCP=1 ...        (the oracle state also holds each arm's TCP position: demos collect --oracle-tcp)
 #   ACTION_NOISE=0.02 ...   (DART: correlated noise of that std, rad, on the executed arm targets while
 #                            collecting; the frames keep the expert's actions; session 23's s7)
 #
@@ -26,10 +27,11 @@ HEAD_DEPTH=${HEAD_DEPTH:-} # DiT blocks of the flow head (empty: the preset's 4;
 HEAD=()
 [ -z "$HEAD_DEPTH" ] || HEAD=(--head-depth "$HEAD_DEPTH")
 ACTION_NOISE=${ACTION_NOISE:-} # DART noise std while collecting (empty: none); a store keeps the noise it was made with
-NOISE=()
-[ -z "$ACTION_NOISE" ] || NOISE=(--action-noise "$ACTION_NOISE")
+COLLECT=()  # extra flags of the collection
+[ -z "$ACTION_NOISE" ] || COLLECT+=(--action-noise "$ACTION_NOISE")
+[ -z "${ORACLE_TCP:-}" ] || COLLECT+=(--oracle-tcp)  # each arm's TCP position in the state too
 for t in "${TASKS[@]}"; do
-  $GEOALIGN demos collect --task "aloha/$t" --num "$NUM" --seed 0 --no-images --oracle "${NOISE[@]}" --out "$ROOT/demos/$t"
+  $GEOALIGN demos collect --task "aloha/$t" --num "$NUM" --seed 0 --no-images --oracle "${COLLECT[@]}" --out "$ROOT/demos/$t"
   $GEOALIGN --threads 1 train --demos "$ROOT/demos/$t" --out "$ROOT/train/$t" --variant rgb_only \
       --steps "$STEPS" --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every 1000 --initial-noise zeros "${HEAD[@]}"
   $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" --episodes 50 --seed 1000 \

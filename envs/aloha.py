@@ -16,6 +16,11 @@ pose of every task object (each free joint's ``x, y, z, qw, qx, qy, qz`` and its
 ``cos, sin`` of 1, 2 and 4 times it, named ``oracle/<joint>/<coordinate>``; only ``x, y, z`` for
 the objects a task declares ``axisymmetric``, a plate or a ring, whose yaw says nothing): privileged
 information for state-only policies, which tells the control problem apart from the perception problem.
+``oracle_tcp=True`` (with ``oracle``) appends each arm's tool centre point after them, the point between
+its fingertips 13.5 cm out along the gripper link's x axis (``oracle/tcp_<side>/<x, y, z>``, metres):
+forward kinematics of the joints, which ManiSkill's state carries as its TCP pose, so that where a
+gripper is relative to an object is a difference of two state entries instead of a function the
+policy must learn.
 
 **Control rate.** gym-aloha keeps MuJoCo's default 2 ms physics timestep and controls at 50 Hz
 (10 substeps, ``DT = 0.02``). This env controls at the paper's **20 Hz** by default (25 substeps of
@@ -62,7 +67,7 @@ from geoalign_rl.config import check
 from geoalign_rl.envs.mujoco import MujocoConfig, MujocoEnv, import_mujoco
 
 __all__ = ["AlohaConfig", "AlohaEnv", "ALOHA_CAMERAS", "ALOHA_STATE_LAYOUT", "CONTROL_MODES", "ORACLE_COORDINATES",
-           "aloha_assets_dir"]
+           "TCP_OFFSET", "aloha_assets_dir"]
 
 # The paper's three views -> gym-aloha's camera names.
 ALOHA_CAMERAS = {"cam_high": "top", "cam_left_wrist": "left_wrist", "cam_right_wrist": "right_wrist"}
@@ -77,6 +82,7 @@ CONTROL_MODES = ("joint_pos", "ee_mocap")
 # features (the quaternion's (qw, qz) = (cos, sin)(yaw / 2) would need a 4-tooth saw for it).
 ORACLE_QPOS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 ORACLE_YAW_HARMONICS = (1, 2, 4)
+TCP_OFFSET = 0.135  # m: the tool centre point (between the fingertips) along the gripper link's x axis
 ORACLE_COORDINATES = ORACLE_QPOS + tuple(f"{f}{k}yaw" for k in ORACLE_YAW_HARMONICS for f in ("cos", "sin"))
 # gym-aloha's start pose: per arm 6 joints + two finger positions.
 START_ARM_POSE = (0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239) * 2
@@ -129,6 +135,8 @@ class AlohaConfig(MujocoConfig):
     # position (m), orientation quaternion (w, x, y, z) and yaw harmonics of each free joint
     # (ORACLE_COORDINATES), to the 14-D state.
     oracle: bool = False
+    # With `oracle`: also each arm's TCP position (x, y, z; forward kinematics of its joints), after the poses.
+    oracle_tcp: bool = False
     # Perturbed starts: the std (rad) of Gaussian noise added to each arm's six joint angles at reset
     # (grippers untouched), drawn from a child of the episode's seeded generator, so a seed places the
     # objects exactly as without it. Demonstrations from such starts leave the nominal path, which a
@@ -149,6 +157,8 @@ class AlohaConfig(MujocoConfig):
         check(isinstance(self.start_pose_noise, (int, float)) and not isinstance(self.start_pose_noise, bool)
               and math.isfinite(self.start_pose_noise) and 0 <= self.start_pose_noise <= 0.5,
               "start_pose_noise", self.start_pose_noise, "a std in [0, 0.5] radians")
+        check(not self.oracle_tcp or self.oracle, "oracle_tcp", self.oracle_tcp,
+              "False without oracle=True (the TCP entries follow the objects' poses in the oracle state)")
 
 
 class AlohaEnv(MujocoEnv):
@@ -202,6 +212,9 @@ class AlohaEnv(MujocoEnv):
             self.state_layout = ALOHA_STATE_LAYOUT + tuple(
                 f"oracle/{j}/{c}" for (j, c), keep in zip(entries, self._oracle_keep) if keep
             )
+            if self.config.oracle_tcp:
+                self._gripper_links = [model.body(f"vx300s_{side}/gripper_link").id for side in ("left", "right")]
+                self.state_layout += tuple(f"oracle/tcp_{side}/{c}" for side in ("left", "right") for c in "xyz")
         return model
 
     def _index(self, model) -> None:
@@ -270,6 +283,10 @@ class AlohaEnv(MujocoEnv):
             angles = yaw[:, None] * k  # [objects, harmonics]
             harmonics = np.stack([np.cos(angles), np.sin(angles)], axis=-1).reshape(len(poses), -1)
             parts.append(np.concatenate([poses, harmonics], axis=1).reshape(-1)[self._oracle_keep])
+            if self.config.oracle_tcp:  # between the fingertips: 13.5 cm out along each gripper link's x axis
+                data = self.physics.data  # the kinematics the task's evaluation reads too (MuJoCo's last substep)
+                for link in self._gripper_links:
+                    parts.append(data.xpos[link] + TCP_OFFSET * data.xmat[link].reshape(3, 3)[:, 0])
         return np.concatenate(parts)
 
     def _initialize_episode(self, rng: np.random.Generator) -> None:

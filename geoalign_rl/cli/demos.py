@@ -115,6 +115,8 @@ def _add_env_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oracle", action="store_true",
                    help="ALOHA and ManiSkill tasks: append the task objects' poses to the state (privileged: a state-only "
                         "policy's input, a pose readout's labels)")
+    p.add_argument("--oracle-tcp", action="store_true",
+                   help="ALOHA, with --oracle: also each arm's TCP position (forward kinematics of its joints)")
 
 
 def _env_overrides(args: argparse.Namespace) -> dict:
@@ -131,6 +133,8 @@ def _env_overrides(args: argparse.Namespace) -> dict:
         out["cameras"], out["depth"] = (), False
     if getattr(args, "oracle", False):
         out["oracle"] = True
+    if getattr(args, "oracle_tcp", False):
+        out["oracle_tcp"] = True
     if args.image_size:
         out["image_size"] = args.image_size
     if getattr(args, "camera_zoom", None):

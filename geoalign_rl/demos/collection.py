@@ -94,6 +94,7 @@ class CollectConfig(PresetConfig):
     camera_zoom: dict[str, float] | None = None  # MuJoCo envs: {camera: zoom factor} (MujocoConfig.camera_zoom)
     depth: bool = True  # record metric depth per camera (the geometry pipeline needs it)
     oracle: bool = False  # append the task objects' poses to the state (privileged; ALOHA, ManiSkill ORACLE_OBJECTS)
+    oracle_tcp: bool = False  # ALOHA, with oracle: also each arm's TCP position (AlohaConfig.oracle_tcp)
     env_preset: str = "cpu"  # the env's preset (image size)
     # DART noise injection (ALOHA's scripted experts, registered policy experts): the std (rad) of the
     # correlated noise added to the executed arm-joint targets (grippers untouched); frames keep the
@@ -126,6 +127,9 @@ class CollectConfig(PresetConfig):
         check(self.seed >= 0, "seed", self.seed, "a non-negative seed")
         check(not self.oracle or self.task.startswith(("aloha/", "maniskill/")), "oracle", self.oracle,
               f"False for {self.task!r}: the oracle observation exists for aloha/ and maniskill/ tasks only")
+        check(not self.oracle_tcp or (self.oracle and self.task.startswith("aloha/")), "oracle_tcp", self.oracle_tcp,
+              f"False for {self.task!r} with oracle={self.oracle}: the TCP entries extend ALOHA's oracle state "
+              "(ManiSkill's state has its TCP pose already)")
         if self.oracle and self.task.startswith("maniskill/"):
             from geoalign_rl.envs.maniskill import oracle_layout
 
@@ -154,6 +158,8 @@ class CollectConfig(PresetConfig):
         out: dict[str, Any] = {"depth": self.depth, "preset": self.env_preset}
         if self.oracle:
             out["oracle"] = True
+        if self.oracle_tcp:
+            out["oracle_tcp"] = True
         if self.start_pose_noise:
             out["start_pose_noise"] = self.start_pose_noise
         for name in ("control_mode", "cameras", "image_size", "camera_zoom"):

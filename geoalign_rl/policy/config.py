@@ -112,6 +112,9 @@ class GeoAlignConfig(PresetConfig):
     # The state holds the task objects' poses too (privileged; ALOHA's `oracle` observation): the
     # learning ladder's first rung. Evaluation builds the env with `oracle=True` for such a policy.
     oracle_state: bool = False
+    # With oracle_state: the state ends with each arm's TCP position too (ALOHA's `oracle_tcp`), which
+    # evaluation's env is then built with.
+    oracle_tcp: bool = False
     # The object-pose readout (0: none): a small head predicts this many privileged pose entries (the
     # objects' oracle poses, the last entries of a store collected with `--oracle`) from the semantic
     # tokens; training regresses them and the action head reads the prediction beside the state, as the
@@ -290,6 +293,7 @@ class GeoAlignConfig(PresetConfig):
             state_layout=layout,
             action_dim=int(env.action_dim),
             oracle_state=bool(getattr(getattr(env, "config", None), "oracle", False)),
+            oracle_tcp=bool(getattr(getattr(env, "config", None), "oracle_tcp", False)),
             gep={"num_views": max(1, len(cameras))},  # unused without a camera
             processor=relative,
         )
@@ -329,6 +333,8 @@ class GeoAlignConfig(PresetConfig):
                   f"one name per state dim ({self.state_dim})")
         check(isinstance(self.object_pose_dim, int) and self.object_pose_dim >= 0, "object_pose_dim",
               self.object_pose_dim, "a number of pose entries >= 0 (0: no object-pose readout)")
+        check(not self.oracle_tcp or self.oracle_state, "oracle_tcp", self.oracle_tcp,
+              "False without oracle_state=True (the TCP entries extend the oracle state)")
         check(not (self.object_pose_dim and self.oracle_state), "object_pose_dim", self.object_pose_dim,
               "0 for a policy with oracle_state=True (it reads the true poses; the readout predicts them from images)")
         check(not (self.object_pose_dim and self.head.state_dropout > 0), "object_pose_dim", self.object_pose_dim,
@@ -409,6 +415,8 @@ class GeoAlignConfig(PresetConfig):
             options["camera_zoom"] = dict(self.camera_zoom)
         if self.oracle_state:
             options["oracle"] = True
+        if self.oracle_tcp:
+            options["oracle_tcp"] = True
         return options
 
     def check_env(self, env: Any) -> None:

@@ -92,19 +92,21 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
     # A store collected with the oracle observation (task objects' poses in the state) makes an oracle policy;
     # one collected with zoomed cameras, a policy evaluated with the same zoom.
     collected = store.manifest.get("collection", {}).get("collect", {})
-    oracle = bool(collected.get("oracle", False))
+    oracle, oracle_tcp = bool(collected.get("oracle", False)), bool(collected.get("oracle_tcp", False))
     overrides.setdefault("camera_zoom", _store_camera_zoom(store, cameras))
     state_dim = schema["/".join(keys.STATE)]["shape"][-1]
     if object_pose_readout:
         tasks = {e.task for e in store.episodes}
-        if not (oracle and cameras and len(tasks) == 1):
+        if not (oracle and cameras and len(tasks) == 1) or oracle_tcp:
             raise ConfigError(f"object_pose_readout=True is invalid for {store.root}: expected a store of one task "
                               f"collected with cameras and --oracle (the poses it predicts are the oracle entries), "
-                              f"got oracle={oracle}, cameras={cameras}, tasks={sorted(tasks)}")
+                              f"got oracle={oracle}, cameras={cameras}, tasks={sorted(tasks)}"
+                              + (" and oracle_tcp=True (its TCP entries are no object's pose)" if oracle_tcp else ""))
         pose_dim = _oracle_dim(tasks.pop(), int(state_dim))
         overrides.setdefault("object_pose_dim", pose_dim)
         state_dim, oracle = int(state_dim) - pose_dim, False
     overrides.setdefault("oracle_state", oracle)
+    overrides.setdefault("oracle_tcp", oracle_tcp and oracle)
     action_dim = schema[keys.ACTION]["shape"][-1]
     return GeoAlignConfig.from_preset(
         preset,

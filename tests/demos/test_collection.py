@@ -230,3 +230,18 @@ def test_perturbed_starts_are_planned_from_and_kept_by_a_top_up(tmp_path):
         collect(CollectConfig(task="aloha/transfer_cube", num=3, cameras=(), depth=False, oracle=True,
                               start_pose_noise=0.1, action_noise=0.02), root)
     assert DemoStore(root).num_episodes == 2
+
+
+def test_oracle_tcp_demonstrations_hold_the_tcp_entries_and_are_refused_where_they_do_not_exist(tmp_path):
+    from geoalign_rl.config import ConfigError
+    from geoalign_rl.demos import DemoStore
+
+    for task, oracle in (("maniskill/PushCube-v1", True), ("aloha/transfer_cube", False)):
+        with pytest.raises(ConfigError, match="oracle_tcp=True is invalid"):
+            CollectConfig(task=task, num=1, oracle=oracle, oracle_tcp=True)
+    root = tmp_path / "tcp"
+    collect(CollectConfig(task="aloha/transfer_cube", num=1, cameras=(), depth=False, oracle=True, oracle_tcp=True), root)
+    store = DemoStore(root)
+    state = store.episode(0)[keys.STATE]
+    assert state.shape[-1] == 14 + 13 + 6  # joints, the cube's pose (7) and yaw harmonics (6), two TCPs (3 each)
+    assert store.manifest["collection"]["collect"]["oracle_tcp"] is True

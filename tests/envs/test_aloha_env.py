@@ -250,6 +250,32 @@ def test_oracle_state_holds_each_objects_pose_and_yaw_harmonics():
         env.close()
 
 
+def test_oracle_tcp_appends_each_arms_fingertip_point_after_the_poses():
+    from geoalign_rl.tasks.aloha._suite import GeometryTask
+
+    plain = make_env("aloha/plate_top", oracle=True, cameras=())
+    env = make_env("aloha/plate_top", oracle=True, oracle_tcp=True, cameras=())
+    try:
+        names = tuple(f"oracle/tcp_{side}/{c}" for side in ("left", "right") for c in "xyz")
+        assert env.state_layout == plain.state_layout + names
+        td, ref = env.reset(seed=3), plain.reset(seed=3)
+        n = len(plain.state_layout)
+        torch.testing.assert_close(td[keys.STATE][:n], ref[keys.STATE])  # the rest is unchanged
+        for _ in range(3):  # the arms move: the entries follow the gripper links
+            target = td[keys.STATE][:14].clone()
+            target[[0, 7]] += 0.2
+            td = env.step(td.set(keys.ACTION, target))["next"]
+        tcp = td[keys.STATE][n:].numpy().reshape(2, 3)
+        for i, side in enumerate(("left", "right")):
+            np.testing.assert_allclose(tcp[i], GeometryTask.tcp(env.physics, side), atol=1e-6)
+        assert np.all(np.isfinite(tcp)) and tcp[0, 0] < 0 < tcp[1, 0]  # the left arm is at -x, the right at +x
+    finally:
+        env.close()
+        plain.close()
+    with pytest.raises(ConfigError, match="oracle_tcp=True is invalid: expected False without oracle=True"):
+        make_env("aloha/plate_top", oracle_tcp=True, cameras=())
+
+
 def test_render_every_serves_the_last_frames_between_renders_and_changes_nothing_else():
     """render_every=3 renders at episode steps 0, 3, 6, ...: those frames equal an every-step env's, the
     steps between serve the last ones (wrist camera calibration included), and states and rewards stay."""

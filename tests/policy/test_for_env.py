@@ -64,11 +64,32 @@ def test_aloha_oracle_and_end_effector_actions():
         assert cfg.oracle_state and cfg.state_dim == len(oracle.state_layout) > 14
         assert cfg.processor.relative_action_dims == ALOHA_RELATIVE_DIMS
         _one_chunk(cfg, oracle)
+        assert not cfg.oracle_tcp and "oracle_tcp" not in cfg.env_options()
         ee = GeoAlignConfig.for_env(mocap, "tiny", variant="rgb_only")
         assert ee.action_dim == 16 and ee.processor.relative_action_dims == ()  # mocap targets are not joint states
     finally:
         oracle.close()
         mocap.close()
+
+
+def test_aloha_oracle_tcp_is_in_the_policys_env_options():
+    from geoalign_rl.tasks import make_env
+
+    env = AlohaEnv(TransferCube(), AlohaConfig(cameras=(), oracle=True, oracle_tcp=True, max_episode_steps=2))
+    try:
+        cfg = GeoAlignConfig.for_env(env, "tiny", variant="rgb_only")
+        assert cfg.oracle_tcp and cfg.env_options() == {"cameras": (), "image_size": cfg.image_size, "oracle": True,
+                                                        "oracle_tcp": True}
+        _one_chunk(cfg, env)
+    finally:
+        env.close()
+    again = make_env("aloha/transfer_cube", **cfg.env_options())
+    try:
+        cfg.check_env(again)  # the same state layout, TCP entries included
+    finally:
+        again.close()
+    with pytest.raises(ConfigError, match="oracle_tcp=True is invalid: expected False without oracle_state=True"):
+        GeoAlignConfig.from_preset("tiny", oracle_tcp=True)
 
 
 def test_an_env_without_the_interface_is_refused():

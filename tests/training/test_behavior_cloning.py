@@ -153,6 +153,13 @@ def test_an_object_pose_readout_trains_on_the_oracle_entries_and_evaluates_witho
                                         state_dim=16, action_dim=7, oracle_dims=5)
     ms = policy_config_for_store(DemoStore(pushcube), "tiny", "rgb_only", object_pose_readout=True)
     assert (ms.state_dim, ms.object_pose_dim, ms.action_dim, ms.oracle_state) == (16, 5, 7, False)
+    # --oracle-tcp: an oracle policy whose env serves the TCP entries too; its TCP entries are no object pose
+    tcp = write_aloha_shaped_store(tmp_path / "tcp", cameras=(), oracle_dims=19, oracle_tcp=True)
+    tcp_cfg = policy_config_for_store(DemoStore(tcp), "tiny", "rgb_only")
+    assert tcp_cfg.oracle_tcp and tcp_cfg.env_options()["oracle_tcp"] and tcp_cfg.state_dim == 33
+    with pytest.raises(ConfigError, match="oracle_tcp=True"):
+        policy_config_for_store(DemoStore(write_aloha_shaped_store(tmp_path / "tcp_cams", oracle_dims=19, oracle_tcp=True)),
+                                "tiny", "rgb_only", object_pose_readout=True)
     libero = write_aloha_shaped_store(tmp_path / "libero", cameras=("agentview",), task="libero_goal/open_the_top_drawer",
                                       oracle_dims=5)
     with pytest.raises(ConfigError, match="has no oracle observation"):
