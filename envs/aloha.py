@@ -67,7 +67,7 @@ from geoalign_rl.config import check
 from geoalign_rl.envs.mujoco import MujocoConfig, MujocoEnv, import_mujoco
 
 __all__ = ["AlohaConfig", "AlohaEnv", "ALOHA_CAMERAS", "ALOHA_STATE_LAYOUT", "CONTROL_MODES", "ORACLE_COORDINATES",
-           "TCP_OFFSET", "aloha_assets_dir"]
+           "TCP_OFFSET", "aloha_assets_dir", "tcp_position"]
 
 # The paper's three views -> gym-aloha's camera names.
 ALOHA_CAMERAS = {"cam_high": "top", "cam_left_wrist": "left_wrist", "cam_right_wrist": "right_wrist"}
@@ -82,12 +82,13 @@ CONTROL_MODES = ("joint_pos", "ee_mocap")
 # features (the quaternion's (qw, qz) = (cos, sin)(yaw / 2) would need a 4-tooth saw for it).
 ORACLE_QPOS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 ORACLE_YAW_HARMONICS = (1, 2, 4)
-TCP_OFFSET = 0.135  # m: the tool centre point (between the fingertips) along the gripper link's x axis
 ORACLE_COORDINATES = ORACLE_QPOS + tuple(f"{f}{k}yaw" for k in ORACLE_YAW_HARMONICS for f in ("cos", "sin"))
 # gym-aloha's start pose: per arm 6 joints + two finger positions.
 START_ARM_POSE = (0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239) * 2
 # Finger position limits of the puppet gripper (gym_aloha.constants), for the 0..1 normalization.
 GRIPPER_CLOSE, GRIPPER_OPEN = 0.01844, 0.05800
+# The tool centre point (between the fingertips) lies this far (m) out along the gripper link's x axis.
+TCP_OFFSET = 0.135
 
 
 def aloha_assets_dir() -> Path:
@@ -122,6 +123,12 @@ def normalize_gripper(position):
 def unnormalize_gripper(value):
     """0 closed .. 1 open -> finger position (m)."""
     return np.asarray(value) * (GRIPPER_OPEN - GRIPPER_CLOSE) + GRIPPER_CLOSE
+
+
+def tcp_position(physics, side: str) -> np.ndarray:
+    """World position between ``side``'s fingertips: :data:`TCP_OFFSET` out along its gripper link's x axis."""
+    link = physics.data.body(f"vx300s_{side}/gripper_link")
+    return link.xpos + TCP_OFFSET * link.xmat.reshape(3, 3)[:, 0]
 
 
 @dataclass
@@ -213,7 +220,6 @@ class AlohaEnv(MujocoEnv):
                 f"oracle/{j}/{c}" for (j, c), keep in zip(entries, self._oracle_keep) if keep
             )
             if self.config.oracle_tcp:
-                self._gripper_links = [model.body(f"vx300s_{side}/gripper_link").id for side in ("left", "right")]
                 self.state_layout += tuple(f"oracle/tcp_{side}/{c}" for side in ("left", "right") for c in "xyz")
         return model
 
@@ -283,10 +289,8 @@ class AlohaEnv(MujocoEnv):
             angles = yaw[:, None] * k  # [objects, harmonics]
             harmonics = np.stack([np.cos(angles), np.sin(angles)], axis=-1).reshape(len(poses), -1)
             parts.append(np.concatenate([poses, harmonics], axis=1).reshape(-1)[self._oracle_keep])
-            if self.config.oracle_tcp:  # between the fingertips: 13.5 cm out along each gripper link's x axis
-                data = self.physics.data  # the kinematics the task's evaluation reads too (MuJoCo's last substep)
-                for link in self._gripper_links:
-                    parts.append(data.xpos[link] + TCP_OFFSET * data.xmat[link].reshape(3, 3)[:, 0])
+            if self.config.oracle_tcp:  # the kinematics the task's evaluation reads too (MuJoCo's last substep)
+                parts += [tcp_position(self.physics, side) for side in ("left", "right")]
         return np.concatenate(parts)
 
     def _initialize_episode(self, rng: np.random.Generator) -> None:

@@ -50,6 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ALOHA: perturbed starts, the std (rad) of Gaussian noise on each arm's joints at reset; the "
                         "expert plans from there and the seed places the objects as without it (default 0)")
     _add_env_flags(c)
+    c.add_argument("--oracle-tcp", action="store_true",
+                   help="ALOHA, with --oracle: also each arm's TCP position (forward kinematics of its joints)")
     c.add_argument("--camera-zoom", nargs="+", metavar="CAM=FACTOR",
                    help="aloha/ tasks: render these cameras with a field of view narrowed by FACTOR (cam_high=2: the "
                         "central half of its view, as a 2x render center-cropped); a policy trained on the store is "
@@ -115,8 +117,6 @@ def _add_env_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oracle", action="store_true",
                    help="ALOHA and ManiSkill tasks: append the task objects' poses to the state (privileged: a state-only "
                         "policy's input, a pose readout's labels)")
-    p.add_argument("--oracle-tcp", action="store_true",
-                   help="ALOHA, with --oracle: also each arm's TCP position (forward kinematics of its joints)")
 
 
 def _env_overrides(args: argparse.Namespace) -> dict:

@@ -182,28 +182,40 @@ class CollectReport:
         return self.episodes / max(self.attempts, 1)
 
 
+# What a top-up must share with the store's episodes, and the value of a store recorded before the setting existed.
+_TOP_UP_SETTINGS = {"camera_zoom": None, "start_pose_noise": 0.0, "action_noise": 0.0, "noise_correlation": 0.9,
+                    "oracle": False, "oracle_tcp": False}
+
+
+def _check_top_up(config: CollectConfig, recorded: dict[str, Any], out: Path, episodes: int) -> None:
+    """Raises :class:`ConfigError` where ``config`` records otherwise than the store's ``recorded`` collect config
+    (the zoom, the start and DART noise, the oracle entries): one store, one setting."""
+    for name, before in _TOP_UP_SETTINGS.items():
+        if name == "noise_correlation" and not config.action_noise:
+            continue  # no noise: its correlation is unused
+        was, now = recorded.get(name, before), getattr(config, name)
+        if name == "camera_zoom":
+            was, now = was or None, now or None
+        elif name in ("oracle", "oracle_tcp"):
+            was, now = bool(was), bool(now)
+        else:
+            was, now = float(was), float(now)
+        if was != now:
+            raise ConfigError(f"{name}={getattr(config, name)!r} is invalid for {out}: expected {was!r}, what its "
+                              f"{episodes} episodes were recorded with (or another --out)")
+
+
 def collect(config: CollectConfig, out: str | os.PathLike) -> CollectReport:
     """Tops the store at ``out`` up to ``config.num`` successful demonstrations of ``config.task``."""
     from geoalign_rl.tasks.registry import get_task
 
     spec = get_task(config.task)  # a clear KeyError for an unknown task
     out = Path(out)
-    if (out / "manifest.json").exists():  # topping up: the zoom is in no schema, so check it here
+    if (out / "manifest.json").exists():  # topping up: what no schema records must match the store's, checked here
         with DemoWriter(out) as writer:
             recorded = writer.manifest.get("collection", {}).get("collect", {})
-            if writer.num_episodes and (recorded.get("camera_zoom") or None) != (config.camera_zoom or None):
-                raise ConfigError(f"camera_zoom={config.camera_zoom!r} is invalid for {out}: expected the zoom its "
-                                  f"{writer.num_episodes} episodes were recorded with, "
-                                  f"{recorded.get('camera_zoom') or None!r} (or another --out)")
-            if writer.num_episodes and float(recorded.get("start_pose_noise", 0.0)) != float(config.start_pose_noise):
-                raise ConfigError(f"start_pose_noise={config.start_pose_noise!r} is invalid for {out}: expected the "
-                                  f"start noise its {writer.num_episodes} episodes were recorded with, "
-                                  f"{recorded.get('start_pose_noise', 0.0)!r} (or another --out)")
-            for name in ("action_noise", "noise_correlation"):  # DART's noise: one setting per store
-                was, now = recorded.get(name, CollectConfig.__dataclass_fields__[name].default), getattr(config, name)
-                if writer.num_episodes and (name == "action_noise" or config.action_noise) and float(was) != float(now):
-                    raise ConfigError(f"{name}={now!r} is invalid for {out}: expected the value its "
-                                      f"{writer.num_episodes} episodes were recorded with, {was!r} (or another --out)")
+            if writer.num_episodes:
+                _check_top_up(config, recorded, out, writer.num_episodes)
     with DemoWriter(out, metadata={"collect": config.to_dict()}) as writer:
         before = _successes(writer, config.task)
     seed = config.seed

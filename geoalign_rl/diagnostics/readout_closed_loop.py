@@ -157,10 +157,10 @@ class ReadoutController(TensorDictModuleBase):
             raise ValueError("ReadoutController needs a reader with an object-pose readout (trained with "
                              "--object-pose-readout): this one has no pose stage")
         want = reader.config.state_dim + reader.config.object_pose_dim
-        if not controller.config.oracle_state or controller.config.state_dim != want:
+        if not controller.config.oracle_state or controller.config.oracle_tcp or controller.config.state_dim != want:
             raise ValueError(f"the controller reads a {controller.config.state_dim}-D state (oracle_state="
-                             f"{controller.config.oracle_state}): expected an oracle-state policy of {want} entries "
-                             "(the reader's joint state and poses)")
+                             f"{controller.config.oracle_state}, oracle_tcp={controller.config.oracle_tcp}): expected "
+                             f"an oracle-state policy of {want} entries (the reader's joint state and poses, no TCP)")
         self.reader, self.controller = reader, controller
         self.config = controller.config
         self.in_keys = list(reader.in_keys)

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -222,7 +223,7 @@ class GeoAlignConfig(PresetConfig):
     # a run.json saved before a field existed resumes with it (see upgraded()).
     ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}, "object_pose_dim": 0, "pose_teacher_prob": 0.0,
                                               "pose_teacher_noise": 0.0, "pose_readout": "tokens",
-                                              "head_reads_images": True}
+                                              "head_reads_images": True, "oracle_tcp": False}
 
     @classmethod
     def upgraded(cls, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -231,7 +232,7 @@ class GeoAlignConfig(PresetConfig):
 
         Example:
             >>> GeoAlignConfig.upgraded({"horizon": 16, "lr": 1e-4})
-            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0, 'pose_readout': 'tokens', 'head_reads_images': True}
+            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0, 'pose_readout': 'tokens', 'head_reads_images': True, 'oracle_tcp': False}
         """
         return {**cls.without_retired(values), **{k: v for k, v in cls.ADDED_FIELDS.items() if k not in values}}
 
@@ -363,7 +364,8 @@ class GeoAlignConfig(PresetConfig):
         check(1 <= self.replan_every <= self.horizon, "replan_every", self.replan_every,
               f"an integer in [1, horizon={self.horizon}]")
         check(self.initial_noise in INITIAL_NOISE, "initial_noise", self.initial_noise, f"one of {INITIAL_NOISE}")
-        check(self.ensemble_decay is None or math.isfinite(self.ensemble_decay), "ensemble_decay",
+        check(self.ensemble_decay is None or (isinstance(self.ensemble_decay, numbers.Real)
+                                              and math.isfinite(self.ensemble_decay)), "ensemble_decay",
               self.ensemble_decay, "None (execute chunks) or a finite decay (> 0: older chunks weigh more, ACT's; "
               "< 0: newer ones)")
         check(self.d_v >= 1, "d_v", self.d_v, "a positive width")

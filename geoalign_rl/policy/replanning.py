@@ -16,8 +16,8 @@ Only the chunk cache is refreshed on partial replans (the wrapper's design): oth
 **Temporal ensembling** (ACT, Zhao et al. 2023): with ``ensemble_decay=k`` (or the config's
 ``ensemble_decay``) the actor is queried at every step and the action executed at step ``t`` is the
 weighted mean of what every chunk still covering ``t`` predicted for it, the chunk made at step ``s``
-weighing ``exp(-k s)``: older predictions weigh more, as in ACT (``k = 0.01`` there). A sub-env that
-was just reset starts with an empty ensemble.
+weighing ``exp(-k s)``: with ``k > 0`` older predictions weigh more, as in ACT (``k = 0.01`` there),
+with ``k < 0`` newer ones (less lag). A sub-env that was just reset starts with an empty ensemble.
 
 Example:
     >>> import torch
@@ -46,7 +46,11 @@ from torchrl.modules import MultiStepActorWrapper
 from geoalign_rl import keys
 from geoalign_rl.policy.actor import GeoAlignActor
 
-__all__ = ["ReplanningPolicy", "TemporalEnsemble"]
+__all__ = ["ReplanningPolicy", "TemporalEnsemble", "MAX_ENSEMBLE_EXPONENT"]
+
+# The largest |k| (H - 1) of an ensemble decay: the oldest chunk weighs up to exp(k (H - 1)) times the
+# newest, and float32 overflows near exp(88).
+MAX_ENSEMBLE_EXPONENT = 60.0
 
 
 class ReplanningPolicy(TensorDictModuleBase):
@@ -67,9 +71,11 @@ class ReplanningPolicy(TensorDictModuleBase):
         if not 1 <= replan_every <= horizon:
             raise ValueError(f"replan_every={replan_every} is invalid: expected an integer in [1, horizon={horizon}]")
         ensemble_decay = getattr(actor.config, "ensemble_decay", None) if ensemble_decay is None else float(ensemble_decay)
-        if ensemble_decay is not None and not math.isfinite(ensemble_decay):
-            raise ValueError(f"ensemble_decay={ensemble_decay} is invalid: expected None (no ensembling) or a finite "
-                             "decay (> 0: older chunks weigh more, as in ACT; < 0: newer ones)")
+        if ensemble_decay is not None and not (math.isfinite(ensemble_decay)
+                                               and abs(ensemble_decay) * (horizon - 1) <= MAX_ENSEMBLE_EXPONENT):
+            raise ValueError(f"ensemble_decay={ensemble_decay} is invalid: expected None (no ensembling) or a decay "
+                             f"with |k| (horizon - 1) <= {MAX_ENSEMBLE_EXPONENT} (> 0: older chunks weigh more, as in "
+                             "ACT; < 0: newer ones)")
         self.ensemble = None if ensemble_decay is None else TemporalEnsemble(actor, ensemble_decay, init_key)
         self.replan_every = 1 if self.ensemble is not None else replan_every
         self.wrapper = MultiStepActorWrapper(
@@ -103,7 +109,7 @@ class TemporalEnsemble(TensorDictModuleBase):
     Keeps, per env, the weighted sum of the predictions for each of the next ``H`` steps
     (``[B, H, A]``) and their total weight (``[B, H]``), emptied where ``init_key`` is True. Weights
     are relative to the newest chunk (weight 1): every step the older ones are scaled by ``exp(k)``,
-    which keeps ``exp(-k s)`` ratios between chunks and stays below ``exp(k (H - 1))``. ACT's ``k > 0``
+    which keeps ``exp(-k s)`` ratios between chunks and stays below ``max(1, exp(k (H - 1)))``. ACT's ``k > 0``
     weighs the older chunks more (smooth, but a chunk made ``H - 1`` steps ago counts nearly as much
     as the newest at ``k = 0.01``); ``k < 0`` weighs the newer ones more (less lag).
     """

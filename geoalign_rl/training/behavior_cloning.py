@@ -106,7 +106,7 @@ def policy_config_for_store(store, preset: str = "cpu", variant: str = "geoalign
         overrides.setdefault("object_pose_dim", pose_dim)
         state_dim, oracle = int(state_dim) - pose_dim, False
     overrides.setdefault("oracle_state", oracle)
-    overrides.setdefault("oracle_tcp", oracle_tcp and oracle)
+    overrides.setdefault("oracle_tcp", oracle_tcp and bool(overrides["oracle_state"]))
     action_dim = schema[keys.ACTION]["shape"][-1]
     return GeoAlignConfig.from_preset(
         preset,

@@ -19,7 +19,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from geoalign_rl.envs.aloha import TCP_OFFSET
+from geoalign_rl.envs.aloha import tcp_position
 from geoalign_rl.tasks.aloha.base import GRIPPER_FINGER_GEOMS, TABLE_GEOM, AlohaTask
 from geoalign_rl.tasks.aloha.objects import geom_names
 
@@ -125,5 +125,4 @@ class GeometryTask(AlohaTask):
     @staticmethod
     def tcp(physics, side: str) -> np.ndarray:
         """World position between ``side``'s fingertips (13.5 cm out along the gripper link's x axis)."""
-        link = physics.data.body(f"vx300s_{side}/gripper_link")
-        return link.xpos + TCP_OFFSET * link.xmat.reshape(3, 3)[:, 0]
+        return tcp_position(physics, side)

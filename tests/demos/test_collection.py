@@ -198,7 +198,7 @@ def test_camera_zoom_is_for_aloha_tasks_and_a_top_up_keeps_the_stores_zoom(tmp_p
         pass
     # refused before any env is built or the manifest is touched: the episodes were recorded zoomed
     before = (root / "manifest.json").read_text()
-    with pytest.raises(ConfigError, match=r"camera_zoom=None is invalid .* recorded with, \{'cam_high': 2.0\}"):
+    with pytest.raises(ConfigError, match=r"camera_zoom=None is invalid .*: expected \{'cam_high': 2.0\}, what its 3 episodes"):
         collect(CollectConfig(task="aloha/transfer_cube", num=5), root)
     with pytest.raises(ConfigError, match="camera_zoom=\\{'cam_high': 3.0\\} is invalid"):
         collect(CollectConfig(task="aloha/transfer_cube", num=5, camera_zoom={"cam_high": 3.0}), root)
@@ -245,3 +245,6 @@ def test_oracle_tcp_demonstrations_hold_the_tcp_entries_and_are_refused_where_th
     state = store.episode(0)[keys.STATE]
     assert state.shape[-1] == 14 + 13 + 6  # joints, the cube's pose (7) and yaw harmonics (6), two TCPs (3 each)
     assert store.manifest["collection"]["collect"]["oracle_tcp"] is True
+    # the same --out without --oracle-tcp is refused, however many episodes it already has
+    with pytest.raises(ConfigError, match=r"oracle_tcp=False is invalid for .*: expected True, what its 1 episodes"):
+        collect(CollectConfig(task="aloha/transfer_cube", num=1, cameras=(), depth=False, oracle=True), root)

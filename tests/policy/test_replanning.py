@@ -103,6 +103,8 @@ def test_temporal_ensemble_is_acts_weighted_mean_and_restarts_on_reset(decay):
 def test_a_non_finite_ensemble_decay_is_refused():
     with pytest.raises(ValueError, match="ensemble_decay=inf is invalid"):
         ReplanningPolicy(StubChunkActor(), ensemble_decay=float("inf"))
+    with pytest.raises(ValueError, match="ensemble_decay=-30.0 is invalid"):  # exp(30 (H - 1)) overflows float32
+        ReplanningPolicy(StubChunkActor(), ensemble_decay=-30.0)
 
 
 def test_temporal_ensemble_on_an_unbatched_env_is_reset_by_is_init():

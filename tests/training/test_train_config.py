@@ -81,6 +81,7 @@ def test_a_run_started_before_the_optimizer_fields_moved_resumes(aloha_shaped_st
     pinned = json.loads((run / "run.json").read_text())
     pinned["policy"].update(lr=1e-4, weight_decay=1e-5, gep_lr=5e-6)  # what the code before pinned
     del pinned["policy"]["camera_zoom"]  # older code had no zoom (GeoAlignConfig.ADDED_FIELDS)
+    del pinned["policy"]["oracle_tcp"]  # nor TCP entries
     del pinned["train"]["pose_readout_lr_scale"]  # nor this (TrainConfig.ADDED_FIELDS)
     (run / "run.json").write_text(json.dumps(pinned, indent=2))
     import torch
