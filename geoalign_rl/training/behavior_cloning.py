@@ -38,8 +38,8 @@ from geoalign_rl.training.config import TrainConfig
 from geoalign_rl.training.distributed import DistributedContext, policy_activation_bytes
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
-__all__ = ["train_policy", "policy_config_for_store", "split_episodes", "open_loop_action_error", "export_run_policy",
-           "split_object_pose", "object_position_error_cm", "readout_only"]
+__all__ = ["train_policy", "policy_config_for_store", "split_episodes", "held_out_batch", "open_loop_action_error",
+           "export_run_policy", "split_object_pose", "object_position_error_cm", "readout_only"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -273,9 +273,7 @@ def train_policy(
 
     validate = None
     if val_episodes:
-        val_sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=val_episodes)
-        val_rows = val_sampler.rows[torch.linspace(0, len(val_sampler) - 1, min(256, len(val_sampler))).long()]
-        val_batch = split_object_pose(val_sampler.sample_at(val_rows), config)  # a fixed set of held-out frames
+        val_batch = held_out_batch(store, config, val_episodes)
         if cache is not None:
             index = starts[val_batch[keys.EPISODE]] + val_batch[keys.STEP].reshape(-1)
             val_batch.set(keys.GEP_FEATURES, cache[index.numpy()])
@@ -558,6 +556,17 @@ def object_position_error_cm(actor, batch: TensorDictBase, reduce: bool = True) 
     pred = readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))[..., :3]  # [*B, 3]
     error = 100 * (pred - batch.get(keys.OBJECT_POSE)[..., :3]).norm(dim=-1)  # [*B]
     return float(error.mean()) if reduce else error
+
+
+def held_out_batch(store, config, episodes: list[int], frames: int = 256) -> TensorDictBase:
+    """The fixed held-out frames the training logs ``val_action_error`` on: ``frames`` chunks evenly spaced
+    over the ``episodes`` of ``store`` (:func:`split_episodes`'s held-out ones), read as ``config``'s policy does."""
+    from geoalign_rl.demos import ActionChunkSampler
+
+    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
+    sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=episodes)
+    rows = sampler.rows[torch.linspace(0, len(sampler) - 1, min(frames, len(sampler))).long()]
+    return split_object_pose(sampler.sample_at(rows), config)
 
 
 @torch.no_grad()
