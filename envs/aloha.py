@@ -89,6 +89,10 @@ START_ARM_POSE = (0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239) * 2
 GRIPPER_CLOSE, GRIPPER_OPEN = 0.01844, 0.05800
 # The tool centre point (between the fingertips) lies this far (m) out along the gripper link's x axis.
 TCP_OFFSET = 0.135
+# The solid base under gym-aloha's 3 cm table slab (aloha_base_spec): its top this far (m) below the table
+# surface (z = 0), the slab's footprint (x +-0.61 m, y 0.6 +-0.38 m), 30 cm deep.
+TABLE_BASE_DEPTH = 0.005
+TABLE_BASE_HALF_SIZE = (0.6096, 0.381, 0.15)
 
 
 def aloha_assets_dir() -> Path:
@@ -99,8 +103,11 @@ def aloha_assets_dir() -> Path:
     return Path(spec.origin).parent / "assets"
 
 
-def aloha_base_spec(control_mode: str):
-    """An ``MjSpec`` of the two arms, table, lights and cameras, without task objects."""
+def aloha_base_spec(control_mode: str, solid_table: bool = True):
+    """An ``MjSpec`` of the two arms, table, lights and cameras, without task objects.
+
+    ``solid_table``: a solid base under the table slab (see below); ``False`` is gym-aloha's model as it is.
+    """
     mujoco = import_mujoco()
     assets = aloha_assets_dir()
     name = "bimanual_viperx_end_effector_transfer_cube.xml" if control_mode == "ee_mocap" else "bimanual_viperx_transfer_cube.xml"
@@ -112,6 +119,16 @@ def aloha_base_spec(control_mode: str):
     spec = mujoco.MjSpec.from_string(xml)
     # gym-aloha takes inertia from geom groups 4-5 only; task objects in any group get theirs.
     spec.compiler.inertiagrouprange = [0, 5]
+    # gym-aloha's table top is a 3 cm mesh slab with nothing below: an object pressed into it hard enough
+    # (a gripper pushing down: about 200 N on a block) passes its mid-plane, the contact normal flips and
+    # the object falls forever. A solid base under the slab, its top TABLE_BASE_DEPTH below the surface,
+    # stops that; nothing resting on or sliding over the table touches it (no contact, the same physics
+    # bit for bit), and group 3 keeps it out of every rendered camera.
+    if not solid_table:
+        return spec
+    table = spec.body("table")
+    table.add_geom(name="table_base", type=mujoco.mjtGeom.mjGEOM_BOX, size=TABLE_BASE_HALF_SIZE,
+                   pos=[0.0, 0.0, -TABLE_BASE_DEPTH - TABLE_BASE_HALF_SIZE[2]], group=3, rgba=[0.5, 0.5, 0.5, 1.0])
     return spec
 
 
@@ -149,6 +166,10 @@ class AlohaConfig(MujocoConfig):
     # objects exactly as without it. Demonstrations from such starts leave the nominal path, which a
     # behaviour-cloned policy otherwise learns to copy (benchmarks/LADDER.md, rung 2). 0: the fixed start.
     start_pose_noise: float = 0.0
+    # A solid base under gym-aloha's 3 cm table slab, so that an object pressed into the table cannot pass
+    # through it and fall forever (aloha_base_spec). Episodes that press nothing that hard are the same
+    # bit for bit with and without it; False: gym-aloha's table as it is.
+    solid_table: bool = True
 
     PRESETS: ClassVar[dict] = {
         # Paper, training configuration table: 3 views at 224 x 224, 20 Hz control.
@@ -190,7 +211,7 @@ class AlohaEnv(MujocoEnv):
     # -- model --------------------------------------------------------------------------------
     def _build_model(self):
         mujoco = import_mujoco()
-        spec = aloha_base_spec(self.control_mode)
+        spec = aloha_base_spec(self.control_mode, self.config.solid_table)
         self.task.build_scene(spec)
         model = spec.compile()
         if self.control_mode == "ee_mocap":

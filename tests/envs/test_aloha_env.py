@@ -276,6 +276,44 @@ def test_oracle_tcp_appends_each_arms_fingertip_point_after_the_poses():
         make_env("aloha/plate_top", oracle_tcp=True, cameras=())
 
 
+def test_the_solid_table_stops_a_pressed_block_and_changes_nothing_else():
+    """gym-aloha's 3 cm table slab lets a block pressed with 200 N through (it falls forever: seen in a
+    policy's rollout); the solid base under it holds the block, and an expert episode, which presses
+    nothing that hard, gives the same states and images bit for bit with and without it."""
+    import mujoco
+
+    from geoalign_rl.tasks.aloha.experts import get_expert
+
+    expert = get_expert("aloha/plate_top")
+    try:
+        actions, _ = expert.joint_trajectory(seed=0)
+    finally:
+        expert.close()
+    runs, lowest = [], []
+    for solid in (True, False):
+        env = make_env("aloha/plate_top", oracle=True, cameras=("cam_high",), image_size=32, solid_table=solid)
+        try:
+            td = env.reset(seed=0)
+            states, images = [td[keys.STATE].clone()], [td[keys.image_key("cam_high")].clone()]
+            for a in actions[:60]:
+                td = env.step(td.set(keys.ACTION, torch.as_tensor(a, dtype=torch.float32)))["next"]
+                states.append(td[keys.STATE].clone())
+                images.append(td[keys.image_key("cam_high")].clone())
+            runs.append((torch.stack(states), torch.stack(images)))
+            env.reset(seed=0)
+            model, data = env.physics.model, env.physics.data
+            block = model.body("block").id
+            for _ in range(300):
+                data.xfrc_applied[block, 2] = -200.0  # newtons, down: a gripper pressing hard
+                mujoco.mj_step(model, data)
+            lowest.append(float(data.xpos[block, 2]))
+        finally:
+            env.close()
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+    assert lowest[0] > -0.05  # held in the table (its top 5 mm below the surface)
+    assert lowest[1] < -1.0  # through gym-aloha's slab, falling
+
+
 def test_render_every_serves_the_last_frames_between_renders_and_changes_nothing_else():
     """render_every=3 renders at episode steps 0, 3, 6, ...: those frames equal an every-step env's, the
     steps between serve the last ones (wrist camera calibration included), and states and rewards stay."""
