@@ -103,7 +103,7 @@ def aloha_assets_dir() -> Path:
     return Path(spec.origin).parent / "assets"
 
 
-def aloha_base_spec(control_mode: str, solid_table: bool = True):
+def aloha_base_spec(control_mode: str, solid_table: bool = False):
     """An ``MjSpec`` of the two arms, table, lights and cameras, without task objects.
 
     ``solid_table``: a solid base under the table slab (see below); ``False`` is gym-aloha's model as it is.
@@ -167,9 +167,10 @@ class AlohaConfig(MujocoConfig):
     # behaviour-cloned policy otherwise learns to copy (benchmarks/LADDER.md, rung 2). 0: the fixed start.
     start_pose_noise: float = 0.0
     # A solid base under gym-aloha's 3 cm table slab, so that an object pressed into the table cannot pass
-    # through it and fall forever (aloha_base_spec). Episodes that press nothing that hard are the same
-    # bit for bit with and without it; False: gym-aloha's table as it is.
-    solid_table: bool = True
+    # through it and fall forever (aloha_base_spec). Episodes that press nothing more than 5 mm into the slab
+    # are the same bit for bit with and without it; one that does is not (1 of the main job's 20 episodes:
+    # benchmarks/LADDER.md). Off by default, so every number measured on gym-aloha's table stands.
+    solid_table: bool = False
 
     PRESETS: ClassVar[dict] = {
         # Paper, training configuration table: 3 views at 224 x 224, 20 Hz control.
