@@ -122,8 +122,9 @@ def aloha_base_spec(control_mode: str, solid_table: bool = False):
     # gym-aloha's table top is a 3 cm mesh slab with nothing below: an object pressed into it hard enough
     # (a gripper pushing down: about 200 N on a block) passes its mid-plane, the contact normal flips and
     # the object falls forever. A solid base under the slab, its top TABLE_BASE_DEPTH below the surface,
-    # stops that; nothing resting on or sliding over the table touches it (no contact, the same physics
-    # bit for bit), and group 3 keeps it out of every rendered camera.
+    # stops that. Only what sinks more than TABLE_BASE_DEPTH into the slab touches it, so an episode that
+    # presses nothing that deep runs bit for bit as without it (one that does, does not: AlohaConfig);
+    # group 3 keeps it out of every rendered camera.
     if not solid_table:
         return spec
     table = spec.body("table")
