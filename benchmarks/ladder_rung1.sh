@@ -7,6 +7,7 @@
 #   NUM=300 STEPS=24000 bash benchmarks/ladder_rung1.sh ROOT plate_top   (more demonstrations, longer)
 #   NUM=1000 STEPS=24000 HEAD_DEPTH=8 bash benchmarks/ladder_rung1.sh ROOT plate_top   (session 22's s5)
 #   ORACLE_TCP=1 ...        (the oracle state also holds each arm's TCP position: demos collect --oracle-tcp)
+#   VAL_EVERY=2000 ...      (steps between the 10 validation rollouts while training; s7 used 2000)
 #   ACTION_NOISE=0.02 ...   (DART: correlated noise of that std, rad, on the executed arm targets while
 #                            collecting; the frames keep the expert's actions; session 23's s7)
 #
@@ -33,10 +34,10 @@ COLLECT=()  # extra flags of the collection
 for t in "${TASKS[@]}"; do
   $GEOALIGN demos collect --task "aloha/$t" --num "$NUM" --seed 0 --no-images --oracle "${COLLECT[@]}" --out "$ROOT/demos/$t"
   $GEOALIGN --threads 1 train --demos "$ROOT/demos/$t" --out "$ROOT/train/$t" --variant rgb_only \
-      --steps "$STEPS" --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every 1000 --initial-noise zeros "${HEAD[@]}"
-  $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" --episodes 50 --seed 1000 \
-      --out "$ROOT/eval"
-  # ACT temporal ensembling (chosen on transfer_cube's validation seeds 2000-2029)
+      --steps "$STEPS" --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every "${VAL_EVERY:-1000}" --initial-noise zeros "${HEAD[@]}"
+  # ACT temporal ensembling (chosen on transfer_cube's validation seeds 2000-2029): the recipe's number, first
   $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" --episodes 50 --seed 1000 \
       --ensemble-decay 0.01 --out "$ROOT/eval_ensemble"
+  [ -n "${ENSEMBLE_ONLY:-}" ] || $GEOALIGN --threads 1 eval --ckpt "$ROOT/train/$t/policy" --task "aloha/$t" \
+      --episodes 50 --seed 1000 --out "$ROOT/eval"  # without ensembling (ENSEMBLE_ONLY=1 skips it)
 done
