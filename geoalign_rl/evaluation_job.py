@@ -56,7 +56,7 @@ from typing import Any
 
 from geoalign_rl.config import check
 
-__all__ = ["EvaluationJob", "run_evaluation", "evaluation_lock", "write_report"]
+__all__ = ["EvaluationJob", "run_evaluation", "check_held_out", "evaluation_lock", "write_report"]
 
 
 def _is_count(value: Any, low: int) -> bool:
@@ -89,6 +89,9 @@ class EvaluationJob:
     # Extras.
     record: int = 0  # rerun recordings of the first N seeds of each task (shard 0 writes them; needs checkpoint)
     log_name: str = "episodes"
+    # Seeds the policy's demonstrations were collected on (its config.json's demo_seeds) are refused:
+    # a score on them is not a held-out score. True scores them anyway (e.g. to compare with the training seeds).
+    allow_demo_seeds: bool = False
 
     def __post_init__(self):
         from geoalign_rl.policy.config import INITIAL_NOISE
@@ -122,6 +125,7 @@ class EvaluationJob:
               "0 without a checkpoint (a random or finetuned policy has no intermediates to record)")
         check(isinstance(self.log_name, str) and bool(self.log_name) and "/" not in self.log_name, "log_name",
               self.log_name, "a file name without .jsonl, e.g. 'episodes'")
+        check(isinstance(self.allow_demo_seeds, bool), "allow_demo_seeds", self.allow_demo_seeds, "True or False")
 
     @property
     def log_path(self) -> Path:
@@ -154,9 +158,39 @@ def evaluation_lock(job: EvaluationJob) -> Iterator[None]:
 def run_evaluation(job: EvaluationJob, *, report: bool = True) -> str | None:
     """Runs ``job`` (resuming its log) under :func:`evaluation_lock`; then, with ``report``, writes the
     report of every log in ``job.out`` (:func:`write_report`) and returns it."""
+    check_held_out(job)
     with evaluation_lock(job):
         _run(job)
         return write_report(job.out) if report else None
+
+
+def check_held_out(job: EvaluationJob) -> None:
+    """Refuses a job whose seeds include those of the policy's own demonstrations (the ``demo_seeds``
+    its training wrote into the checkpoint; checkpoints without the record pass), unless
+    ``job.allow_demo_seeds``: one clear error naming the task, the overlap and a first unseen seed.
+
+    Raises:
+        ConfigError: some evaluated seed of some task is a demonstration seed of that task.
+    """
+    from geoalign_rl.config import ConfigError
+    from geoalign_rl.policy.checkpoint import read_demo_seeds, seed_ranges
+
+    policy_dir = job.checkpoint if job.checkpoint is not None else (
+        job.finetuned / "base_policy" if job.finetuned is not None else None)
+    if policy_dir is None or job.allow_demo_seeds:
+        return
+    seen = read_demo_seeds(policy_dir)
+    evaluated = range(job.seed, job.seed + job.episodes)
+    for task in job.tasks:
+        overlap = seen.get(task, set()).intersection(evaluated)
+        if overlap:
+            runs = ", ".join(f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap))
+            trained = ", ".join(f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(seen[task]))
+            raise ConfigError(
+                f"seeds {job.seed}-{job.seed + job.episodes - 1} of {task} include {len(overlap)} of the policy's "
+                f"demonstration seeds ({runs}; it was trained on seeds {trained}): a score there is not held out. "
+                f"Expected seeds it never saw (e.g. --seed {max(seen[task]) + 1}), or allow_demo_seeds=True "
+                "(geoalign eval --allow-demo-seeds) to score them anyway")
 
 
 def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:

@@ -30,13 +30,14 @@ def policy_dir(tmp_path_factory, aloha_shaped_store):
 
 
 def argv(policy_dir, out):
-    return ["eval", "--ckpt", str(policy_dir), "--task", TASK, "--episodes", "4", "--max-steps", "3", "--out", str(out)]
+    return ["eval", "--ckpt", str(policy_dir), "--task", TASK, "--episodes", "4", "--seed", "10", "--max-steps", "3",
+            "--out", str(out)]
 
 
 def per_seed(out):
     """seed -> what must not depend on the worker (wall times do)."""
     records = merge_logs(sorted(out.glob("episodes*.jsonl")))
-    assert sorted(r["seed"] for r in records) == [0, 1, 2, 3]  # each episode once
+    assert sorted(r["seed"] for r in records) == [10, 11, 12, 13]  # each episode once
     return {r["seed"]: (r["task"], r["success"], r["steps"], pytest.approx(r["episode_return"], rel=1e-4, abs=1e-7))
             for r in records}
 
@@ -63,7 +64,7 @@ def test_ray_two_workers_match_one_worker(policy_dir, one_worker, tmp_path):
 def test_submitit_array_matches_one_worker(policy_dir, one_worker, tmp_path):
     """The Slurm route's job array, run by submitit's LocalExecutor (no Slurm here)."""
     out = tmp_path / "submitit"
-    job = EvaluationJob(out=out, tasks=(TASK,), checkpoint=policy_dir, episodes=4, max_steps=3)  # as argv's flags
+    job = EvaluationJob(out=out, tasks=(TASK,), checkpoint=policy_dir, episodes=4, seed=10, max_steps=3)  # as argv's flags
     codes = run_shards(functools.partial(evaluate_shard, job), 2, engine="slurm", folder=out / "slurm",
                        slurm_cluster="local")
     assert codes == [0, 0]

@@ -37,6 +37,7 @@ def _job(**changes) -> EvaluationJob:
     ({"record": 1}, "record", 1),  # without a checkpoint
     ({"checkpoint": "a", "finetuned": "b"}, "finetuned", "b"),
     ({"log_name": "a/b"}, "log_name", "a/b"),
+    ({"allow_demo_seeds": 1}, "allow_demo_seeds", 1),
 ], ids=lambda v: v if isinstance(v, str) else None)
 def test_a_bad_value_is_one_line_naming_it(changes, field, value):
     with pytest.raises(ConfigError) as info:
@@ -164,3 +165,28 @@ def test_a_batched_evaluation_resumes_and_shards_like_one_env(tmp_path):
         _outcomes(job)
     merged = merge_logs([job.log_path for job in shards])
     assert [(r["seed"], r["success"], r["steps"], r["episode_return"], r["max_reward"]) for r in merged] == one
+
+
+def test_the_policys_demonstration_seeds_are_refused_unless_allowed(tmp_path):
+    """A checkpoint's demo_seeds (written by training) may not be scored as held out; a finetuned run
+    is checked through its base policy's copy; a checkpoint without the record passes."""
+    from geoalign_rl.evaluation_job import check_held_out
+    from geoalign_rl.policy.actor import make_policy, tiny_config
+    from geoalign_rl.policy.checkpoint import save_policy
+
+    actor = make_policy(tiny_config(), variant="rgb_only")
+    policy = save_policy(actor, tmp_path / "policy", demo_seeds={TASK: {0, 1, 2, 1040, 1041}, "aloha/other": {7}})
+    base = save_policy(actor, tmp_path / "dsrl" / "base_policy", demo_seeds={TASK: {5}})
+    with pytest.raises(ConfigError) as info:
+        check_held_out(_job(checkpoint=policy, seed=1000, episodes=50))
+    message = str(info.value)
+    assert len(message.splitlines()) == 1
+    assert "seeds 1000-1049 of aloha/plate_top include 2 of the policy's demonstration seeds (1040-1041" in message
+    assert "trained on seeds 0-2, 1040-1041" in message and "--seed 1042" in message
+    check_held_out(_job(checkpoint=policy, seed=1000, episodes=40))  # 1000-1039: none seen
+    check_held_out(_job(checkpoint=policy, seed=0, episodes=3, allow_demo_seeds=True))
+    check_held_out(_job(checkpoint=policy, tasks=("aloha/transfer_cube",), seed=7, episodes=1))  # other task's seed
+    with pytest.raises(ConfigError, match=r"include 1 of the policy's demonstration seeds \(5; "):
+        check_held_out(_job(finetuned=tmp_path / "dsrl", seed=0, episodes=10))
+    check_held_out(_job(checkpoint=save_policy(actor, tmp_path / "plain"), seed=0))  # no record: nothing to refuse
+    check_held_out(_job(seed=0))  # a random policy

@@ -59,17 +59,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=non_negative_int, default=0, metavar="N",
                    help="also write rerun recordings of the first N seeds of each task to OUT/recordings/ "
                    "(extra rollouts with the same seeds, measured depth on, run after the evaluation; needs --ckpt)")
+    p.add_argument("--allow-demo-seeds", action="store_true",
+                   help="score seeds the policy's demonstrations were collected on (refused by default: such a "
+                   "score is not held out; e.g. to compare with the training seeds)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from geoalign_rl.config import ConfigError
-    from geoalign_rl.evaluation_job import run_evaluation
+    from geoalign_rl.evaluation_job import check_held_out, run_evaluation
 
     for flag, value in (("--workers", args.workers), ("--slurm-timeout-min", args.slurm_timeout_min)):
         if value is not None and value < 1:
             raise ConfigError(f"{flag} {value} is invalid: expected an integer >= 1")
     job = build_job(args)
+    check_held_out(job)  # before any worker starts
     if args.workers > 1:  # every shard runs the job with its shard on the engine; the report is merged once
         from geoalign_rl.distributed_evaluation import evaluate_sharded
 
@@ -101,4 +105,4 @@ def build_job(args: argparse.Namespace) -> EvaluationJob:
         finetuned=args.finetuned or None, label=args.label, episodes=args.episodes, seed=args.seed,
         shard=parse_shard(args.shard), replan_every=args.replan_every, max_steps=args.max_steps,
         ensemble_decay=args.ensemble_decay, initial_noise=args.initial_noise, num_envs=args.num_envs,
-        skip_unread_frames=args.skip_unread_frames, record=args.record)
+        skip_unread_frames=args.skip_unread_frames, record=args.record, allow_demo_seeds=args.allow_demo_seeds)

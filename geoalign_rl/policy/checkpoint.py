@@ -3,7 +3,9 @@
 A checkpoint is a directory::
 
     model.safetensors   every parameter and persistent buffer of the actor (processor statistics included)
-    config.json         {"format": ..., "config": GeoAlignConfig.to_dict()} (the variant is in the config)
+    config.json         {"format": ..., "config": GeoAlignConfig.to_dict()} (the variant is in the config),
+                        and "demo_seeds": {task: [[first, last], ...]}, the reset seeds of the demonstrations
+                        the weights were trained on (written by training; evaluation refuses to score them)
 
 Both files are written atomically (temporary file, then ``os.replace``). Loading rebuilds the
 actor from ``config.json`` and loads the weights strictly; a weight file that does not fit the
@@ -42,23 +44,65 @@ from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
 from geoalign_rl.run_dir import file_sha256
 
-__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "weights_digest", "checkpoint_dir",
-           "CheckpointMismatchError", "FORMAT"]
+__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "read_demo_seeds", "seed_ranges",
+           "weights_digest", "checkpoint_dir", "CheckpointMismatchError", "FORMAT"]
 
 FORMAT = "geoalign_rl.policy/1"
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
 
 
-def save_policy(actor: GeoAlignActor, directory: str | os.PathLike) -> Path:
-    """Writes ``model.safetensors`` and ``config.json`` of ``actor`` into ``directory``; returns it."""
+def save_policy(actor: GeoAlignActor, directory: str | os.PathLike,
+                demo_seeds: dict[str, set[int]] | None = None) -> Path:
+    """Writes ``model.safetensors`` and ``config.json`` of ``actor`` into ``directory``; returns it.
+
+    ``demo_seeds`` (task -> reset seeds of the demonstrations trained on) goes into ``config.json``
+    as ranges, so that an evaluation can refuse those seeds (:func:`read_demo_seeds`).
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in actor.state_dict().items()}
     atomic_write(directory / WEIGHTS, lambda p: save_file(state, p, metadata={"format": FORMAT}))
     meta = {"format": FORMAT, "config": actor.config.to_dict()}
+    if demo_seeds:
+        meta["demo_seeds"] = {task: [list(r) for r in seed_ranges(seeds)] for task, seeds in sorted(demo_seeds.items())}
     atomic_write_text(directory / CONFIG, json.dumps(meta, indent=2) + "\n")
     return directory
+
+
+def seed_ranges(seeds) -> list[tuple[int, int]]:
+    """Sorted integer seeds as inclusive ``(first, last)`` runs.
+
+    Example:
+        >>> seed_ranges({4, 0, 1, 2, 7, 8})
+        [(0, 2), (4, 4), (7, 8)]
+    """
+    out: list[tuple[int, int]] = []
+    for seed in sorted({int(s) for s in seeds}):
+        if out and seed == out[-1][1] + 1:
+            out[-1] = (out[-1][0], seed)
+        else:
+            out.append((seed, seed))
+    return out
+
+
+def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]]:
+    """The demonstration seeds a checkpoint was trained on, per task (``{}`` when its config.json
+    records none: checkpoints written before this field, or by code that trained on no store)."""
+    path = checkpoint_dir(directory) / CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: expected a checkpoint directory written by save_policy")
+    ranges = json.loads(path.read_text()).get("demo_seeds") or {}
+    if not isinstance(ranges, dict):
+        raise ConfigError(f"{path}: demo_seeds is {ranges!r}: expected {{task: [[first, last], ...]}}")
+    out: dict[str, set[int]] = {}
+    for task, runs in ranges.items():
+        ok = isinstance(runs, list) and all(isinstance(r, list) and len(r) == 2 and all(isinstance(v, int) for v in r)
+                                            and r[0] <= r[1] for r in runs)
+        if not ok:
+            raise ConfigError(f"{path}: demo_seeds[{task!r}] is {runs!r}: expected [[first, last], ...] with first <= last")
+        out[task] = {seed for first, last in runs for seed in range(first, last + 1)}
+    return out
 
 
 def checkpoint_dir(path: str | os.PathLike) -> Path:

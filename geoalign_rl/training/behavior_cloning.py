@@ -39,7 +39,7 @@ from geoalign_rl.training.distributed import DistributedContext, policy_activati
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
 __all__ = ["train_policy", "policy_config_for_store", "split_episodes", "held_out_batch", "open_loop_action_error",
-           "export_run_policy", "split_object_pose", "object_position_error_cm", "readout_only"]
+           "export_run_policy", "training_seeds", "split_object_pose", "object_position_error_cm", "readout_only"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -296,7 +296,7 @@ def train_policy(
     if not ctx.is_distributed:
         if trainer.ema is not None:  # the moving average is the policy
             loss.load_state_dict(trainer.averaged_state_dict())
-        save_policy(actor, policy_dir)
+        save_policy(actor, policy_dir, demo_seeds=training_seeds([store, *pose_stores], init_from))
     elif ctx.is_main:  # the actor is wrapped or sharded: export the full weights of the final checkpoint
         export_run_policy(run_dir, policy_dir)
     ctx.barrier()
@@ -317,6 +317,7 @@ def export_run_policy(run_dir: str | os.PathLike, out: str | os.PathLike) -> tup
     Raises:
         FileNotFoundError: ``run_dir`` has no ``run.json`` or no checkpoint yet.
     """
+    from geoalign_rl.demos import DemoStore
     from geoalign_rl.policy.actor import make_policy
     from geoalign_rl.policy.checkpoint import save_policy
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -334,7 +335,32 @@ def export_run_policy(run_dir: str | os.PathLike, out: str | os.PathLike) -> tup
     final.load_state_dict(state["model"])
     if "ema" in state:  # AveragedModel's state: "module.<name>" weights and n_averaged
         final.load_state_dict({k[len("module."):]: v for k, v in state["ema"].items() if k.startswith("module.")})
-    return save_policy(final.actor_network, out), int(state["step"])
+    stores = [run["demos"], *(entry["store"] for entry in run.get("pose_demos", []))]
+    missing = [path for path in stores if not Path(path).is_dir()]
+    if missing:
+        log.warning("%s: the demonstrations %s are gone, so the exported policy records no demonstration seeds "
+                    "(evaluation cannot refuse them)", run_dir, ", ".join(missing))
+        seeds = {}
+    else:
+        seeds = training_seeds([DemoStore(path) for path in stores], run.get("init_from"))
+    return save_policy(final.actor_network, out, demo_seeds=seeds), int(state["step"])
+
+
+def training_seeds(stores, init_from: str | os.PathLike | None = None) -> dict[str, set[int]]:
+    """The reset seeds of every episode in ``stores`` per task, with those the ``init_from`` policy was
+    trained on: the seeds a policy trained on them has seen (:func:`~geoalign_rl.policy.checkpoint.save_policy`
+    records them and evaluation refuses them)."""
+    from geoalign_rl.policy.checkpoint import read_demo_seeds
+
+    seeds: dict[str, set[int]] = {}
+    for store in stores:
+        for e in store.episodes:
+            if e.seed >= 0:
+                seeds.setdefault(e.task, set()).add(int(e.seed))
+    if init_from is not None:
+        for task, seen in read_demo_seeds(init_from).items():
+            seeds.setdefault(task, set()).update(seen)
+    return seeds
 
 
 def _open_pose_demos(pose_demos, pose_share, config, store, feature_cache):

@@ -12,7 +12,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from geoalign_rl import keys, make_policy
 from geoalign_rl.policy.actor import tiny_config
-from geoalign_rl.policy.checkpoint import CheckpointMismatchError, load_policy, load_weights, save_policy
+from geoalign_rl.config import ConfigError
+from geoalign_rl.policy.checkpoint import (CheckpointMismatchError, load_policy, load_weights, read_demo_seeds,
+                                           save_policy, seed_ranges)
 
 
 def _obs(cfg):
@@ -56,3 +58,28 @@ def test_mismatches_are_refused_with_a_clear_message(tmp_path, tiny_policy):
         load_policy(tmp_path)
     with pytest.raises(FileNotFoundError):
         load_policy(tmp_path / "nowhere")
+
+
+def test_demonstration_seeds_are_stored_as_ranges_and_read_back(tmp_path):
+    actor = make_policy(tiny_config(), variant="rgb_only")
+    seeds = {"aloha/plate_top": set(range(0, 1064)) - {3, 500}, "maniskill/PushCube-v1": {2}}
+    save_policy(actor, tmp_path / "a", demo_seeds=seeds)
+    meta = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert meta["demo_seeds"]["aloha/plate_top"] == [[0, 2], [4, 499], [501, 1063]]
+    assert read_demo_seeds(tmp_path / "a") == seeds
+    assert read_demo_seeds(tmp_path / "a" / "model.safetensors") == seeds
+    assert read_demo_seeds(save_policy(actor, tmp_path / "b")) == {}  # none recorded
+    assert "demo_seeds" not in json.loads((tmp_path / "b" / "config.json").read_text())
+    assert seed_ranges([]) == [] and seed_ranges([5, 5, 6]) == [(5, 6)]
+    load_policy(tmp_path / "a")  # the record does not change what loads
+
+
+@pytest.mark.parametrize("bad", [[[3, 1]], [[0]], "0-3", [[0, 1.5]]])
+def test_a_malformed_demo_seeds_record_is_one_line_naming_it(tmp_path, bad):
+    save_policy(make_policy(tiny_config(), variant="rgb_only"), tmp_path)
+    meta = json.loads((tmp_path / "config.json").read_text())
+    meta["demo_seeds"] = {"aloha/plate_top": bad}
+    (tmp_path / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError) as info:
+        read_demo_seeds(tmp_path)
+    assert len(str(info.value).splitlines()) == 1 and "demo_seeds['aloha/plate_top']" in str(info.value)

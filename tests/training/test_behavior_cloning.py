@@ -27,9 +27,10 @@ def config(steps):
 
 
 @pytest.mark.parametrize("variant", ["rgb_only", "geoalign"])
-def test_train_resume_and_evaluate(store, tmp_path, variant):
+def test_train_resume_and_evaluate(store, tmp_path, variant, capsys):
     from geoalign_rl.cli import main
-    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.policy.checkpoint import load_policy, read_demo_seeds
 
     run = tmp_path / "run"
     policy_dir = train_policy(store, run, variant=variant, train_config=config(4), show_progress=False, **TINY)
@@ -47,15 +48,20 @@ def test_train_resume_and_evaluate(store, tmp_path, variant):
     with pytest.raises(ConfigError, match="other settings"):
         train_policy(store, run, variant=variant, train_config=config(5), show_progress=False, **TINY)
 
-    # Evaluate 2 episodes in a collector, then again: the log keeps each episode once.
+    # The policy records its demonstrations' seeds, and evaluation refuses them: not a held-out score.
     out = tmp_path / "eval"
     argv = ["eval", "--ckpt", str(policy_dir), "--task", "aloha/plate_top", "--episodes", "2",
             "--max-steps", "3", "--out", str(out)]
+    assert read_demo_seeds(policy_dir) == {"aloha/plate_top": {e.seed for e in DemoStore(store).episodes}}
+    assert main(argv + ["--seed", "1"]) == 2
+    assert "demonstration seeds" in capsys.readouterr().err and not out.exists()
+    # Evaluate 2 held-out episodes in a collector, then again: the log keeps each episode once.
+    argv += ["--seed", "10"]
     assert main(argv) == 0
     assert main(argv) == 0
     lines = (out / "episodes.jsonl").read_text().splitlines()
     records = [json.loads(line) for line in lines]
-    assert sorted(r["seed"] for r in records) == [0, 1]
+    assert sorted(r["seed"] for r in records) == [10, 11]
     assert all(r["variant"] == variant and r["steps"] == 3 for r in records)
     assert f"| {variant} |" in (out / "results.md").read_text()
 
@@ -117,13 +123,14 @@ def test_held_out_episodes_are_not_trained_on_and_their_action_error_is_logged(s
 def test_a_runs_checkpoint_exports_the_policy_it_ends_with(store, tmp_path):
     """`geoalign policy export RUN`: the last checkpoint's moving average; for a finished run, its policy/."""
     from geoalign_rl.cli import main
-    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.policy.checkpoint import load_policy, read_demo_seeds
 
     cfg = TrainConfig.from_preset("tiny", steps=4, ckpt_every=2, log_every=1, ema_decay=0.9)
     policy_dir = train_policy(store, tmp_path / "run", variant="rgb_only", train_config=cfg, show_progress=False, **TINY)
     assert main(["policy", "export", str(tmp_path / "run"), "--out", str(tmp_path / "exported")]) == 0
     final, exported = load_policy(policy_dir).state_dict(), load_policy(tmp_path / "exported").state_dict()
     assert final.keys() == exported.keys() and all(torch.equal(final[k], exported[k]) for k in final)
+    assert read_demo_seeds(tmp_path / "exported") == read_demo_seeds(policy_dir) != {}  # evaluation still refuses them
     with pytest.raises(SystemExit, match="does not exist"):
         main(["policy", "export", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")])
     with pytest.raises(SystemExit, match="own policy/ folder"):
@@ -177,7 +184,7 @@ def test_an_object_pose_readout_trains_on_the_oracle_entries_and_evaluates_witho
     assert not torch.equal(readout.std, torch.ones(13))  # fitted on the training episodes' oracle entries
 
     out = tmp_path / "eval"
-    assert main(["eval", "--ckpt", str(policy_dir), "--task", "aloha/plate_top", "--episodes", "1",
+    assert main(["eval", "--ckpt", str(policy_dir), "--task", "aloha/plate_top", "--episodes", "1", "--seed", "10",
                  "--max-steps", "3", "--out", str(out)]) == 0
     assert "| rgb_only |" in (out / "results.md").read_text()
 
