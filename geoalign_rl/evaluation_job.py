@@ -184,13 +184,13 @@ def check_held_out(job: EvaluationJob) -> None:
     for task in job.tasks:
         overlap = seen.get(task, set()).intersection(evaluated)
         if overlap:
-            runs = ", ".join(f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap))
-            trained = ", ".join(f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(seen[task]))
+            runs = [f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap)]
+            shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
             raise ConfigError(
                 f"seeds {job.seed}-{job.seed + job.episodes - 1} of {task} include {len(overlap)} of the policy's "
-                f"demonstration seeds ({runs}; it was trained on seeds {trained}): a score there is not held out. "
-                f"Expected seeds it never saw (e.g. --seed {max(seen[task]) + 1}), or allow_demo_seeds=True "
-                "(geoalign eval --allow-demo-seeds) to score them anyway")
+                f"demonstration seeds ({shown}; it was trained on {len(seen[task])} seeds in {min(seen[task])}-"
+                f"{max(seen[task])}): a score there is not held out. Expected seeds it never saw (e.g. --seed "
+                f"{max(seen[task]) + 1}), or allow_demo_seeds=True (geoalign eval --allow-demo-seeds) to score them anyway")
 
 
 def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:

@@ -182,8 +182,11 @@ def test_the_policys_demonstration_seeds_are_refused_unless_allowed(tmp_path):
     message = str(info.value)
     assert len(message.splitlines()) == 1
     assert "seeds 1000-1049 of aloha/plate_top include 2 of the policy's demonstration seeds (1040-1041" in message
-    assert "trained on seeds 0-2, 1040-1041" in message and "--seed 1042" in message
+    assert "trained on 5 seeds in 0-1041" in message and "--seed 1042" in message
     check_held_out(_job(checkpoint=policy, seed=1000, episodes=40))  # 1000-1039: none seen
+    many = save_policy(actor, tmp_path / "many", demo_seeds={TASK: set(range(0, 20, 2))})
+    with pytest.raises(ConfigError, match=r"include 5 of the policy's demonstration seeds \(0, 2, 4, 6, \.\.\.; "):
+        check_held_out(_job(checkpoint=many, seed=0, episodes=10))  # a long overlap is cut short
     check_held_out(_job(checkpoint=policy, seed=0, episodes=3, allow_demo_seeds=True))
     check_held_out(_job(checkpoint=policy, tasks=("aloha/transfer_cube",), seed=7, episodes=1))  # other task's seed
     with pytest.raises(ConfigError, match=r"include 1 of the policy's demonstration seeds \(5; "):
