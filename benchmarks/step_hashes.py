@@ -1,0 +1,103 @@
+"""Per-step digests of one env's observations under fixed actions: where do two runs part?
+
+Issue 20 found that `geoalign eval --num-envs 4` on ManiSkill PushCube gives 3 of 20 episodes one step
+longer or shorter than one env (2 envs: all equal). One-process checks ruled out lavapipe's and torch's
+thread counts and the episode run before. This script drives sub-env 0 (seed ``--seed``) with the same
+seeded actions, alone or as row 0 of ``--num-envs N`` worker processes, optionally with ``--hogs K``
+busy processes taking the cores, and prints one sha256 prefix per step of everything the env returns
+(state, images, reward, flags). Two runs' outputs ``diff`` to the first step where they part:
+
+    python benchmarks/step_hashes.py --task maniskill/PushCube-v1 --seed 1000 --steps 60 > one.txt
+    python benchmarks/step_hashes.py --task maniskill/PushCube-v1 --seed 1000 --steps 60 --num-envs 4 > four.txt
+    python benchmarks/step_hashes.py --task maniskill/PushCube-v1 --seed 1000 --steps 60 --hogs 3 > hogs.txt
+    diff one.txt four.txt; diff one.txt hogs.txt
+
+The last line is the digest of all steps. The actions are the policy-free part of an evaluation: if
+these agree and the evaluations do not, the difference is in the policy path, not in the envs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import subprocess
+import sys
+from collections.abc import Iterator
+
+import torch
+
+from geoalign_rl import keys
+
+
+def row_digest(td, row: int) -> str:
+    """sha256 (hex, 16 digits) of every tensor leaf of ``td[row]``, in sorted key order."""
+    h = hashlib.sha256()
+    sub = td[row] if td.batch_dims else td
+    for key in sorted(sub.keys(include_nested=True, leaves_only=True), key=str):
+        if key == keys.WALL_CLOCK:  # the schedule's clock differs from run to run by design
+            continue
+        value = sub.get(key)
+        if isinstance(value, torch.Tensor):
+            h.update(str(key).encode())
+            h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@contextlib.contextmanager
+def hogs(count: int) -> Iterator[None]:
+    """``count`` busy-looping processes for the duration (0: none)."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--task", default="maniskill/PushCube-v1")
+    p.add_argument("--seed", type=int, default=1000, help="sub-env 0's reset seed (the others: the next seeds)")
+    p.add_argument("--steps", type=int, default=60)
+    p.add_argument("--num-envs", type=int, default=1, help="1: one env in this process; N: ParallelEnv workers")
+    p.add_argument("--hogs", type=int, default=0, help="busy processes running beside (contention)")
+    p.add_argument("--action-seed", type=int, default=0, help="seed of the uniform actions in the action bounds")
+    args = p.parse_args(argv)
+    if args.steps < 1 or args.num_envs < 1 or args.hogs < 0 or args.seed < 0:
+        p.error("--steps and --num-envs must be >= 1, --hogs and --seed >= 0")
+    from torchrl.envs import TransformedEnv
+
+    from geoalign_rl.evaluation import EpisodeSchedule
+    from geoalign_rl.tasks import make_batched_env, make_env
+
+    base = make_env(args.task) if args.num_envs == 1 else make_batched_env(args.task, args.num_envs, shared_buffers=False)
+    env = TransformedEnv(base, EpisodeSchedule(first_seed=args.seed))  # as evaluation seeds its episodes
+    batch = tuple(env.batch_size)
+    spec = env.action_spec
+    A = spec.shape[-1]
+    low, high = spec.space.low.reshape(-1, A)[0], spec.space.high.reshape(-1, A)[0]  # sub-env 0's bounds [A]
+    gen = torch.Generator().manual_seed(args.action_seed)
+    actions = low + (high - low) * torch.rand(args.steps, A, generator=gen)  # [T, A]: one sequence for every row
+    everything = hashlib.sha256()
+    try:
+        with hogs(args.hogs):
+            td = env.reset()
+            line = f"reset {row_digest(td, 0)}"
+            print(line, flush=True)
+            everything.update(line.encode())
+            for t in range(args.steps):
+                td = env.step(td.set(keys.ACTION, actions[t].expand(*batch, A).clone()))
+                line = f"step {t} {row_digest(td.get('next'), 0)}"
+                print(line, flush=True)
+                everything.update(line.encode())
+                td = td.get("next").exclude("reward", "done", "terminated", "truncated")
+    finally:
+        env.close()  # worker processes too, also on an error
+    print(f"all {everything.hexdigest()[:16]}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
