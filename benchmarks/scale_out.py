@@ -189,11 +189,14 @@ def main() -> None:
         from geoalign_rl.cli import main as cli
 
         policy = tmp / "one" / "policy"
-        base = ["eval", "--ckpt", str(policy), "--task", "aloha/plate_top", "--episodes", "4", "--max-steps", "10"]
+        base = ["eval", "--ckpt", str(policy), "--task", "aloha/plate_top", "--episodes", "4", "--seed", "1000",
+                "--max-steps", "10"]  # seeds past the demonstrations' (eval refuses those)
         t0 = time.perf_counter()
-        cli(base + ["--out", str(tmp / "eval1")])
+        if cli(base + ["--out", str(tmp / "eval1")]) != 0:
+            raise SystemExit("scale_out: the one-worker evaluation failed (see above)")
         t1 = time.perf_counter()
-        cli(base + ["--out", str(tmp / "eval2"), "--workers", "2", "--engine", "ray"])
+        if cli(base + ["--out", str(tmp / "eval2"), "--workers", "2", "--engine", "ray"]) != 0:
+            raise SystemExit("scale_out: the two-worker evaluation failed (see above)")
         t2 = time.perf_counter()
         lines += ["## Sharded evaluation (4 episodes of aloha/plate_top, 10 steps each)", "",
                   "| workers | wall s (engine start-up included) |", "| --- | --- |",

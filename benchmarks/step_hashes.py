@@ -92,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
                 line = f"step {t} {row_digest(td.get('next'), 0)}"
                 print(line, flush=True)
                 everything.update(line.encode())
+                if bool(td.get(("next", "done")).reshape(-1)[0]):  # sub-env 0's episode ended: nothing more to compare
+                    break
                 td = td.get("next").exclude("reward", "done", "terminated", "truncated")
     finally:
         env.close()  # worker processes too, also on an error

@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from geoalign_rl import keys
 from geoalign_rl.atomic import atomic_write_text
-from geoalign_rl.config import PresetConfig, check
+from geoalign_rl.config import ConfigError, PresetConfig, check
 from geoalign_rl.progress import get_logger
 from geoalign_rl.run_dir import pin_settings
 
@@ -184,6 +184,13 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
                                   seed=config.demo_seed, cameras=config.cameras, image_size=config.image_size,
                                   depth=False), out / "demos")
     store = DemoStore(out / "demos")
+    evaluated = set(range(config.eval_seed, config.eval_seed + config.episodes))
+    for task in tasks:  # now, not after hours of training: every variant's evaluation would be refused
+        seen = {e.seed for e in store.episodes if e.task == task} & evaluated
+        if seen:
+            raise ConfigError(f"AblationConfig.eval_seed={config.eval_seed} is invalid: the evaluation seeds of {task} "
+                              f"include {len(seen)} demonstration seeds ({min(seen)}-{max(seen)}): expected an "
+                              f"eval_seed past them")
 
     with timings.stage("gep post-training"):
         gep = _post_train_gep(config, out)

@@ -165,21 +165,29 @@ def run_evaluation(job: EvaluationJob, *, report: bool = True) -> str | None:
 
 
 def check_held_out(job: EvaluationJob) -> None:
-    """Refuses a job whose seeds include those of the policy's own demonstrations (the ``demo_seeds``
-    its training wrote into the checkpoint; checkpoints without the record pass), unless
-    ``job.allow_demo_seeds``: one clear error naming the task, the overlap and a first unseen seed.
+    """Refuses a job whose seeds include those of the policy's own demonstrations, unless
+    ``job.allow_demo_seeds``: one clear error naming the task, the overlap and a seed past them.
+
+    The seeds are those :func:`~geoalign_rl.policy.checkpoint.read_demo_seeds` gives (a finetuned run:
+    its base policy's); a checkpoint written before the record existed is not checked, with a warning.
 
     Raises:
         ConfigError: some evaluated seed of some task is a demonstration seed of that task.
     """
     from geoalign_rl.config import ConfigError
     from geoalign_rl.policy.checkpoint import read_demo_seeds, seed_ranges
+    from geoalign_rl.progress import get_logger
 
     policy_dir = job.checkpoint if job.checkpoint is not None else (
         job.finetuned / "base_policy" if job.finetuned is not None else None)
     if policy_dir is None or job.allow_demo_seeds:
         return
     seen = read_demo_seeds(policy_dir)
+    if seen is None:
+        get_logger(__name__).warning("%s records no demonstration seeds (written before the record existed): "
+                                     "whether seeds %d-%d are held out is not checked", policy_dir, job.seed,
+                                     job.seed + job.episodes - 1)
+        return
     evaluated = range(job.seed, job.seed + job.episodes)
     for task in job.tasks:
         overlap = seen.get(task, set()).intersection(evaluated)
@@ -187,10 +195,10 @@ def check_held_out(job: EvaluationJob) -> None:
             runs = [f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap)]
             shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
             raise ConfigError(
-                f"seeds {job.seed}-{job.seed + job.episodes - 1} of {task} include {len(overlap)} of the policy's "
-                f"demonstration seeds ({shown}; it was trained on {len(seen[task])} seeds in {min(seen[task])}-"
-                f"{max(seen[task])}): a score there is not held out. Expected seeds it never saw (e.g. --seed "
-                f"{max(seen[task]) + 1}), or allow_demo_seeds=True (geoalign eval --allow-demo-seeds) to score them anyway")
+                f"seeds {job.seed}-{job.seed + job.episodes - 1} of {task} include {len(overlap)} "
+                f"seed{'s' if len(overlap) > 1 else ''} of the policy's demonstrations ({shown}; they used {len(seen[task])} seeds in {min(seen[task])}-"
+                f"{max(seen[task])}), so a score there is not held out: expected seeds they never used (e.g. "
+                f"--seed {max(seen[task]) + 1}), or allow_demo_seeds=True (geoalign eval --allow-demo-seeds)")
 
 
 def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:

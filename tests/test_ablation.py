@@ -77,3 +77,12 @@ def test_a_stage_interrupted_by_ctrl_c_keeps_its_minutes(tmp_path):
             raise KeyboardInterrupt
     again = _Timings(tmp_path / "timings.json")  # what a resumed invocation reads
     assert list(again.seconds) == ["train v"] and again.seconds["train v"] >= 0.05
+
+
+def test_evaluation_seeds_among_the_demonstrations_are_refused_before_any_training(tmp_path):
+    from geoalign_rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"AblationConfig.eval_seed=1 is invalid: the evaluation seeds of "
+                                          r"aloha/plate_top include 1 demonstration seeds \(1-1\)"):
+        run_ablation(toy_config(eval_seed=1), tmp_path, show_progress=False)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "gep").exists()  # nothing trained

@@ -181,15 +181,21 @@ def test_the_policys_demonstration_seeds_are_refused_unless_allowed(tmp_path):
         check_held_out(_job(checkpoint=policy, seed=1000, episodes=50))
     message = str(info.value)
     assert len(message.splitlines()) == 1
-    assert "seeds 1000-1049 of aloha/plate_top include 2 of the policy's demonstration seeds (1040-1041" in message
-    assert "trained on 5 seeds in 0-1041" in message and "--seed 1042" in message
+    assert "seeds 1000-1049 of aloha/plate_top include 2 seeds of the policy's demonstrations (1040-1041" in message
+    assert "they used 5 seeds in 0-1041" in message and "--seed 1042" in message
     check_held_out(_job(checkpoint=policy, seed=1000, episodes=40))  # 1000-1039: none seen
     many = save_policy(actor, tmp_path / "many", demo_seeds={TASK: set(range(0, 20, 2))})
-    with pytest.raises(ConfigError, match=r"include 5 of the policy's demonstration seeds \(0, 2, 4, 6, \.\.\.; "):
+    with pytest.raises(ConfigError, match=r"include 5 seeds of the policy's demonstrations \(0, 2, 4, 6, \.\.\.; "):
         check_held_out(_job(checkpoint=many, seed=0, episodes=10))  # a long overlap is cut short
     check_held_out(_job(checkpoint=policy, seed=0, episodes=3, allow_demo_seeds=True))
     check_held_out(_job(checkpoint=policy, tasks=("aloha/transfer_cube",), seed=7, episodes=1))  # other task's seed
-    with pytest.raises(ConfigError, match=r"include 1 of the policy's demonstration seeds \(5; "):
+    with pytest.raises(ConfigError, match=r"include 1 seed of the policy's demonstrations \(5; "):
         check_held_out(_job(finetuned=tmp_path / "dsrl", seed=0, episodes=10))
-    check_held_out(_job(checkpoint=save_policy(actor, tmp_path / "plain"), seed=0))  # no record: nothing to refuse
+    check_held_out(_job(checkpoint=save_policy(actor, tmp_path / "plain"), seed=0))  # no record: not checked
+    from geoalign_rl.pretrained import SHIPPED_POLICIES
+
+    entry = next(iter(SHIPPED_POLICIES.values()))  # no record in its config.json: the registry's seeds
+    with pytest.raises(ConfigError, match=f"of {entry.task} include"):
+        check_held_out(_job(checkpoint=entry.path, tasks=(entry.task,), seed=entry.demo_seeds[1], episodes=5))
+    check_held_out(_job(checkpoint=entry.path, tasks=(entry.task,), seed=entry.demo_seeds[1] + 1, episodes=5))
     check_held_out(_job(seed=0))  # a random policy

@@ -64,7 +64,7 @@ def save_policy(actor: GeoAlignActor, directory: str | os.PathLike,
     state = {k: v.detach().cpu().contiguous() for k, v in actor.state_dict().items()}
     atomic_write(directory / WEIGHTS, lambda p: save_file(state, p, metadata={"format": FORMAT}))
     meta = {"format": FORMAT, "config": actor.config.to_dict()}
-    if demo_seeds:
+    if demo_seeds is not None:
         meta["demo_seeds"] = {task: [list(r) for r in seed_ranges(seeds)] for task, seeds in sorted(demo_seeds.items())}
     atomic_write_text(directory / CONFIG, json.dumps(meta, indent=2) + "\n")
     return directory
@@ -86,13 +86,20 @@ def seed_ranges(seeds) -> list[tuple[int, int]]:
     return out
 
 
-def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]]:
-    """The demonstration seeds a checkpoint was trained on, per task (``{}`` when its config.json
-    records none: checkpoints written before this field, or by code that trained on no store)."""
-    path = checkpoint_dir(directory) / CONFIG
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist: expected a checkpoint directory written by save_policy")
-    ranges = json.loads(path.read_text()).get("demo_seeds") or {}
+def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]] | None:
+    """The demonstration seeds a checkpoint was trained on, per task: its config.json's record, or for a
+    shipped policy without one its :data:`~geoalign_rl.pretrained.SHIPPED_POLICIES` entry's
+    ``demo_seeds``; ``None`` when neither says (checkpoints written before the record existed)."""
+    from geoalign_rl.pretrained import SHIPPED_POLICIES
+
+    path, meta = _read_meta(directory)
+    if "demo_seeds" not in meta:
+        here = path.parent.resolve()
+        for entry in SHIPPED_POLICIES.values():
+            if entry.path.resolve() == here:
+                return {entry.task: set(range(entry.demo_seeds[0], entry.demo_seeds[1] + 1))}
+        return None
+    ranges = meta["demo_seeds"]
     if not isinstance(ranges, dict):
         raise ConfigError(f"{path}: demo_seeds is {ranges!r}: expected {{task: [[first, last], ...]}}")
     out: dict[str, set[int]] = {}
@@ -122,8 +129,8 @@ def checkpoint_dir(path: str | os.PathLike) -> Path:
     return path
 
 
-def read_config(directory: str | os.PathLike) -> GeoAlignConfig:
-    """The :class:`GeoAlignConfig` stored in a checkpoint directory (or given by its weights file)."""
+def _read_meta(directory: str | os.PathLike) -> tuple[Path, dict]:
+    """``(path, contents)`` of a checkpoint's ``config.json``, its format checked."""
     directory = checkpoint_dir(directory)
     path = directory / CONFIG
     if not path.is_file():
@@ -132,7 +139,12 @@ def read_config(directory: str | os.PathLike) -> GeoAlignConfig:
     meta = json.loads(path.read_text())
     if meta.get("format") != FORMAT:
         raise ConfigError(f"{path} has format {meta.get('format')!r}: expected {FORMAT!r}")
-    return GeoAlignConfig.from_dict(meta["config"])
+    return path, meta
+
+
+def read_config(directory: str | os.PathLike) -> GeoAlignConfig:
+    """The :class:`GeoAlignConfig` stored in a checkpoint directory (or given by its weights file)."""
+    return GeoAlignConfig.from_dict(_read_meta(directory)[1]["config"])
 
 
 def _check_state(model: nn.Module, state: dict[str, torch.Tensor], source: str) -> None:

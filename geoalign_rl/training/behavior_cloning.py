@@ -289,6 +289,7 @@ def train_policy(
                       show_progress=show_progress, distributed=ctx,
                       activation_bytes_per_sample=policy_activation_bytes(config, train_config.precision),
                       validate=validate, prefetch=_spare_core())
+    demo_seeds = training_seeds([store, *pose_stores], init_from)  # before training: a bad record fails now
     if ctx.is_main:  # everything the run needs is built: a run that failed before here pinned nothing
         _pin_run_config(run_dir, run_settings)
     result = trainer.train()
@@ -296,7 +297,7 @@ def train_policy(
     if not ctx.is_distributed:
         if trainer.ema is not None:  # the moving average is the policy
             loss.load_state_dict(trainer.averaged_state_dict())
-        save_policy(actor, policy_dir, demo_seeds=training_seeds([store, *pose_stores], init_from))
+        save_policy(actor, policy_dir, demo_seeds=demo_seeds)
     elif ctx.is_main:  # the actor is wrapped or sharded: export the full weights of the final checkpoint
         export_run_policy(run_dir, policy_dir)
     ctx.barrier()
@@ -336,11 +337,12 @@ def export_run_policy(run_dir: str | os.PathLike, out: str | os.PathLike) -> tup
     if "ema" in state:  # AveragedModel's state: "module.<name>" weights and n_averaged
         final.load_state_dict({k[len("module."):]: v for k, v in state["ema"].items() if k.startswith("module.")})
     stores = [run["demos"], *(entry["store"] for entry in run.get("pose_demos", []))]
-    missing = [path for path in stores if not Path(path).is_dir()]
+    missing = [path for path in [*stores, *([run["init_from"]] if run.get("init_from") else [])]
+               if not Path(path).is_dir()]
     if missing:
-        log.warning("%s: the demonstrations %s are gone, so the exported policy records no demonstration seeds "
-                    "(evaluation cannot refuse them)", run_dir, ", ".join(missing))
-        seeds = {}
+        log.warning("%s: %s are gone, so the exported policy records no demonstration seeds (evaluation will "
+                    "not check them)", run_dir, ", ".join(missing))
+        seeds = None
     else:
         seeds = training_seeds([DemoStore(path) for path in stores], run.get("init_from"))
     return save_policy(final.actor_network, out, demo_seeds=seeds), int(state["step"])
@@ -355,10 +357,12 @@ def training_seeds(stores, init_from: str | os.PathLike | None = None) -> dict[s
     seeds: dict[str, set[int]] = {}
     for store in stores:
         for e in store.episodes:
-            if e.seed >= 0:
+            # a LIBERO import's "seed" is the file's demo index, not an env reset seed (its env starts
+            # from init_states[seed % 50], which no demonstration started from)
+            if e.seed >= 0 and e.extra.get("source") != "libero_hdf5":
                 seeds.setdefault(e.task, set()).add(int(e.seed))
     if init_from is not None:
-        for task, seen in read_demo_seeds(init_from).items():
+        for task, seen in (read_demo_seeds(init_from) or {}).items():
             seeds.setdefault(task, set()).update(seen)
     return seeds
 

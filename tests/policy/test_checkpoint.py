@@ -68,7 +68,7 @@ def test_demonstration_seeds_are_stored_as_ranges_and_read_back(tmp_path):
     assert meta["demo_seeds"]["aloha/plate_top"] == [[0, 2], [4, 499], [501, 1063]]
     assert read_demo_seeds(tmp_path / "a") == seeds
     assert read_demo_seeds(tmp_path / "a" / "model.safetensors") == seeds
-    assert read_demo_seeds(save_policy(actor, tmp_path / "b")) == {}  # none recorded
+    assert read_demo_seeds(save_policy(actor, tmp_path / "b")) is None  # none recorded (nor shipped)
     assert "demo_seeds" not in json.loads((tmp_path / "b" / "config.json").read_text())
     assert seed_ranges([]) == [] and seed_ranges([5, 5, 6]) == [(5, 6)]
     load_policy(tmp_path / "a")  # the record does not change what loads

@@ -54,7 +54,7 @@ def test_train_resume_and_evaluate(store, tmp_path, variant, capsys):
             "--max-steps", "3", "--out", str(out)]
     assert read_demo_seeds(policy_dir) == {"aloha/plate_top": {e.seed for e in DemoStore(store).episodes}}
     assert main(argv + ["--seed", "1"]) == 2
-    assert "demonstration seeds" in capsys.readouterr().err and not out.exists()
+    assert "seeds of the policy's demonstrations" in capsys.readouterr().err and not out.exists()
     # Evaluate 2 held-out episodes in a collector, then again: the log keeps each episode once.
     argv += ["--seed", "10"]
     assert main(argv) == 0
