@@ -9,7 +9,8 @@
 #   ORACLE_TCP=1 ...        (the oracle state also holds each arm's TCP position: demos collect --oracle-tcp)
 #   TEST_SEED=3000 ...      (first test seed: a store of 1000 DART demonstrations tries seeds 0 to about 1066,
 #                            so its policy is tested on 3000-3049; `geoalign eval` refuses a policy's demo seeds)
-#   VAL_EVERY=2000 ...      (steps between the 10 validation rollouts while training; s7 used 2000)
+#   VAL_EVERY=2000 ...      (steps between the open-loop action errors on the 10 held-out demonstrations; s7: 2000)
+#   ENSEMBLE_ONLY=1 ...     (only the ensembled evaluation, not the one without ensembling)
 #   ACTION_NOISE=0.02 ...   (DART: correlated noise of that std, rad, on the executed arm targets while
 #                            collecting; the frames keep the expert's actions; session 23's s7)
 #
