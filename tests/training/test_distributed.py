@@ -127,9 +127,13 @@ def test_fsdp_two_processes_match_one_and_resume_across_world_sizes(store, refer
     assert losses(run) == pytest.approx(losses(reference), rel=1e-5)
     assert_same_weights(run, reference)
     # The exported policy is the full model, loadable in one process.
-    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.policy.checkpoint import load_policy, read_demo_seeds
 
     assert load_policy(run / "policy").config.head.state_dropout == 0.5
+    # with the seeds of its demonstrations, as a one-process training writes them (eval refuses those)
+    assert read_demo_seeds(run / "policy") == read_demo_seeds(reference / "policy") == {
+        "aloha/plate_top": {e.seed for e in DemoStore(store).episodes}}
 
 
 def test_global_batch_must_split_over_ranks_and_micro_batches(tmp_path):
