@@ -194,11 +194,13 @@ def check_held_out(job: EvaluationJob) -> None:
         if overlap:
             runs = [f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap)]
             shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
+            used = seen[task]
             raise ConfigError(
                 f"seeds {job.seed}-{job.seed + job.episodes - 1} of {task} include {len(overlap)} "
-                f"seed{'s' if len(overlap) > 1 else ''} of the policy's demonstrations ({shown}; they used {len(seen[task])} seeds in {min(seen[task])}-"
-                f"{max(seen[task])}), so a score there is not held out: expected seeds they never used (e.g. "
-                f"--seed {max(seen[task]) + 1}), or allow_demo_seeds=True (geoalign eval --allow-demo-seeds)")
+                f"seed{'s' if len(overlap) > 1 else ''} of the policy's demonstrations ({shown}; they used "
+                f"{len(used)} seeds in {min(used)}-{max(used)}), so a score there is not held out: expected seeds "
+                f"they never used (e.g. --seed {max(used) + 1}), or allow_demo_seeds=True (geoalign eval "
+                "--allow-demo-seeds)")
 
 
 def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:
