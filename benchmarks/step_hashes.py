@@ -14,6 +14,12 @@ busy processes taking the cores, and prints one sha256 prefix per step of everyt
 
 The last line is the digest of all steps. The actions are the policy-free part of an evaluation: if
 these agree and the evaluations do not, the difference is in the policy path, not in the envs.
+``--policy DIR`` drives the envs with a checkpoint instead, executed as ``geoalign eval`` executes it
+(``ReplanningPolicy``; with several envs each row alone through ``RowwiseActor``; ``--ensemble-decay``,
+``--initial-noise``), and each line's digest then covers the action row 0 was given too:
+
+    python benchmarks/step_hashes.py --policy geoalign_rl/weights/push_cube_perception_control \
+        --ensemble-decay 0.01 --initial-noise zeros --seed 1000 --steps 50 [--num-envs 4]
 """
 
 from __future__ import annotations
@@ -30,9 +36,12 @@ import torch
 from geoalign_rl import keys
 
 
-def row_digest(td, row: int) -> str:
-    """sha256 (hex, 16 digits) of every tensor leaf of ``td[row]``, in sorted key order."""
+def row_digest(td, row: int | None) -> str:
+    """sha256 (hex, 16 digits) of every tensor leaf of ``td[row]``, in sorted key order (or of a tensor)."""
     h = hashlib.sha256()
+    if isinstance(td, torch.Tensor):  # a lone tensor (row None: all of it)
+        h.update(td.detach().cpu().contiguous().numpy().tobytes())
+        return h.hexdigest()[:16]
     sub = td[row] if td.batch_dims else td
     for key in sorted(sub.keys(include_nested=True, leaves_only=True), key=str):
         if key == keys.WALL_CLOCK:  # the schedule's clock differs from run to run by design
@@ -64,16 +73,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=1, help="1: one env in this process; N: ParallelEnv workers")
     p.add_argument("--hogs", type=int, default=0, help="busy processes running beside (contention)")
     p.add_argument("--action-seed", type=int, default=0, help="seed of the uniform actions in the action bounds")
+    p.add_argument("--policy", help="a policy checkpoint to act instead of the seeded random actions")
+    p.add_argument("--ensemble-decay", type=float, help="with --policy: ACT temporal ensembling (default: its own)")
+    p.add_argument("--initial-noise", help="with --policy: where its sampler starts (default: its own)")
     args = p.parse_args(argv)
     if args.steps < 1 or args.num_envs < 1 or args.hogs < 0 or args.seed < 0:
         p.error("--steps and --num-envs must be >= 1, --hogs and --seed >= 0")
-    from torchrl.envs import TransformedEnv
+    from torchrl.envs import Compose, InitTracker, TransformedEnv
 
     from geoalign_rl.evaluation import EpisodeSchedule
     from geoalign_rl.tasks import make_batched_env, make_env
 
-    base = make_env(args.task) if args.num_envs == 1 else make_batched_env(args.task, args.num_envs, shared_buffers=False)
-    env = TransformedEnv(base, EpisodeSchedule(first_seed=args.seed))  # as evaluation seeds its episodes
+    policy, options = None, {}
+    if args.policy:
+        from geoalign_rl.policy.checkpoint import load_policy
+        from geoalign_rl.policy.replanning import ReplanningPolicy
+        from geoalign_rl.policy.rowwise_actor import RowwiseActor
+
+        actor = load_policy(args.policy).eval()
+        actor.set_inference(initial_noise=args.initial_noise, ensemble_decay=args.ensemble_decay)
+        policy = ReplanningPolicy(actor if args.num_envs == 1 else RowwiseActor(actor))  # as evaluation runs it
+        options = actor.config.env_options()
+    base = (make_env(args.task, **options) if args.num_envs == 1
+            else make_batched_env(args.task, args.num_envs, shared_buffers=False, **options))
+    # as evaluation seeds its episodes and marks their first steps
+    env = TransformedEnv(base, Compose(EpisodeSchedule(first_seed=args.seed), InitTracker()), auto_unwrap=False)
     batch = tuple(env.batch_size)
     spec = env.action_spec
     A = spec.shape[-1]
@@ -88,8 +112,14 @@ def main(argv: list[str] | None = None) -> int:
             print(line, flush=True)
             everything.update(line.encode())
             for t in range(args.steps):
-                td = env.step(td.set(keys.ACTION, actions[t].expand(*batch, A).clone()))
-                line = f"step {t} {row_digest(td.get('next'), 0)}"
+                if policy is None:
+                    td.set(keys.ACTION, actions[t].expand(*batch, A).clone())
+                else:
+                    with torch.inference_mode():
+                        td = policy(td)
+                td = env.step(td)
+                action = td.get(keys.ACTION).reshape(-1, A)[0]
+                line = f"step {t} {row_digest(td.get('next'), 0)} action {row_digest(action, None)}"
                 print(line, flush=True)
                 everything.update(line.encode())
                 if bool(td.get(("next", "done")).reshape(-1)[0]):  # sub-env 0's episode ended: nothing more to compare
