@@ -94,7 +94,11 @@ def assert_same_weights(a, b):
             # AdamW turns float rounding there into steps of up to lr. Bounded, not matched.
             assert (a[k] - b[k]).abs().max() <= 1e-3 * STEPS, k
         else:
-            torch.testing.assert_close(a[k], b[k], atol=1e-5, rtol=1e-4, msg=k)
+            # AdamW's normalized step turns the round-off of a near-zero gradient into a step of up to
+            # lr (1e-3 here): on a 2-core AMD EPYC, 2 of the 4,096 timestep-MLP weights (and 1 of 512
+            # modulation weights) part by 1-3e-5 between the sharded and the one-process run, whose
+            # losses agree to 1e-5. 1e-4 still catches a wrong shard or a missed step (>= 1e-3).
+            torch.testing.assert_close(a[k], b[k], atol=1e-4, rtol=1e-4, msg=k)
 
 
 @pytest.fixture(scope="module")
