@@ -73,12 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=1, help="1: one env in this process; N: ParallelEnv workers")
     p.add_argument("--hogs", type=int, default=0, help="busy processes running beside (contention)")
     p.add_argument("--action-seed", type=int, default=0, help="seed of the uniform actions in the action bounds")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads of this process, kept while workers run (the policy's numerics depend on it)")
     p.add_argument("--policy", help="a policy checkpoint to act instead of the seeded random actions")
     p.add_argument("--ensemble-decay", type=float, help="with --policy: ACT temporal ensembling (default: its own)")
     p.add_argument("--initial-noise", help="with --policy: where its sampler starts (default: its own)")
     args = p.parse_args(argv)
-    if args.steps < 1 or args.num_envs < 1 or args.hogs < 0 or args.seed < 0:
-        p.error("--steps and --num-envs must be >= 1, --hogs and --seed >= 0")
+    if args.steps < 1 or args.num_envs < 1 or args.threads < 1 or args.hogs < 0 or args.seed < 0:
+        p.error("--steps, --num-envs and --threads must be >= 1, --hogs and --seed >= 0")
     from torchrl.envs import Compose, InitTracker, TransformedEnv
 
     from geoalign_rl.evaluation import EpisodeSchedule
@@ -94,8 +96,9 @@ def main(argv: list[str] | None = None) -> int:
         actor.set_inference(initial_noise=args.initial_noise, ensemble_decay=args.ensemble_decay)
         policy = ReplanningPolicy(actor if args.num_envs == 1 else RowwiseActor(actor))  # as evaluation runs it
         options = actor.config.env_options()
+    torch.set_num_threads(args.threads)
     base = (make_env(args.task, **options) if args.num_envs == 1
-            else make_batched_env(args.task, args.num_envs, shared_buffers=False, **options))
+            else make_batched_env(args.task, args.num_envs, shared_buffers=False, num_threads=args.threads, **options))
     # as evaluation seeds its episodes and marks their first steps
     env = TransformedEnv(base, Compose(EpisodeSchedule(first_seed=args.seed), InitTracker()), auto_unwrap=False)
     batch = tuple(env.batch_size)
