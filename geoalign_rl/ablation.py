@@ -167,7 +167,7 @@ class _Timings:
 def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: bool = True) -> Path:
     """Runs (or resumes) every stage of the ablation; returns the path of ``RESULTS.md``."""
     from geoalign_rl.demos import CollectConfig, DemoStore, collect
-    from geoalign_rl.training.behavior_cloning import policy_config_for_store, train_policy
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store, train_policy, training_seeds
     from geoalign_rl.training.config import TrainConfig
 
     out = Path(out)
@@ -185,8 +185,9 @@ def run_ablation(config: AblationConfig, out: str | os.PathLike, show_progress: 
                                   depth=False), out / "demos")
     store = DemoStore(out / "demos")
     evaluated = set(range(config.eval_seed, config.eval_seed + config.episodes))
+    demo_seeds = training_seeds([store])  # what every variant's checkpoint will record
     for task in tasks:  # now, not after hours of training: every variant's evaluation would be refused
-        seen = {e.seed for e in store.episodes if e.task == task} & evaluated
+        seen = demo_seeds.get(task, set()) & evaluated
         if seen:
             raise ConfigError(f"AblationConfig.eval_seed={config.eval_seed} is invalid: the evaluation seeds of {task} "
                               f"include {len(seen)} demonstration seeds ({min(seen)}-{max(seen)}): expected an "
