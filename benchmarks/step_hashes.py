@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 1 or args.num_envs < 1 or args.threads < 1 or args.hogs < 0 or args.seed < 0:
         p.error("--steps, --num-envs and --threads must be >= 1, --hogs and --seed >= 0")
     from torchrl.envs import Compose, InitTracker, TransformedEnv
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from geoalign_rl.evaluation import EpisodeSchedule
     from geoalign_rl.tasks import make_batched_env, make_env
@@ -118,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
                 if policy is None:
                     td.set(keys.ACTION, actions[t].expand(*batch, A).clone())
                 else:
-                    with torch.inference_mode():
+                    # as evaluation runs it: deterministic, so the initial noise is the policy's own
+                    # (zeros or state-seeded), not the global generator's
+                    with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
                         td = policy(td)
                 td = env.step(td)
                 action = td.get(keys.ACTION).reshape(-1, A)[0]

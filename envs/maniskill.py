@@ -10,6 +10,12 @@ metres, reads ``success`` from ``info``, and declares the schema of :mod:`geoali
 driver are present and ``cpu``/``sapien_cpu`` (lavapipe) otherwise. The CPU sim holds one env per
 process: batch several with :func:`geoalign_rl.tasks.make_batched_env` (``ParallelEnv``).
 
+**Resets.** ``reconfiguration_freq=1`` (the default of :class:`ManiSkillConfig`) rebuilds the scene at
+every reset, so an episode is a function of its seed alone, whatever the env ran before (and one env
+and ``--num-envs 4`` give the same records): with ManiSkill's default (0) the CPU sim keeps state
+across resets and a seed's episode parts from its fresh run once the robot touches an object. It costs
+~0.3 s per reset on CPU.
+
 **Cameras.** The task's ``base_camera``; ``hand_camera`` on the wrist comes with the
 ``panda_wristcam`` robot, which is picked automatically when ``hand_camera`` is requested; any other
 camera is added by pose through ``extra_cameras={"name": CameraPose(eye, target, fov)}``. Every
@@ -116,6 +122,13 @@ class ManiSkillConfig(PresetConfig):
     max_episode_steps: int | None = None  # None: the task registry's (or ManiSkill's) budget
     # Where it runs.
     backend: str = "auto"  # auto, cpu or cuda: ManiSkill's simulation and render backends
+    # ManiSkill's reconfiguration_freq: rebuild the scene every this many resets (0: only when built,
+    # ManiSkill's default). 1 makes an episode a function of its seed alone: the CPU sim keeps state a
+    # reset does not clear, so without it a seed's episode depends on the episodes run before it in
+    # the same env (a scripted PushCube push parts at its first contact; with the shipped policy seed
+    # 1002 run third parts from seed 1002 run first by 1e-7 at step 62, and 5 of 20 episodes end
+    # differently from one env to four: benchmarks/THROUGHPUT.md). Costs ~0.3 s per reset on CPU.
+    reconfiguration_freq: int = 1
     robot_uids: str | None = None  # None: panda_wristcam if hand_camera is requested, else default
 
     PRESETS: ClassVar[dict] = {
@@ -132,6 +145,8 @@ class ManiSkillConfig(PresetConfig):
         check(len(set(self.cameras)) == len(self.cameras), "cameras", self.cameras, "distinct names")
         check(self.control_mode in CONTROL_MODES, "control_mode", self.control_mode, f"one of {CONTROL_MODES}")
         check(self.backend in ("auto", "cpu", "cuda"), "backend", self.backend, "'auto', 'cpu' or 'cuda'")
+        check(isinstance(self.reconfiguration_freq, int) and self.reconfiguration_freq >= 0, "reconfiguration_freq",
+              self.reconfiguration_freq, "an integer >= 0 (1: every reset, 0: only when built)")
         check(
             self.max_episode_steps is None or self.max_episode_steps > 0,
             "max_episode_steps",
@@ -239,7 +254,8 @@ class ManiSkillWrapper(_EnvWrapper):
         if oracle:
             env_id = base.spec.id if base.spec else type(base).__name__
             self._oracle_layout = oracle_layout(env_id)  # a clear error for a task without the oracle observation
-            self._oracle = tuple((getattr(base, attr), [_POSE_COORDINATES.index(c) for c in coords])
+            # by attribute name: a reconfiguration (ManiSkillConfig.reconfiguration_freq) builds new actors
+            self._oracle = tuple((attr, [_POSE_COORDINATES.index(c) for c in coords])
                                  for _, attr, coords in ORACLE_OBJECTS[env_id])
         self.instruction = instruction
         self.depth = bool(depth)
@@ -321,8 +337,8 @@ class ManiSkillWrapper(_EnvWrapper):
         state = [obs["agent"]["qpos"][0]]
         if self._has_tcp:
             state.append(self._env.unwrapped.agent.tcp.pose.raw_pose[0])
-        for actor, coordinates in self._oracle:
-            state.append(actor.pose.raw_pose[0, coordinates])
+        for attr, coordinates in self._oracle:
+            state.append(getattr(self._env.unwrapped, attr).pose.raw_pose[0, coordinates])
         return observation_tensordict(
             images,
             torch.cat(state),
@@ -423,6 +439,7 @@ class ManiSkillEnv(ManiSkillWrapper):
             render_backend=render_backend,
             sensor_configs=dict(width=w, height=h),
             num_envs=1,
+            reconfiguration_freq=config.reconfiguration_freq,
         )
         if robot is not None:
             kwargs["robot_uids"] = robot

@@ -167,6 +167,21 @@ def test_a_batched_evaluation_resumes_and_shards_like_one_env(tmp_path):
     assert [(r["seed"], r["success"], r["steps"], r["episode_return"], r["max_reward"]) for r in merged] == one
 
 
+@pytest.mark.slow
+def test_four_maniskill_envs_give_the_records_of_one_env(tmp_path):
+    """The shipped PushCube policy on 8 seeds, 4 envs against 1: the same records, floats included. Before
+    ManiSkillConfig.reconfiguration_freq=1 seed 1005 (its env's second episode) ended otherwise: the CPU
+    sim kept state across resets, and the envs' episodes ran after different ones."""
+    pytest.importorskip("mani_skill")
+    from geoalign_rl.pretrained import shipped_policy_dir
+
+    job = dict(tasks=("maniskill/PushCube-v1",), checkpoint=shipped_policy_dir("push_cube_perception_control"),
+               episodes=8, seed=1000, ensemble_decay=0.01, initial_noise="zeros")
+    one = sorted(_outcomes(EvaluationJob(out=tmp_path / "one", **job)))
+    four = sorted(_outcomes(EvaluationJob(out=tmp_path / "four", num_envs=4, **job)))
+    assert [o[0] for o in one] == list(range(1000, 1008)) and four == one
+
+
 def test_the_policys_demonstration_seeds_are_refused_unless_allowed(tmp_path):
     """A checkpoint's demo_seeds (written by training) may not be scored as held out; a finetuned run
     is checked through its base policy's copy; a checkpoint without the record passes."""

@@ -26,8 +26,9 @@ def main(argv):
     if env_id not in MP_SOLUTIONS:
         print(json.dumps({"fatal": f"no motion-planning solution for {env_id}: ManiSkill has {sorted(MP_SOLUTIONS)}"}), flush=True)
         return 2
+    # reconfiguration_freq=1, as ManiSkillEnv: each plan is a function of its seed alone, as its replay is
     env = gym.make(env_id, obs_mode="none", control_mode="pd_joint_pos", render_mode="rgb_array",
-                   sim_backend="cpu", render_backend="sapien_cpu")
+                   sim_backend="cpu", render_backend="sapien_cpu", reconfiguration_freq=1)
     env = RecordEpisode(env, output_dir=out_dir, trajectory_name=name, save_video=False,
                         source_type="motionplanning", source_desc="ManiSkill motion planning solution",
                         record_reward=False, save_on_reset=False)

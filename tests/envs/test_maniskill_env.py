@@ -181,3 +181,43 @@ def test_a_state_only_oracle_env_serves_the_true_poses_and_renders_nothing():
         oracle_layout("PegInsertionSide-v1")
     with pytest.raises(ConfigError, match="depth"):
         ManiSkillConfig(cameras=(), depth=True)
+
+
+def _push_episode(env, seed: int, steps: int = 40) -> list[torch.Tensor]:
+    """A scripted push (pd_ee_delta_pos): the TCP goes behind the cube, then pushes it to the target.
+    Returns the state after every step."""
+    td = env.reset(seed=seed)
+    at = {name: i for i, name in enumerate(env.state_layout)}
+    states = []
+    for t in range(steps):
+        s = td[keys.STATE]
+        tcp = s[[at["tcp_x"], at["tcp_y"], at["tcp_z"]]]
+        cube = s[[at["oracle/cube/x"], at["oracle/cube/y"]]]
+        goal = s[[at["oracle/goal/x"], at["oracle/goal/y"]]]
+        ahead = (goal - cube) / (goal - cube).norm()
+        target = torch.cat([(cube - 0.05 * ahead) if t < 25 else goal, torch.tensor([0.02])])
+        td[keys.ACTION] = torch.cat([((target - tcp) * 20).clamp(-1, 1), torch.tensor([-1.0])])
+        td = env.step(td)["next"]
+        states.append(td[keys.STATE].clone())
+    return states
+
+
+@pytest.mark.parametrize("freq", [1, 0])
+def test_an_episode_depends_on_its_seed_alone(freq):
+    """ManiSkillConfig.reconfiguration_freq=1 (the default) rebuilds the scene at every reset, so a seed's
+    episode is the same bit for bit whatever ran before it in the env; ManiSkill's default (0) keeps CPU
+    sim state across resets and the same push parts once the TCP touches the cube (the witness that the
+    comparison can fail)."""
+    options = dict(cameras=(), oracle=True, control_mode="pd_ee_delta_pos", reconfiguration_freq=freq)
+    fresh_env, used_env = make_env("maniskill/PushCube-v1", **options), make_env("maniskill/PushCube-v1", **options)
+    try:
+        fresh = _push_episode(fresh_env, seed=2)
+        _push_episode(used_env, seed=1)  # another episode first, with contacts
+        after = _push_episode(used_env, seed=2)
+    finally:
+        fresh_env.close()
+        used_env.close()
+    same = [torch.equal(a, b) for a, b in zip(fresh, after)]
+    assert all(same) == (freq == 1), f"reconfiguration_freq={freq}: first differing step {same.index(False) if False in same else None}"
+    with pytest.raises(ConfigError, match="reconfiguration_freq"):
+        ManiSkillConfig(reconfiguration_freq=-1)
