@@ -32,7 +32,7 @@ import json
 import numbers
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
@@ -278,6 +278,7 @@ def evaluate_to_log(
     extra: dict[str, Any] | None = None,
     provenance: dict[str, Any] | None = None,
     sibling_logs: Sequence[str | os.PathLike] = (),
+    demo_seeds: Collection[int] = (),
 ) -> list[dict[str, Any]]:
     """Evaluates the seeds ``seed .. seed + num_episodes - 1`` of ``task`` that ``log_path`` lacks.
 
@@ -299,6 +300,9 @@ def evaluate_to_log(
             episodes of two checkpoints or settings never pool into one row. ``None``: no check,
             records without provenance (the old behaviour).
         sibling_logs: other logs of the same directory (e.g. the other shards) checked as well.
+        demo_seeds: seeds of the policy's own demonstrations evaluated anyway (``allow_demo_seeds``):
+            their records get ``"demo_seed": true``, and the tables mark the cells holding them as not
+            held out (:class:`~geoalign_rl.reporting.success_table.Cell`).
 
     Raises:
         ConfigError: the logs hold records of ``task`` with another (or no) provenance.
@@ -332,8 +336,11 @@ def evaluate_to_log(
         tally = {"done": len(old), "succeeded": sum(bool(r["success"]) for r in old)}
     bar = progress(desc=f"eval {task}", total=len(scheduled), initial=tally["done"], unit="ep")
 
+    demo_seeds = {int(s) for s in demo_seeds}
+
     def append(record: EpisodeRecord) -> None:
-        episode_log.append({**record.to_dict(), **fields})
+        mark = {"demo_seed": True} if record.seed in demo_seeds else {}
+        episode_log.append({**record.to_dict(), **fields, **mark})
         tally["done"] += 1
         tally["succeeded"] += bool(record.success)
         # one line per finished episode (INFO; GEOALIGN_LOG_LEVEL=WARNING silences it)

@@ -90,7 +90,8 @@ class EvaluationJob:
     record: int = 0  # rerun recordings of the first N seeds of each task (shard 0 writes them; needs checkpoint)
     log_name: str = "episodes"
     # Seeds the policy's demonstrations were collected on (its config.json's demo_seeds) are refused:
-    # a score on them is not a held-out score. True scores them anyway (e.g. to compare with the training seeds).
+    # a score on them is not a held-out score. True scores them anyway (e.g. to compare with the training seeds),
+    # their records marked "demo_seed" and their cells in results.md "not held out".
     allow_demo_seeds: bool = False
 
     def __post_init__(self):
@@ -164,6 +165,13 @@ def run_evaluation(job: EvaluationJob, *, report: bool = True) -> str | None:
         return write_report(job.out) if report else None
 
 
+def _policy_dir(job: EvaluationJob) -> Path | None:
+    """The policy whose demonstration seeds count: the checkpoint, a finetuned run's base policy, or None."""
+    if job.checkpoint is not None:
+        return job.checkpoint
+    return job.finetuned / "base_policy" if job.finetuned is not None else None
+
+
 def check_held_out(job: EvaluationJob) -> None:
     """Refuses a job whose seeds include those of the policy's own demonstrations, unless
     ``job.allow_demo_seeds``: one clear error naming the task, the overlap and a seed past them.
@@ -178,8 +186,7 @@ def check_held_out(job: EvaluationJob) -> None:
     from geoalign_rl.policy.checkpoint import read_demo_seeds, seed_ranges
     from geoalign_rl.progress import get_logger
 
-    policy_dir = job.checkpoint if job.checkpoint is not None else (
-        job.finetuned / "base_policy" if job.finetuned is not None else None)
+    policy_dir = _policy_dir(job)
     if policy_dir is None or job.allow_demo_seeds:
         return
     seen = read_demo_seeds(policy_dir)
@@ -201,6 +208,17 @@ def check_held_out(job: EvaluationJob) -> None:
                 f"{len(used)} seeds in {min(used)}-{max(used)}), so a score there is not held out: expected seeds "
                 f"they never used (e.g. --seed {max(used) + 1}), or allow_demo_seeds=True (geoalign eval "
                 "--allow-demo-seeds)")
+
+
+def _allowed_demo_seeds(job: EvaluationJob) -> dict[str, set[int]]:
+    """``{task: the policy's demonstration seeds}`` when ``job.allow_demo_seeds`` lets them be evaluated
+    (their records are marked ``demo_seed``); ``{}`` otherwise (:func:`check_held_out` refused them)."""
+    from geoalign_rl.policy.checkpoint import read_demo_seeds
+
+    policy_dir = _policy_dir(job)
+    if policy_dir is None or not job.allow_demo_seeds:
+        return {}
+    return read_demo_seeds(policy_dir) or {}
 
 
 def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:
@@ -258,6 +276,7 @@ def _run(job: EvaluationJob) -> None:
     from geoalign_rl.tasks.make import frame_options
 
     policy, config, fields, provenance, options = _load(job)
+    demo_seeds = _allowed_demo_seeds(job)
     # the steps whose frames the policy reads: its replans (every step with ensembling)
     render_every = policy.replan_every if job.skip_unread_frames and policy is not None else 1
     i, n = job.shard
@@ -270,7 +289,8 @@ def _run(job: EvaluationJob) -> None:
                 config.check_env(env)
             with torch.inference_mode():
                 evaluate_to_log(env, policy, log_path, task=task, num_episodes=job.episodes, seed=job.seed,
-                                shard=job.shard, extra=fields, provenance=provenance, sibling_logs=siblings)
+                                shard=job.shard, extra=fields, provenance=provenance, sibling_logs=siblings,
+                                demo_seeds=demo_seeds.get(task, ()))
         if job.record and job.shard[0] == 0:  # shard 0 records, so shards never write the same file
             _record(job, task, options, job.out / "recordings")
 
@@ -337,6 +357,12 @@ def write_report(out: str | os.PathLike, row_order: list[str] | None = None) -> 
     summary = summarize(records)
     table = markdown_table(summary, row_order=row_order)
     text = f"# Evaluation\n\n{len(records)} episodes; success % [Wilson 95% interval].\n\n{table}\n"
+    on_demo_seeds = sum(bool(r.get("demo_seed", False)) for r in records)
+    if on_demo_seeds:  # geoalign eval --allow-demo-seeds: said under the table as well as in its cells
+        note = (f"{on_demo_seeds} of the {len(records)} episodes ran on the policy's own demonstration seeds "
+                "(--allow-demo-seeds): the cells that hold them are not held-out scores.")
+        text += f"\n**{note}**\n"
+        table += f"\n\n{note}"
     by_suite = libero_table(records)  # the paper's LIBERO layout, when LIBERO tasks were evaluated
     if by_suite:
         text += f"\n## LIBERO by suite\n\n{by_suite}\n"

@@ -74,7 +74,7 @@ def _episodes(path):
     return [{k: v for k, v in json.loads(line).items() if k != "wall_time"} for line in path.read_text().splitlines()]
 
 
-def _tiny_checkpoint(directory):
+def _tiny_checkpoint(directory, demo_seeds=None):
     """A tiny untrained rgb_only checkpoint speaking ALOHA's cam_high at 28x28 (replanning every 2 of 4 steps)."""
     from geoalign_rl.policy.actor import make_policy, tiny_config
     from geoalign_rl.policy.checkpoint import save_policy
@@ -82,7 +82,7 @@ def _tiny_checkpoint(directory):
     torch.manual_seed(0)
     cfg = tiny_config(camera_names=("cam_high",), state_dim=14, action_dim=14, variant="rgb_only",
                       gep={"num_views": 1}, processor={"relative_action_dims": ()})
-    return save_policy(make_policy(cfg), directory)
+    return save_policy(make_policy(cfg), directory, demo_seeds=demo_seeds)
 
 
 def test_the_cli_and_the_ablation_write_the_same_log_for_the_same_job(tmp_path):
@@ -165,6 +165,25 @@ def test_a_batched_evaluation_resumes_and_shards_like_one_env(tmp_path):
         _outcomes(job)
     merged = merge_logs([job.log_path for job in shards])
     assert [(r["seed"], r["success"], r["steps"], r["episode_return"], r["max_reward"]) for r in merged] == one
+
+
+def test_demo_seeds_evaluated_anyway_are_marked_in_the_log_and_the_table(tmp_path):
+    """allow_demo_seeds runs the policy's own demonstration seeds, but their records say so and the
+    results table marks the cells holding them (and says it under the table): never a held-out score."""
+    from geoalign_rl.evaluation_job import run_evaluation
+    from geoalign_rl.reporting.episode_log import EpisodeLog
+
+    _tiny_checkpoint(tmp_path / "policy", demo_seeds={BATCH_TASK: {3, 4}, "aloha/plate_top": {5}})
+    job = _batch_job(tmp_path, "allowed", episodes=3, max_steps=3, allow_demo_seeds=True)
+    table = run_evaluation(job)
+    marks = {r["seed"]: r.get("demo_seed", False) for r in EpisodeLog(job.log_path).records()}
+    assert marks == {3: True, 4: True, 5: False}  # plate_top's seed 5 is another task's
+    results = (job.out / "results.md").read_text()
+    assert "(2 on demo seeds: not held out)" in results and "(2 on demo seeds: not held out)" in table
+    assert "2 of the 3 episodes ran on the policy's own demonstration seeds" in results
+    clean = _batch_job(tmp_path, "held_out", episodes=2, seed=10, max_steps=3)
+    assert "demo seeds" not in run_evaluation(clean)  # unseen seeds: nothing marked
+    assert not any("demo_seed" in r for r in EpisodeLog(clean.log_path).records())
 
 
 @pytest.mark.slow

@@ -31,10 +31,17 @@ __all__ = ["Cell", "summarize", "markdown_table", "progress_table", "bar_chart"]
 
 @dataclasses.dataclass(frozen=True)
 class Cell:
-    """Successes out of trials, with the Wilson 95% interval."""
+    """Successes out of trials, with the Wilson 95% interval; ``on_demo_seeds`` of the trials ran on the
+    policy's own demonstration seeds (``geoalign eval --allow-demo-seeds``), so the cell is not held out.
+
+    Example:
+        >>> str(Cell(9, 10)), str(Cell(9, 10, on_demo_seeds=4))
+        ('90.0 [59.6, 98.2]', '90.0 [59.6, 98.2] (4 on demo seeds: not held out)')
+    """
 
     successes: int
     trials: int
+    on_demo_seeds: int = 0
 
     @property
     def rate(self) -> float:
@@ -48,12 +55,14 @@ class Cell:
         if not self.trials:
             return "-"
         lo, hi = self.interval
-        return f"{100 * self.rate:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+        text = f"{100 * self.rate:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+        return text + (f" ({self.on_demo_seeds} on demo seeds: not held out)" if self.on_demo_seeds else "")
 
 
 def summarize(records: Iterable[dict[str, Any]], average: str = "Average") -> dict[str, dict[str, Cell]]:
-    """``{variant: {task: Cell, ..., average: Cell}}``; records without ``variant`` count as ``"policy"``."""
-    counts: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(lambda: [0, 0]))
+    """``{variant: {task: Cell, ..., average: Cell}}``; records without ``variant`` count as ``"policy"``,
+    and those marked ``demo_seed`` in ``Cell.on_demo_seeds``."""
+    counts: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(lambda: [0, 0, 0]))
     seen: set[tuple[str, str, int]] = set()
     for r in records:
         variant = str(r.get("variant", "policy"))
@@ -64,6 +73,7 @@ def summarize(records: Iterable[dict[str, Any]], average: str = "Average") -> di
         for column in (str(r["task"]), average):
             counts[variant][column][0] += bool(r["success"])
             counts[variant][column][1] += 1
+            counts[variant][column][2] += bool(r.get("demo_seed", False))
     return {v: {t: Cell(*c) for t, c in cols.items()} for v, cols in counts.items()}
 
 
