@@ -126,8 +126,8 @@ class ManiSkillConfig(PresetConfig):
     # ManiSkill's default). 1 makes an episode a function of its seed alone: the CPU sim keeps state a
     # reset does not clear, so without it a seed's episode depends on the episodes run before it in
     # the same env (a scripted PushCube push parts at its first contact; with the shipped policy seed
-    # 1002 run third parts from seed 1002 run first by 1e-7 at step 62, and 5 of 20 episodes end
-    # differently from one env to four: benchmarks/THROUGHPUT.md). Costs ~0.3 s per reset on CPU.
+    # 1002 run third parts from seed 1002 run first by 1e-7 at step 62, and 5 of 20 records differ
+    # from one env to four: benchmarks/THROUGHPUT.md). Costs ~0.3 s per reset on CPU.
     reconfiguration_freq: int = 1
     robot_uids: str | None = None  # None: panda_wristcam if hand_camera is requested, else default
 
