@@ -122,13 +122,14 @@ class ManiSkillConfig(PresetConfig):
     max_episode_steps: int | None = None  # None: the task registry's (or ManiSkill's) budget
     # Where it runs.
     backend: str = "auto"  # auto, cpu or cuda: ManiSkill's simulation and render backends
-    # ManiSkill's reconfiguration_freq: rebuild the scene every this many resets (0: only when built,
-    # ManiSkill's default). 1 makes an episode a function of its seed alone: the CPU sim keeps state a
+    # ManiSkill's reconfiguration_freq: rebuild the scene every this many resets (0: only when built;
+    # None: the task's own default, 0 for most, every reset for e.g. PegInsertionSide-v1). 1 makes an episode a function of its seed alone: the CPU sim keeps state a
     # reset does not clear, so without it a seed's episode depends on the episodes run before it in
     # the same env (a scripted PushCube push parts at its first contact; with the shipped policy seed
     # 1002 run third parts from seed 1002 run first by 1e-7 at step 62, and 5 of 20 records differ
-    # from one env to four: benchmarks/THROUGHPUT.md). Costs ~0.3 s per reset on CPU.
-    reconfiguration_freq: int = 1
+    # from one env to four: benchmarks/THROUGHPUT.md). Costs ~0.3 s per reset on CPU (not measured on
+    # a GPU backend, where a rebuild costs more).
+    reconfiguration_freq: int | None = 1
     robot_uids: str | None = None  # None: panda_wristcam if hand_camera is requested, else default
 
     PRESETS: ClassVar[dict] = {
@@ -145,8 +146,9 @@ class ManiSkillConfig(PresetConfig):
         check(len(set(self.cameras)) == len(self.cameras), "cameras", self.cameras, "distinct names")
         check(self.control_mode in CONTROL_MODES, "control_mode", self.control_mode, f"one of {CONTROL_MODES}")
         check(self.backend in ("auto", "cpu", "cuda"), "backend", self.backend, "'auto', 'cpu' or 'cuda'")
-        check(isinstance(self.reconfiguration_freq, int) and self.reconfiguration_freq >= 0, "reconfiguration_freq",
-              self.reconfiguration_freq, "an integer >= 0 (1: every reset, 0: only when built)")
+        freq = self.reconfiguration_freq
+        check(freq is None or (isinstance(freq, int) and not isinstance(freq, bool) and freq >= 0), "reconfiguration_freq",
+              freq, "None or an integer >= 0 (1: every reset, 0: only when built, None: the task's default)")
         check(
             self.max_episode_steps is None or self.max_episode_steps > 0,
             "max_episode_steps",
@@ -439,8 +441,9 @@ class ManiSkillEnv(ManiSkillWrapper):
             render_backend=render_backend,
             sensor_configs=dict(width=w, height=h),
             num_envs=1,
-            reconfiguration_freq=config.reconfiguration_freq,
         )
+        if config.reconfiguration_freq is not None:  # None: the task's own
+            kwargs["reconfiguration_freq"] = config.reconfiguration_freq
         if robot is not None:
             kwargs["robot_uids"] = robot
         if config.max_episode_steps is not None:

@@ -183,7 +183,7 @@ def check_held_out(job: EvaluationJob) -> None:
         ConfigError: some evaluated seed of some task is a demonstration seed of that task.
     """
     from geoalign_rl.config import ConfigError
-    from geoalign_rl.policy.checkpoint import read_demo_seeds, seed_ranges
+    from geoalign_rl.policy.checkpoint import demo_seed_overlap, read_demo_seeds
     from geoalign_rl.progress import get_logger
 
     policy_dir = _policy_dir(job)
@@ -195,19 +195,13 @@ def check_held_out(job: EvaluationJob) -> None:
                                      "whether seeds %d-%d are held out is not checked", policy_dir, job.seed,
                                      job.seed + job.episodes - 1)
         return
-    evaluated = range(job.seed, job.seed + job.episodes)
     for task in job.tasks:
-        overlap = seen.get(task, set()).intersection(evaluated)
+        overlap = demo_seed_overlap(seen.get(task, set()), job.seed, job.episodes, task)
         if overlap:
-            runs = [f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap)]
-            shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
-            used = seen[task]
             raise ConfigError(
-                f"seeds {job.seed}-{job.seed + job.episodes - 1} of {task} include {len(overlap)} "
-                f"seed{'s' if len(overlap) > 1 else ''} of the policy's demonstrations ({shown}; they used "
-                f"{len(used)} seeds in {min(used)}-{max(used)}), so a score there is not held out: expected seeds "
-                f"they never used (e.g. --seed {max(used) + 1}), or allow_demo_seeds=True (geoalign eval "
-                "--allow-demo-seeds)")
+                f"{overlap}, so a score there is not held out: "
+                f"expected seeds they never used (e.g. --seed {max(seen[task]) + 1}), or allow_demo_seeds=True "
+                "(geoalign eval --allow-demo-seeds)")
 
 
 def _allowed_demo_seeds(job: EvaluationJob) -> dict[str, set[int]]:
@@ -289,10 +283,21 @@ def _run(job: EvaluationJob) -> None:
                 config.check_env(env)
             with torch.inference_mode():
                 evaluate_to_log(env, policy, log_path, task=task, num_episodes=job.episodes, seed=job.seed,
-                                shard=job.shard, extra=fields, provenance=provenance, sibling_logs=siblings,
+                                shard=job.shard, extra=fields, provenance={**provenance, **_env_provenance(task, options)},
+                                sibling_logs=siblings,
                                 demo_seeds=demo_seeds.get(task, ()))
         if job.record and job.shard[0] == 0:  # shard 0 records, so shards never write the same file
             _record(job, task, options, job.out / "recordings")
+
+
+def _env_provenance(task: str, options: dict[str, Any]) -> dict[str, Any]:
+    """The env settings, beside the policy's, that change a seed's episode: a log refuses to pool records
+    made under others (a ManiSkill log from before ``reconfiguration_freq`` existed ran with 0)."""
+    if not task.startswith("maniskill/"):
+        return {}
+    from geoalign_rl.envs.maniskill import ManiSkillConfig
+
+    return {"reconfiguration_freq": options.get("reconfiguration_freq", ManiSkillConfig.reconfiguration_freq)}
 
 
 @contextlib.contextmanager

@@ -233,3 +233,19 @@ def test_the_policys_demonstration_seeds_are_refused_unless_allowed(tmp_path):
         check_held_out(_job(checkpoint=entry.path, tasks=(entry.task,), seed=entry.demo_seeds[1], episodes=5))
     check_held_out(_job(checkpoint=entry.path, tasks=(entry.task,), seed=entry.demo_seeds[1] + 1, episodes=5))
     check_held_out(_job(seed=0))  # a random policy
+
+
+def test_a_maniskill_log_from_before_the_scene_rebuild_is_not_pooled():
+    """ManiSkill records carry the env's reconfiguration_freq in their provenance: episodes recorded before
+    it existed (ManiSkill's 0: a seed's episode depended on the ones before it) never pool with new ones."""
+    from geoalign_rl.evaluation import check_provenance
+    from geoalign_rl.evaluation_job import _env_provenance
+
+    assert _env_provenance("aloha/plate_top", {}) == {}
+    new = {"checkpoint": "random", "max_steps": None, "seed": 0, **_env_provenance("maniskill/PushCube-v1", {})}
+    assert new["reconfiguration_freq"] == 1
+    assert _env_provenance("maniskill/PushCube-v1", {"reconfiguration_freq": 0})["reconfiguration_freq"] == 0
+    old = {k: v for k, v in new.items() if k != "reconfiguration_freq"}
+    records = [{"task": "maniskill/PushCube-v1", "seed": 0, "success": True, "provenance": old}]
+    with pytest.raises(ConfigError, match="reconfiguration_freq: None in the log vs 1 now"):
+        check_provenance(records, "maniskill/PushCube-v1", new, "log")

@@ -61,8 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(extra rollouts with the same seeds, measured depth on, run after the evaluation; needs --ckpt)")
     p.add_argument("--allow-demo-seeds", action="store_true",
                    help="score seeds the policy's demonstrations were collected on (refused by default: such a "
-                   "score is not held out; e.g. to compare with the training seeds): their records are marked demo_seed and "
-                   "the results table marks their cells as not held out)")
+                   "score is not held out; e.g. to compare with the training seeds); their records are marked demo_seed and "
+                   "the results table marks their cells as not held out")
     p.set_defaults(func=run)
 
 

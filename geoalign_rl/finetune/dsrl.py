@@ -142,6 +142,15 @@ class DSRLTrainer:
         if (task is None) == (env_factory is None):
             raise ValueError("give exactly one of task= (a registered task id) or env_factory= (() -> env)")
         self.config = config or FinetuneConfig.from_preset("cpu")
+        if task is not None:  # its evaluations must be held out from the base policy's demonstrations
+            from geoalign_rl.policy.checkpoint import demo_seed_overlap, read_demo_seeds
+
+            seen = (read_demo_seeds(policy_dir) or {}).get(task, set())
+            overlap = demo_seed_overlap(seen, self.config.eval_seed, self.config.eval_episodes, task)
+            if overlap:
+                raise ConfigError(f"eval_seed={self.config.eval_seed} is invalid: its {overlap}, so the fine-tuning "
+                                  f"scores would not be held out: expected seeds they never used (e.g. eval_seed="
+                                  f"{max(seen) + 1}, geoalign finetune --eval-seed {max(seen) + 1})")
         self.run_dir = Path(run_dir)
         self.show_progress = show_progress
         base_copy = self.run_dir / "base_policy"

@@ -44,7 +44,7 @@ from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
 from geoalign_rl.run_dir import file_sha256
 
-__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "read_demo_seeds", "seed_ranges",
+__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "read_demo_seeds", "seed_ranges", "demo_seed_overlap",
            "weights_digest", "checkpoint_dir", "CheckpointMismatchError", "FORMAT"]
 
 FORMAT = "geoalign_rl.policy/1"
@@ -84,6 +84,28 @@ def seed_ranges(seeds) -> list[tuple[int, int]]:
         else:
             out.append((seed, seed))
     return out
+
+
+def demo_seed_overlap(seen, first: int, count: int, task: str | None = None) -> str | None:
+    """``None`` when the seeds ``first .. first + count - 1`` miss the demonstration seeds ``seen``; else
+    what they hold (of ``task``, when given), for an error message (the owner of its wording: evaluation
+    and fine-tuning use it).
+
+    Example:
+        >>> demo_seed_overlap({0, 1, 2, 1040, 1041}, 1000, 40) is None
+        True
+        >>> demo_seed_overlap({0, 1, 2, 1040, 1041}, 1000, 50)
+        "seeds 1000-1049 include 2 seeds of the policy's demonstrations (1040-1041; they used 5 seeds in 0-1041)"
+    """
+    seen = {int(s) for s in seen}
+    overlap = seen.intersection(range(first, first + count))
+    if not overlap:
+        return None
+    runs = [f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap)]
+    shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
+    of = f" of {task}" if task else ""
+    return (f"seeds {first}-{first + count - 1}{of} include {len(overlap)} seed{'s' if len(overlap) > 1 else ''} of the "
+            f"policy's demonstrations ({shown}; they used {len(seen)} seeds in {min(seen)}-{max(seen)})")
 
 
 def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]] | None:

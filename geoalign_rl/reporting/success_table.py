@@ -150,7 +150,9 @@ def bar_chart(
 ) -> Path:
     """Grouped bars (one group per task, one bar per variant) with Wilson error bars, saved as PNG.
 
-    The ``highlight`` variant is drawn in red, as in the paper's evaluation-overview figure.
+    The ``highlight`` variant is drawn in red, as in the paper's evaluation-overview figure; bars of cells
+    holding episodes on the policy's demonstration seeds (``Cell.on_demo_seeds``) are hatched, and the
+    title says they are not held out.
     """
     import matplotlib
 
@@ -171,12 +173,16 @@ def bar_chart(
         lows = np.array([max(0.0, 100 * (c.rate - c.interval[0])) if c.trials else 0.0 for c in cells])
         highs = np.array([max(0.0, 100 * (c.interval[1] - c.rate)) if c.trials else 0.0 for c in cells])
         color = "tab:red" if variant == highlight else greys[i]
-        ax.bar(x + (i - (len(variants) - 1) / 2) * width, rates, width, yerr=[lows, highs],
-               capsize=2, color=color, label=variant)
+        bars = ax.bar(x + (i - (len(variants) - 1) / 2) * width, rates, width, yerr=[lows, highs],
+                      capsize=2, color=color, label=variant)
+        for bar, cell in zip(bars, cells):
+            if cell.on_demo_seeds:
+                bar.set_hatch("//")
     ax.set_xticks(x, [c.split("/")[-1] for c in columns], rotation=30, ha="right")
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 105)
-    ax.set_title(title)
+    marked = any(cell.on_demo_seeds for cells in summary.values() for cell in cells.values())
+    ax.set_title(title + ("\n(hatched: on the policy's demonstration seeds, not held out)" if marked else ""))
     ax.legend(fontsize=7, ncols=min(3, len(variants)))
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()

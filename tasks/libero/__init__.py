@@ -74,10 +74,11 @@ def libero_table(records) -> str:
         suite = str(r["task"]).split("/", 1)[0]
         if suite not in columns:
             continue
-        row = counts.setdefault(str(r.get("variant", "policy")), {c: [0, 0] for c in [*columns, "avg"]})
+        row = counts.setdefault(str(r.get("variant", "policy")), {c: [0, 0, 0] for c in [*columns, "avg"]})
         for column in (suite, "avg"):
             row[column][0] += bool(r["success"])
             row[column][1] += 1
+            row[column][2] += bool(r.get("demo_seed", False))  # Cell.on_demo_seeds: not held out
     if not counts:
         return ""
     lines = ["| Variant | " + " | ".join([*columns.values(), "Avg."]) + " |", "| --- " * (len(columns) + 2) + "|"]

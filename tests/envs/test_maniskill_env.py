@@ -219,5 +219,7 @@ def test_an_episode_depends_on_its_seed_alone(freq):
         used_env.close()
     same = [torch.equal(a, b) for a, b in zip(fresh, after)]
     assert all(same) == (freq == 1), f"reconfiguration_freq={freq}: first differing step {same.index(False) if False in same else None}"
-    with pytest.raises(ConfigError, match="reconfiguration_freq"):
-        ManiSkillConfig(reconfiguration_freq=-1)
+    for bad in (-1, True, 0.5):
+        with pytest.raises(ConfigError, match="reconfiguration_freq"):
+            ManiSkillConfig(reconfiguration_freq=bad)
+    assert ManiSkillConfig(reconfiguration_freq=None).reconfiguration_freq is None  # the task's own default

@@ -153,3 +153,17 @@ def test_sac_on_a_state_only_oracle_policy(tmp_path):
                     show_progress=False)  # episodes end inside their second chunk
     result = t.train()
     assert result["transitions"] == 8 and result["updates"] > 0
+
+
+def test_evaluation_seeds_among_the_base_policys_demonstrations_are_refused(tmp_path):
+    """Fine-tuning evaluates on eval_seed..: seeds the base policy's demonstrations used would not be a
+    held-out score, so the run refuses them before anything is written."""
+    from geoalign_rl.config import ConfigError
+
+    base = save_policy(make_policy(tiny_config(), variant="rgb_only"), tmp_path / "base",
+                       demo_seeds={"aloha/transfer_cube": set(range(0, 1010))})
+    ft = FinetuneConfig.from_preset("tiny", eval_seed=1000, eval_episodes=20)
+    with pytest.raises(ConfigError, match=r"eval_seed=1000 is invalid: its seeds 1000-1019 of aloha/transfer_cube "
+                                          r"include 10 seeds .*--eval-seed 1010"):
+        DSRLTrainer(base, tmp_path / "run", ft, task="aloha/transfer_cube", show_progress=False)
+    assert not (tmp_path / "run").exists()

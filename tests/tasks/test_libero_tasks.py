@@ -64,3 +64,12 @@ def test_names_and_instructions_match_installed_libero():
         _, bench = load_benchmark(suite)
         assert tuple(bench.get_task_names()) == names, suite
         assert [instruction_of(t.name) for t in bench.tasks] == [t.language for t in bench.tasks], suite
+
+
+def test_the_suite_table_marks_cells_on_demonstration_seeds():
+    from geoalign_rl.tasks.libero import libero_table
+
+    records = [{"variant": "v", "task": "libero_spatial/t", "seed": i, "success": True, "demo_seed": i < 2}
+               for i in range(4)]
+    row = libero_table(records).splitlines()[-1]
+    assert row.count("(2 on demo seeds: not held out)") == 2  # Spatial and Avg.
