@@ -300,7 +300,8 @@ def evaluate_to_log(
             episodes of two checkpoints or settings never pool into one row. ``None``: no check,
             records without provenance (the old behaviour).
         sibling_logs: other logs of the same directory (e.g. the other shards) checked as well.
-        demo_seeds: seeds of the policy's own demonstrations evaluated anyway (``allow_demo_seeds``):
+        demo_seeds: seeds of the policy's own demonstrations (or a fine-tuning's RL episodes) evaluated
+            anyway (``allow_demo_seeds``; a long fine-tuning run's episodes reaching its evaluation seeds):
             their records get ``"demo_seed": true``, and the tables mark the cells holding them as not
             held out (:class:`~geoalign_rl.reporting.success_table.Cell`).
 

@@ -165,11 +165,25 @@ def run_evaluation(job: EvaluationJob, *, report: bool = True) -> str | None:
         return write_report(job.out) if report else None
 
 
-def _policy_dir(job: EvaluationJob) -> Path | None:
-    """The policy whose demonstration seeds count: the checkpoint, a finetuned run's base policy, or None."""
+def _training_seeds(job: EvaluationJob) -> dict[str, set[int]] | None:
+    """The seeds the job's policy was trained on, per task: a checkpoint's demonstration seeds; a finetuned
+    run's base policy's and its RL episodes' (:func:`~geoalign_rl.finetune.dsrl.read_training_seeds`);
+    ``None`` when unrecorded (or a random policy)."""
+    from geoalign_rl.policy.checkpoint import read_demo_seeds
+
     if job.checkpoint is not None:
-        return job.checkpoint
-    return job.finetuned / "base_policy" if job.finetuned is not None else None
+        return read_demo_seeds(job.checkpoint)
+    if job.finetuned is None:
+        return None
+    from geoalign_rl.finetune.dsrl import read_training_seeds
+
+    seen = read_demo_seeds(job.finetuned / "base_policy")
+    if seen is None:
+        return None
+    seen = {task: set(seeds) for task, seeds in seen.items()}
+    for task, seeds in (read_training_seeds(job.finetuned) or {}).items():
+        seen.setdefault(task, set()).update(seeds)
+    return seen
 
 
 def check_held_out(job: EvaluationJob) -> None:
@@ -177,26 +191,28 @@ def check_held_out(job: EvaluationJob) -> None:
     ``job.allow_demo_seeds``: one clear error naming the task, the overlap and a seed past them.
 
     The seeds are those :func:`~geoalign_rl.policy.checkpoint.read_demo_seeds` gives (a finetuned run:
-    its base policy's); a checkpoint written before the record existed is not checked, with a warning.
+    its base policy's and its RL episodes'); a checkpoint written before the record existed is not
+    checked, with a warning.
 
     Raises:
         ConfigError: some evaluated seed of some task is a demonstration seed of that task.
     """
     from geoalign_rl.config import ConfigError
-    from geoalign_rl.policy.checkpoint import demo_seed_overlap, read_demo_seeds
+    from geoalign_rl.policy.checkpoint import demo_seed_overlap
     from geoalign_rl.progress import get_logger
 
-    policy_dir = _policy_dir(job)
-    if policy_dir is None or job.allow_demo_seeds:
+    if (job.checkpoint is None and job.finetuned is None) or job.allow_demo_seeds:
         return
-    seen = read_demo_seeds(policy_dir)
+    seen = _training_seeds(job)
+    whose = ("the policy's demonstrations" if job.checkpoint is not None else
+             "the base policy's demonstrations and the fine-tuning's episodes")
     if seen is None:
         get_logger(__name__).warning("%s records no demonstration seeds (written before the record existed): "
-                                     "whether seeds %d-%d are held out is not checked", policy_dir, job.seed,
-                                     job.seed + job.episodes - 1)
+                                     "whether seeds %d-%d are held out is not checked", job.checkpoint or job.finetuned,
+                                     job.seed, job.seed + job.episodes - 1)
         return
     for task in job.tasks:
-        overlap = demo_seed_overlap(seen.get(task, set()), job.seed, job.episodes, task)
+        overlap = demo_seed_overlap(seen.get(task, set()), job.seed, job.episodes, task, what=whose)
         if overlap:
             raise ConfigError(
                 f"{overlap}, so a score there is not held out: "
@@ -207,12 +223,7 @@ def check_held_out(job: EvaluationJob) -> None:
 def _allowed_demo_seeds(job: EvaluationJob) -> dict[str, set[int]]:
     """``{task: the policy's demonstration seeds}`` when ``job.allow_demo_seeds`` lets them be evaluated
     (their records are marked ``demo_seed``); ``{}`` otherwise (:func:`check_held_out` refused them)."""
-    from geoalign_rl.policy.checkpoint import read_demo_seeds
-
-    policy_dir = _policy_dir(job)
-    if policy_dir is None or not job.allow_demo_seeds:
-        return {}
-    return read_demo_seeds(policy_dir) or {}
+    return (_training_seeds(job) or {}) if job.allow_demo_seeds else {}
 
 
 def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any], dict[str, Any]]:

@@ -223,8 +223,14 @@ def test_the_policys_demonstration_seeds_are_refused_unless_allowed(tmp_path):
         check_held_out(_job(checkpoint=many, seed=0, episodes=10))  # a long overlap is cut short
     check_held_out(_job(checkpoint=policy, seed=0, episodes=3, allow_demo_seeds=True))
     check_held_out(_job(checkpoint=policy, tasks=("aloha/transfer_cube",), seed=7, episodes=1))  # other task's seed
-    with pytest.raises(ConfigError, match=r"include 1 seed of the policy's demonstrations \(5; "):
+    with pytest.raises(ConfigError, match=r"include 1 seed of the base policy's demonstrations and the fine-tuning's "
+                                          r"episodes \(5; "):
         check_held_out(_job(finetuned=tmp_path / "dsrl", seed=0, episodes=10))
+    check_held_out(_job(finetuned=tmp_path / "dsrl", seed=20, episodes=10))  # a run that recorded no RL episodes
+    (tmp_path / "dsrl" / "latent_policy").mkdir()  # its RL episodes' seeds, as DSRLTrainer.save writes them
+    (tmp_path / "dsrl" / "latent_policy" / "config.json").write_text(json.dumps({"training_seeds": {TASK: [[20, 29]]}}))
+    with pytest.raises(ConfigError, match=r"include 3 seeds .*\(27-29; they used 11 seeds in 5-29\)"):
+        check_held_out(_job(finetuned=tmp_path / "dsrl", seed=27, episodes=10))
     check_held_out(_job(checkpoint=save_policy(actor, tmp_path / "plain"), seed=0))  # no record: not checked
     from geoalign_rl.pretrained import SHIPPED_POLICIES
 

@@ -72,7 +72,7 @@ from geoalign_rl.progress import get_logger, progress
 from geoalign_rl.run_dir import file_sha256
 from geoalign_rl.run_lock import run_lock
 
-__all__ = ["DSRLTrainer", "load_finetuned_policy", "FORMAT"]
+__all__ = ["DSRLTrainer", "load_finetuned_policy", "read_training_seeds", "FORMAT"]
 
 log = get_logger(__name__)
 
@@ -213,6 +213,7 @@ class DSRLTrainer:
         self.transitions = self.updates = 0
         self.next_eval = 0
         self.scalars: list[dict[str, float]] = []
+        self.training_seeds: set[int] = set()  # reset seeds of the RL episodes so far (never evaluation seeds)
 
     # -- paths --------------------------------------------------------------------------------
     @property
@@ -222,19 +223,24 @@ class DSRLTrainer:
     # -- checkpoints --------------------------------------------------------------------------
     def save(self) -> Path:
         """Writes ``checkpoints/last.pt``, ``latent_policy/`` and ``scalars.csv`` (atomically)."""
+        from geoalign_rl.policy.checkpoint import seed_ranges
+
         buffer = None
         if self.buffer is not None and self.config.save_buffer and len(self.buffer):
             buffer = self.buffer[:].to_dict()
         state = {"format": FORMAT, "transitions": self.transitions, "updates": self.updates, "next_eval": self.next_eval,
                  "loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(), "rng": torch.get_rng_state(),
-                 "buffer": buffer, "scalars": self.scalars, "config": self.config.to_dict()}
+                 "buffer": buffer, "scalars": self.scalars, "config": self.config.to_dict(),
+                 "training_seeds": sorted(self.training_seeds)}
         atomic_torch_save(self.checkpoint_path, state)
         weights = {k: v.detach().cpu().contiguous() for k, v in self.actor.state_dict().items()}
         folder = self.run_dir / "latent_policy"
         atomic_write(folder / "model.safetensors", lambda p: save_file(weights, p, metadata={"format": FORMAT}))
         _write_json(folder / "config.json", {"format": FORMAT, "config": self.config.to_dict(), "obs_dim": self.base.obs_dim,
                                              "latent_dim": self.base.latent_dim, "execute_steps": self.execute_steps,
-                                             "transitions": self.transitions})
+                                             "transitions": self.transitions,
+                                             # what a held-out evaluation of the run must miss, with the base's demo seeds
+                                             "training_seeds": {self.task or "unknown": seed_ranges(self.training_seeds)}})
         if self.scalars:
             def write_csv(p: str) -> None:
                 with open(p, "w", newline="") as f:
@@ -256,6 +262,7 @@ class DSRLTrainer:
         torch.set_rng_state(state["rng"])
         self.transitions, self.updates, self.next_eval = state["transitions"], state["updates"], state["next_eval"]
         self.scalars = list(state["scalars"])
+        self.training_seeds = {int(x) for x in state.get("training_seeds", [])}  # a run from before: none recorded
         if self.buffer is not None and state["buffer"] is not None:
             data = TensorDict.from_dict(state["buffer"], auto_batch_size=True, batch_dims=1)
             self.buffer.extend(data)
@@ -277,7 +284,8 @@ class DSRLTrainer:
             with torch.no_grad():
                 records = evaluate_to_log(env, ReplanningPolicy(actor, self.execute_steps), path, task=task,
                                           num_episodes=c.eval_episodes, seed=c.eval_seed,
-                                          extra={"variant": label, "transitions": self.transitions})
+                                          extra={"variant": label, "transitions": self.transitions},
+                                          demo_seeds=self.training_seeds)  # a long run's RL episodes may reach them
         finally:
             env.close()
         self._write_results()
@@ -421,6 +429,8 @@ class DSRLTrainer:
             self.next_eval = self.transitions - self.transitions % every
 
     def _record(self, batch: TensorDictBase, stats: dict[str, float]) -> None:
+        if keys.SEED in batch.keys():  # the episodes' reset seeds (-1: an unseeded reset)
+            self.training_seeds.update(s for s in batch.get(keys.SEED).reshape(-1).tolist() if s >= 0)
         done = batch.get((keys.NEXT, keys.DONE)).reshape(-1)
         returns = batch.get((keys.NEXT, keys.EPISODE_RETURN)).reshape(-1)[done]
         success = batch.get((keys.NEXT, keys.SUCCESS)).reshape(-1)[done]
@@ -432,6 +442,18 @@ class DSRLTrainer:
         for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy", "loss_objective", "loss_critic", "loss_entropy"):
             row[k] = stats.get(k, float("nan"))
         self.scalars.append(row)
+
+
+def read_training_seeds(run_dir: str | os.PathLike) -> dict[str, set[int]] | None:
+    """The reset seeds of a fine-tuning run's RL episodes per task (its ``latent_policy/config.json``);
+    ``None`` for a run saved before they were recorded."""
+    meta_path = Path(run_dir) / "latent_policy" / "config.json"
+    if not meta_path.is_file():
+        return None
+    recorded = json.loads(meta_path.read_text()).get("training_seeds")
+    if recorded is None:
+        return None
+    return {task: {s for a, b in runs for s in range(int(a), int(b) + 1)} for task, runs in recorded.items()}
 
 
 def load_finetuned_policy(run_dir: str | os.PathLike) -> FinetunedActor:

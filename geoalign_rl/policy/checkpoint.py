@@ -86,9 +86,10 @@ def seed_ranges(seeds) -> list[tuple[int, int]]:
     return out
 
 
-def demo_seed_overlap(seen, first: int, count: int, task: str | None = None) -> str | None:
+def demo_seed_overlap(seen, first: int, count: int, task: str | None = None,
+                      what: str = "the policy's demonstrations") -> str | None:
     """``None`` when the seeds ``first .. first + count - 1`` miss the demonstration seeds ``seen``; else
-    what they hold (of ``task``, when given), for an error message (the owner of its wording: evaluation
+    what they hold (of ``task``, when given; ``what`` names whose seeds ``seen`` are), for an error message (the owner of its wording: evaluation
     and fine-tuning use it).
 
     Example:
@@ -104,8 +105,8 @@ def demo_seed_overlap(seen, first: int, count: int, task: str | None = None) -> 
     runs = [f"{a}-{b}" if a < b else str(a) for a, b in seed_ranges(overlap)]
     shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
     of = f" of {task}" if task else ""
-    return (f"seeds {first}-{first + count - 1}{of} include {len(overlap)} seed{'s' if len(overlap) > 1 else ''} of the "
-            f"policy's demonstrations ({shown}; they used {len(seen)} seeds in {min(seen)}-{max(seen)})")
+    return (f"seeds {first}-{first + count - 1}{of} include {len(overlap)} seed{'s' if len(overlap) > 1 else ''} of "
+            f"{what} ({shown}; they used {len(seen)} seeds in {min(seen)}-{max(seen)})")
 
 
 def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]] | None:

@@ -137,6 +137,10 @@ def test_sac_on_aloha_with_a_geometry_policy(tmp_path):
     for name, value in frozen.items():
         assert torch.equal(after[name], value), name
     assert any(not torch.equal(v, latent_before[k]) for k, v in snapshot(t.actor).items())
+    # 8 chunks of 4 steps in episodes of 12: the RL episodes of seeds 0, 1, 2, which a held-out evaluation must miss
+    from geoalign_rl.finetune.dsrl import read_training_seeds
+
+    assert read_training_seeds(tmp_path / "run") == {"aloha/transfer_cube": {0, 1, 2}}
 
 
 def test_sac_on_a_state_only_oracle_policy(tmp_path):
