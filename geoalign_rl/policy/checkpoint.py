@@ -44,7 +44,8 @@ from geoalign_rl.policy.actor import GeoAlignActor, make_policy
 from geoalign_rl.policy.config import GeoAlignConfig
 from geoalign_rl.run_dir import file_sha256
 
-__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "read_demo_seeds", "seed_ranges", "demo_seed_overlap",
+__all__ = ["save_policy", "load_policy", "load_weights", "read_config", "read_demo_seeds", "seed_ranges",
+           "demo_seed_overlap",
            "weights_digest", "checkpoint_dir", "CheckpointMismatchError", "FORMAT"]
 
 FORMAT = "geoalign_rl.policy/1"
@@ -89,8 +90,8 @@ def seed_ranges(seeds) -> list[tuple[int, int]]:
 def demo_seed_overlap(seen, first: int, count: int, task: str | None = None,
                       what: str = "the policy's demonstrations") -> str | None:
     """``None`` when the seeds ``first .. first + count - 1`` miss the demonstration seeds ``seen``; else
-    what they hold (of ``task``, when given; ``what`` names whose seeds ``seen`` are), for an error message (the owner of its wording: evaluation
-    and fine-tuning use it).
+    what they hold (of ``task``, when given; ``what`` names whose seeds ``seen`` are), for an error
+    message: the owner of its wording, which evaluation and fine-tuning use.
 
     Example:
         >>> demo_seed_overlap({0, 1, 2, 1040, 1041}, 1000, 40) is None
