@@ -251,7 +251,8 @@ def _load(job: EvaluationJob) -> tuple[Any, Any, dict[str, Any], dict[str, Any],
         actor.set_inference(initial_noise=job.initial_noise, ensemble_decay=job.ensemble_decay)
         policy = executed(actor, job.replan_every)
         config = actor.config
-        fields = {"variant": job.label or config.variant, "checkpoint": str(job.checkpoint.resolve()),
+        label = getattr(actor, "label", config.variant)  # a composed policy names both parts
+        fields = {"variant": job.label or label, "checkpoint": str(job.checkpoint.resolve()),
                   "initial_noise": config.initial_noise, "ensemble_decay": config.ensemble_decay}
         provenance.update(checkpoint=weights_digest(job.checkpoint), replan_every=policy.replan_every,
                           initial_noise=config.initial_noise, ensemble_decay=config.ensemble_decay)

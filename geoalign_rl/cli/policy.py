@@ -5,6 +5,7 @@ Subcommands::
     geoalign policy info [--preset cpu|paper] [--variant geoalign] [--ckpt DIR]   # parameter counts per stage
     geoalign policy export RUN --out DIR   # the policy of a training run's last checkpoint (also mid-run)
     geoalign policy reliance DIR --demos STORE   # does an image policy read its images or copy its state?
+    geoalign policy compose --reader DIR --controller DIR --out DIR   # perception, then control, as one policy
 
 The policy is built on the meta device, so ``--preset paper`` (about 1.2 B parameters) allocates
 no memory.
@@ -49,6 +50,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--times", type=int, nargs="+", default=None, metavar="T",
                    help="episode steps to compare at (default 0 10 20 40 80)")
     p.set_defaults(func=_reliance)
+    p = psub.add_parser("compose", help="one policy from a pixel policy's object-pose readout and a state-only oracle "
+                        "controller (perception, then control); geoalign eval and demos rollouts run it as any policy")
+    p.add_argument("--reader", type=Path, required=True,
+                   help="policy checkpoint with an object-pose readout (trained with --object-pose-readout)")
+    p.add_argument("--controller", type=Path, required=True,
+                   help="state-only oracle policy of the same task (trained on demos collected with --oracle)")
+    add_common(p, "out", out={"required": True, "help": "new directory for the composed policy (both parts copied)"})
+    p.set_defaults(func=_compose)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -85,6 +94,18 @@ def _export(args: argparse.Namespace) -> int:
     except FileNotFoundError as err:
         raise SystemExit(f"geoalign policy export: {err}") from None
     print(f"wrote the policy of {args.run} at step {step} to {out}")
+    return 0
+
+
+def _compose(args: argparse.Namespace) -> int:
+    from geoalign_rl.config import ConfigError
+    from geoalign_rl.policy.checkpoint import save_composed
+
+    try:
+        out = save_composed(args.reader, args.controller, args.out)
+    except (ValueError, FileNotFoundError, FileExistsError, ConfigError) as err:
+        raise SystemExit(f"geoalign policy compose: {err}") from None
+    print(f"wrote the composed policy (reader {args.reader}, controller {args.controller}) to {out}")
     return 0
 
 

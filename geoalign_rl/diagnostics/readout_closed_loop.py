@@ -13,8 +13,9 @@ state, and gives the policy only what it is deployed with (the first ``config.st
   (normalized by the readout's own statistics), the readout still runs and is still measured. Its
   success rate is what a perfect readout would give this head; the gap to ``predicted`` is what the
   readout's closed-loop error costs;
-- with a ``controller`` (:class:`ReadoutController`): the readout's predictions are fed to a state-only
-  oracle policy instead of the readout policy's own head (perception, then control).
+- with a ``controller`` (:class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`): the readout's
+  predictions are fed to a state-only oracle policy instead of the readout policy's own head
+  (perception, then control).
 
 The policy's weights and its stages are not changed: a forward hook on the pose stage records the
 prediction and, with ``privileged``, replaces the head's state input.
@@ -45,8 +46,9 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from geoalign_rl import keys
+from geoalign_rl.policy.composed_policy import ComposedPolicy
 
-__all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutController", "ReadoutStep", "closed_loop_readout",
+__all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutStep", "closed_loop_readout",
            "format_closed_loop"]
 
 POSE_SOURCES = ("predicted", "privileged")
@@ -109,10 +111,11 @@ class OracleFedPolicy(TensorDictModuleBase):
         true = self._true.float()  # [N, P]
         error = 100 * (readout.denormalize(flat)[..., :3] - true[..., :3]).norm(dim=-1)  # [N] cm
         self.rows += [ReadoutStep(s, t, float(e)) for s, t, e in zip(self._seeds, self._t, error.tolist())]
-        if self.pose_source == "privileged":
+        if self.pose_source == "privileged":  # the stage's outputs become the true pose (a composed policy reads pose_n)
             state = head_state.reshape(flat.shape[0], -1)[:, :-P]  # [N, S]
             taught = readout.normalize(true).to(state.dtype)  # [N, P]
             head_state = torch.cat([state, taught], dim=-1).reshape(head_state.shape)  # [*lead, S + P]
+            pose_n = taught.to(pose_n.dtype).reshape(pose_n.shape)  # [*lead, P]
         return pose_n, head_state
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -140,51 +143,13 @@ class OracleFedPolicy(TensorDictModuleBase):
         return out
 
 
-class ReadoutController(TensorDictModuleBase):
-    """Perception, then control: ``reader``'s object-pose readout predicts the poses from the images, and
-    ``controller``, a state-only oracle policy (the learning ladder's rung 1: ``oracle_state=True``, no
-    camera), predicts the chunk from ``[joint state; predicted poses]``.
-
-    Both must come from stores of the same task and oracle layout (``controller.config.state_dim ==
-    reader.config.state_dim + reader.config.object_pose_dim``). The composition exposes the
-    controller's ``config`` (horizon, replanning), so :class:`~geoalign_rl.policy.replanning.ReplanningPolicy`
-    executes it as it executes an actor; its input is the reader's (images and the joint state).
-    """
-
-    def __init__(self, reader: Any, controller: Any):
-        super().__init__()
-        if keys.POSE_STAGE not in reader.module:
-            raise ValueError("ReadoutController needs a reader with an object-pose readout (trained with "
-                             "--object-pose-readout): this one has no pose stage")
-        want = reader.config.state_dim + reader.config.object_pose_dim
-        if not controller.config.oracle_state or controller.config.oracle_tcp or controller.config.state_dim != want:
-            raise ValueError(f"the controller reads a {controller.config.state_dim}-D state (oracle_state="
-                             f"{controller.config.oracle_state}, oracle_tcp={controller.config.oracle_tcp}): expected "
-                             f"an oracle-state policy of {want} entries (the reader's joint state and poses, no TCP)")
-        self.reader, self.controller = reader, controller
-        self.config = controller.config
-        self.in_keys = list(reader.in_keys)
-        self.out_keys = [keys.ACTION_CHUNK]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        td = tensordict.copy()
-        for stage in self.reader.conditioning_stages():
-            td = stage(td)
-        poses = self.reader.stage(keys.POSE_STAGE).readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))  # [*B, P]
-        state = tensordict.get(keys.STATE)  # [*B, S]
-        inputs = tensordict.select(*[k for k in (keys.INSTRUCTION, keys.SEED) if k in tensordict.keys()])
-        inputs.set(keys.STATE, torch.cat([state, poses.to(state.dtype)], dim=-1))  # [*B, S + P]
-        tensordict.set(keys.ACTION_CHUNK, self.controller(inputs).get(keys.ACTION_CHUNK))
-        return tensordict
-
-
 def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose_source: str = "predicted",
                         ensemble_decay: float | None = None, replan_every: int | None = None,
                         controller: Any | None = None, **env_options: Any):
     """Evaluates ``actor`` on ``task`` (seeds ``seed ..``) with the env's true poses beside it.
 
     With ``controller`` (a state-only oracle policy) the chunks come from it, fed the actor's predicted
-    poses (:class:`ReadoutController`); ``pose_source`` must then be ``"predicted"``.
+    poses (:class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`); ``pose_source`` must then be ``"predicted"``.
 
     ``env_options`` go to ``make_env`` beside the policy's own (e.g. ``max_episode_steps``). Returns
     ``(records, rows)``: the :class:`~geoalign_rl.evaluation.EpisodeRecord` of each episode and the
@@ -196,7 +161,7 @@ def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose
     if controller is not None and pose_source != "predicted":
         raise ValueError(f"pose_source={pose_source!r} is invalid with a controller: expected 'predicted' (the "
                          "controller fed the true poses is the oracle policy itself: evaluate it with geoalign eval)")
-    chunks = actor if controller is None else ReadoutController(actor, controller)
+    chunks = actor if controller is None else ComposedPolicy(actor, controller)
     fed = OracleFedPolicy(ReplanningPolicy(chunks, replan_every, ensemble_decay=ensemble_decay), actor, pose_source)
     try:
         env = make_env(task, **{**actor.config.env_options(), **env_options, "oracle": True})

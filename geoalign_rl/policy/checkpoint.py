@@ -12,6 +12,11 @@ actor from ``config.json`` and loads the weights strictly; a weight file that do
 config (missing, unexpected or differently shaped tensors) is refused with a message listing them.
 Nothing is unpickled.
 
+A *composed* checkpoint (perception, then control: :class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`,
+written by :func:`save_composed`) is a directory holding two whole checkpoints, ``reader/`` and
+``controller/``, beside a ``config.json`` of format :data:`COMPOSED_FORMAT` that names each part's weights
+by sha256. :func:`load_policy`, :func:`read_demo_seeds` and :func:`weights_digest` take either kind.
+
 A checkpoint is self-contained: ``model.safetensors`` holds the GEP backbone too, so the GEP files
 named in the config (``gep_checkpoint``, ``gep_base_checkpoint``, often relative to where training
 ran) are kept only as provenance and never read when loading; the directory loads from anywhere.
@@ -46,9 +51,12 @@ from geoalign_rl.run_dir import file_sha256
 
 __all__ = ["save_policy", "load_policy", "load_weights", "read_config", "read_demo_seeds", "seed_ranges",
            "demo_seed_overlap",
-           "weights_digest", "checkpoint_dir", "CheckpointMismatchError", "FORMAT"]
+           "weights_digest", "checkpoint_dir", "save_composed", "is_composed", "CheckpointMismatchError", "FORMAT",
+           "COMPOSED_FORMAT"]
 
 FORMAT = "geoalign_rl.policy/1"
+COMPOSED_FORMAT = "geoalign_rl.policy.composed/1"
+COMPOSED_PARTS = ("reader", "controller")
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
 
@@ -116,6 +124,15 @@ def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]] | None:
     ``demo_seeds``; ``None`` when neither says (checkpoints written before the record existed)."""
     from geoalign_rl.pretrained import SHIPPED_POLICIES
 
+    if is_composed(directory):  # the seeds of either part's demonstrations; None when neither says
+        parts = [read_demo_seeds(d) for d in _composed_parts(directory).values()]
+        if all(p is None for p in parts):
+            return None
+        out: dict[str, set[int]] = {}
+        for part in parts:
+            for task, seeds in (part or {}).items():
+                out.setdefault(task, set()).update(seeds)
+        return out
     path, meta = _read_meta(directory)
     if "demo_seeds" not in meta:
         here = path.parent.resolve()
@@ -153,17 +170,84 @@ def checkpoint_dir(path: str | os.PathLike) -> Path:
     return path
 
 
-def _read_meta(directory: str | os.PathLike) -> tuple[Path, dict]:
-    """``(path, contents)`` of a checkpoint's ``config.json``, its format checked."""
+def _load_meta(directory: str | os.PathLike) -> tuple[Path, dict]:
+    """``(path, contents)`` of a checkpoint's ``config.json``, of either format."""
     directory = checkpoint_dir(directory)
     path = directory / CONFIG
     if not path.is_file():
         hint = f" (a training run's is {directory / 'policy'})" if (directory / "policy" / CONFIG).is_file() else ""
         raise FileNotFoundError(f"{path} does not exist: expected a checkpoint directory written by save_policy{hint}")
     meta = json.loads(path.read_text())
-    if meta.get("format") != FORMAT:
-        raise ConfigError(f"{path} has format {meta.get('format')!r}: expected {FORMAT!r}")
+    if meta.get("format") not in (FORMAT, COMPOSED_FORMAT):
+        raise ConfigError(f"{path} has format {meta.get('format')!r}: expected {FORMAT!r} (or {COMPOSED_FORMAT!r})")
     return path, meta
+
+
+def _read_meta(directory: str | os.PathLike) -> tuple[Path, dict]:
+    """``(path, contents)`` of a single policy's ``config.json``, its format checked."""
+    path, meta = _load_meta(directory)
+    if meta["format"] != FORMAT:
+        raise ConfigError(f"{path} is a composed policy (a reader and a controller, {COMPOSED_FORMAT!r}): expected "
+                          f"one policy's checkpoint ({FORMAT!r}) here; give its reader/ or controller/")
+    return path, meta
+
+
+def is_composed(directory: str | os.PathLike) -> bool:
+    """Whether ``directory`` is a composed checkpoint (:func:`save_composed`)."""
+    return _load_meta(directory)[1]["format"] == COMPOSED_FORMAT
+
+
+def _composed_parts(directory: str | os.PathLike) -> dict[str, Path]:
+    """``{"reader": dir, "controller": dir}`` of a composed checkpoint, each part's weights checked
+    against the sha256 its ``config.json`` records."""
+    path, meta = _load_meta(directory)
+    parts = meta.get("parts")
+    if not isinstance(parts, dict) or sorted(parts) != sorted(COMPOSED_PARTS):
+        raise ConfigError(f"{path}: parts is {parts!r}: expected {{'reader': sha256, 'controller': sha256}}")
+    out = {}
+    for name in COMPOSED_PARTS:
+        part = path.parent / name
+        digest = weights_digest(part)
+        if digest != parts[name]:
+            raise CheckpointMismatchError(f"{part / WEIGHTS} has sha256 {digest}: expected {parts[name]}, the weights "
+                                          f"the composed policy {path.parent} was made with")
+        out[name] = part
+    return out
+
+
+def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, directory: str | os.PathLike) -> Path:
+    """Writes the composed checkpoint of the ``reader`` and ``controller`` checkpoints into ``directory``
+    (both copied whole, so it loads from anywhere); returns it. The pair is built once first, so a pair
+    that does not compose (:class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`) writes nothing.
+
+    Example:
+        >>> import tempfile
+        >>> from geoalign_rl.policy.actor import make_policy, tiny_config
+        >>> reader = make_policy(tiny_config(variant="rgb_only", object_pose_dim=3))
+        >>> controller = make_policy(tiny_config(variant="rgb_only", camera_names=(), oracle_state=True,
+        ...                                      state_dim=reader.config.state_dim + 3))
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     _ = save_policy(reader, f"{d}/r"); _ = save_policy(controller, f"{d}/c")
+        ...     policy = load_policy(save_composed(f"{d}/r", f"{d}/c", f"{d}/composed"))
+        >>> type(policy).__name__
+        'ComposedPolicy'
+    """
+    import shutil
+
+    from geoalign_rl.policy.composed_policy import ComposedPolicy
+
+    sources = {"reader": checkpoint_dir(reader), "controller": checkpoint_dir(controller)}
+    ComposedPolicy(load_policy(sources["reader"]), load_policy(sources["controller"]))  # refuses a pair that does not fit
+    directory = Path(directory)
+    if (directory / CONFIG).exists():
+        raise FileExistsError(f"{directory / CONFIG} exists: expected a new directory for the composed policy")
+    directory.mkdir(parents=True, exist_ok=True)
+    for name, source in sources.items():
+        shutil.copytree(source, directory / name, dirs_exist_ok=True)
+    meta = {"format": COMPOSED_FORMAT, "parts": {name: weights_digest(directory / name) for name in COMPOSED_PARTS},
+            "sources": {name: str(source.resolve()) for name, source in sources.items()}}
+    atomic_write_text(directory / CONFIG, json.dumps(meta, indent=2) + "\n")  # last: a half-copied one has none
+    return directory
 
 
 def read_config(directory: str | os.PathLike) -> GeoAlignConfig:
@@ -226,9 +310,15 @@ def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignA
 
     The GEP files the config names are not read (the backbone starts random and its weights come
     from ``model.safetensors``), so a checkpoint loads after they moved or were deleted; the
-    returned actor's config still names them, as provenance.
+    returned actor's config still names them, as provenance. A composed checkpoint loads as a
+    :class:`~geoalign_rl.policy.composed_policy.ComposedPolicy` of its two parts.
     """
     directory = checkpoint_dir(directory)
+    if is_composed(directory):
+        from geoalign_rl.policy.composed_policy import ComposedPolicy
+
+        parts = _composed_parts(directory)
+        return ComposedPolicy(load_policy(parts["reader"], **make_policy_kwargs), load_policy(parts["controller"]))
     config = read_config(directory)
     unread = {name: None for name in _PROVENANCE_FIELDS}
     actor = make_policy(config.replace(**unread), **make_policy_kwargs)
@@ -237,8 +327,13 @@ def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignA
 
 
 def weights_digest(directory: str | os.PathLike) -> str:
-    """The sha256 (hex) of a checkpoint's ``model.safetensors``: which weights produced a result."""
-    path = checkpoint_dir(directory) / WEIGHTS
+    """The sha256 (hex) of a checkpoint's ``model.safetensors``: which weights produced a result (of a
+    composed checkpoint: its parts', ``"reader+controller"``)."""
+    directory = checkpoint_dir(directory)
+    if (directory / CONFIG).is_file() and is_composed(directory):
+        parts = _load_meta(directory)[1]["parts"]
+        return "+".join(str(parts[name]) for name in COMPOSED_PARTS)
+    path = directory / WEIGHTS
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: expected the weights written by save_policy")
     return file_sha256(path)

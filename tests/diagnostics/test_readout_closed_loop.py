@@ -114,28 +114,28 @@ def test_a_partial_replan_of_a_batch_is_refused():
             fed(td.clone())
 
 
-def test_a_readout_controller_feeds_an_oracle_policy_the_predicted_poses():
-    """Perception, then control: the controller's chunk is its chunk for [state; predicted poses]."""
-    from geoalign_rl.diagnostics.readout_closed_loop import ReadoutController
+def test_a_composed_policy_fed_the_true_pose_is_its_controller_on_the_oracle_state():
+    """OracleFedPolicy(privileged) on a composed policy: the controller reads the env's true poses (the
+    pose stage's outputs are replaced, not only the reader's head input); predicted: the readout's."""
+    from geoalign_rl.policy.composed_policy import ComposedPolicy
 
     reader = _actor()
     S = reader.config.state_dim
     controller = make_policy(tiny_config(variant="rgb_only", camera_names=(), state_dim=S + P, oracle_state=True,
                                          initial_noise="zeros")).eval()
-    composed = ReadoutController(reader, controller)
-    assert composed.config is controller.config and keys.STATE in composed.in_keys
-    td = _obs(reader, torch.randn(S))
+    composed = ComposedPolicy(reader, controller)
+    full = torch.randn(S + P)
+    td = _obs(reader, full)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        chunk = composed(td.clone())[keys.ACTION_CHUNK]
-        cond = td.clone()
-        for stage in reader.conditioning_stages():
-            cond = stage(cond)
-        poses = reader.stage("pose").readout.denormalize(cond[keys.OBJECT_POSE_NORMALIZED])
-        want = controller(td.select(keys.INSTRUCTION, keys.SEED).set(keys.STATE, torch.cat([td[keys.STATE], poses])))
-    torch.testing.assert_close(chunk, want[keys.ACTION_CHUNK])
-    wrong = make_policy(tiny_config(variant="rgb_only", camera_names=(), state_dim=S + P + 1, oracle_state=True))
-    with pytest.raises(ValueError, match=f"expected an oracle-state policy of {S + P} entries"):
-        ReadoutController(reader, wrong)
+        taught = OracleFedPolicy(composed, composed, "privileged")(td.clone())[keys.ACTION_CHUNK]
+        fed = OracleFedPolicy(composed, composed, "predicted")
+        predicted = fed(td.clone())[keys.ACTION_CHUNK]
+        oracle = controller(td.select(keys.INSTRUCTION, keys.SEED).set(keys.STATE, full))[keys.ACTION_CHUNK]
+        seen = _obs(reader, full[:S])
+        own = composed(seen)[keys.ACTION_CHUNK]
+    torch.testing.assert_close(taught, oracle, atol=1e-5, rtol=1e-4)  # the normalization round trip
+    torch.testing.assert_close(predicted, own)
+    assert len(fed.rows) == 1 and not torch.allclose(predicted, oracle)
     with pytest.raises(ValueError, match="with a controller"):
         closed_loop_readout(reader, "aloha/transfer_cube", episodes=1, seed=0, pose_source="privileged",
                             controller=controller)
