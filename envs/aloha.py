@@ -200,6 +200,9 @@ class AlohaEnv(MujocoEnv):
     """
 
     state_layout: tuple[str, ...] = ALOHA_STATE_LAYOUT  # + the oracle entries with oracle=True
+    # with oracle=True: {layout prefix of a body's entries: n} for the task's yaw_symmetry bodies (their
+    # yaw is seen modulo 2 pi / n: geoalign_rl.policy.symmetric_yaw.SymmetricYaw)
+    oracle_yaw_symmetry: dict[str, int] = {}
     camera_aliases = ALOHA_CAMERAS
     default_cameras = tuple(ALOHA_CAMERAS)
 
@@ -244,6 +247,12 @@ class AlohaEnv(MujocoEnv):
             )
             if self.config.oracle_tcp:
                 self.state_layout += tuple(f"oracle/tcp_{side}/{c}" for side in ("left", "right") for c in "xyz")
+            symmetric = {f"{b}/joint": int(n) for b, n in getattr(self.task, "yaw_symmetry", {}).items()}
+            unknown = set(symmetric) - {model.joint(j).name for j in free} | (set(symmetric) & round_)
+            if unknown:
+                raise ValueError(f"{type(self.task).__name__}.yaw_symmetry names {sorted(unknown)}: expected bodies "
+                                 "with a free joint that are not axisymmetric")
+            self.oracle_yaw_symmetry = {f"oracle/{j}": n for j, n in symmetric.items()}
         return model
 
     def _index(self, model) -> None:

@@ -56,6 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="policy checkpoint with an object-pose readout (trained with --object-pose-readout)")
     p.add_argument("--controller", type=Path, required=True,
                    help="state-only oracle policy of the same task (trained on demos collected with --oracle)")
+    p.add_argument("--task", default=None, help="the task both were trained on, whose bodies seen modulo a turn (a cube) "
+                   "get their yaw made consistent (default: the reader's demonstrations' task)")
     add_common(p, "out", out={"required": True, "help": "new directory for the composed policy (both parts copied)"})
     p.set_defaults(func=_compose)
 
@@ -102,11 +104,41 @@ def _compose(args: argparse.Namespace) -> int:
     from geoalign_rl.policy.checkpoint import save_composed
 
     try:
-        out = save_composed(args.reader, args.controller, args.out)
+        symmetric = _symmetric_yaw(args.reader, args.task)
+        out = save_composed(args.reader, args.controller, args.out, symmetric_yaw=symmetric)
     except (ValueError, FileNotFoundError, FileExistsError, ConfigError) as err:
         raise SystemExit(f"geoalign policy compose: {err}") from None
-    print(f"wrote the composed policy (reader {args.reader}, controller {args.controller}) to {out}")
+    yaws = "" if not symmetric else f"; yaws seen modulo a turn: {symmetric['orders']}"
+    print(f"wrote the composed policy (reader {args.reader}, controller {args.controller}) to {out}{yaws}")
     return 0
+
+
+def _symmetric_yaw(reader: Path, task: str | None) -> dict | None:
+    """``{"layout", "orders"}`` of the reader's task's bodies seen modulo a turn, from its oracle env
+    (ALOHA tasks declare them; ``None`` when the task has none or is not an ALOHA task)."""
+    from geoalign_rl.config import ConfigError
+    from geoalign_rl.policy.checkpoint import read_config, read_demo_seeds
+
+    if task is None:
+        tasks = sorted(read_demo_seeds(reader) or {})
+        if len(tasks) != 1:
+            raise ConfigError(f"the reader {reader} records the demonstrations of {tasks or 'no task'}: expected one "
+                              "task; name it with --task")
+        task = tasks[0]
+    if not task.startswith("aloha/"):
+        return None
+    from geoalign_rl.tasks import make_env
+
+    config = read_config(reader)
+    env = make_env(task, oracle=True, cameras=(), depth=False)
+    try:
+        layout, orders = tuple(env.state_layout[config.state_dim:]), dict(env.oracle_yaw_symmetry)
+    finally:
+        env.close()
+    if len(layout) != config.object_pose_dim:
+        raise ConfigError(f"{task}'s oracle env serves {len(layout)} pose entries: expected the reader's "
+                          f"object_pose_dim {config.object_pose_dim} (is --task the reader's task?)")
+    return {"layout": list(layout), "orders": orders} if orders else None
 
 
 def _reliance(args: argparse.Namespace) -> int:

@@ -215,10 +215,28 @@ def _composed_parts(directory: str | os.PathLike) -> dict[str, Path]:
     return out
 
 
-def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, directory: str | os.PathLike) -> Path:
+def _symmetric_yaw(spec: dict | None, source: str | os.PathLike):
+    """The :class:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw` of a composed checkpoint's record (``None``: none)."""
+    from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
+
+    if spec is None:
+        return None
+    ok = (isinstance(spec, dict) and isinstance(spec.get("layout"), (list, tuple))
+          and all(isinstance(n, str) for n in spec["layout"]) and isinstance(spec.get("orders"), dict)
+          and all(isinstance(n, int) and not isinstance(n, bool) for n in spec["orders"].values()))
+    if not ok:
+        raise ConfigError(f"{source}: symmetric_yaw is {spec!r}: expected {{'layout': [entry names], "
+                          "'orders': {prefix: n}}")
+    return SymmetricYaw(spec["layout"], spec["orders"])
+
+
+def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, directory: str | os.PathLike,
+                  symmetric_yaw: dict | None = None) -> Path:
     """Writes the composed checkpoint of the ``reader`` and ``controller`` checkpoints into ``directory``
     (both copied whole, so it loads from anywhere); returns it. The pair is built once first, so a pair
     that does not compose (:class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`) writes nothing.
+    ``symmetric_yaw`` is ``{"layout": [pose entry names], "orders": {prefix: n}}``
+    (:class:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw`'s arguments; ``None`` or no orders: none).
 
     Example:
         >>> import tempfile
@@ -237,7 +255,9 @@ def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, dire
     from geoalign_rl.policy.composed_policy import ComposedPolicy
 
     sources = {"reader": checkpoint_dir(reader), "controller": checkpoint_dir(controller)}
-    ComposedPolicy(load_policy(sources["reader"]), load_policy(sources["controller"]))  # refuses a pair that does not fit
+    symmetric_yaw = symmetric_yaw if symmetric_yaw and symmetric_yaw.get("orders") else None
+    ComposedPolicy(load_policy(sources["reader"]), load_policy(sources["controller"]),  # refuses a pair that does not fit
+                   _symmetric_yaw(symmetric_yaw, directory))
     directory = Path(directory)
     if (directory / CONFIG).exists():
         raise FileExistsError(f"{directory / CONFIG} exists: expected a new directory for the composed policy")
@@ -246,6 +266,8 @@ def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, dire
         shutil.copytree(source, directory / name, dirs_exist_ok=True)
     meta = {"format": COMPOSED_FORMAT, "parts": {name: weights_digest(directory / name) for name in COMPOSED_PARTS},
             "sources": {name: str(source.resolve()) for name, source in sources.items()}}
+    if symmetric_yaw is not None:
+        meta["symmetric_yaw"] = {"layout": list(symmetric_yaw["layout"]), "orders": dict(symmetric_yaw["orders"])}
     atomic_write_text(directory / CONFIG, json.dumps(meta, indent=2) + "\n")  # last: a half-copied one has none
     return directory
 
@@ -318,7 +340,9 @@ def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignA
         from geoalign_rl.policy.composed_policy import ComposedPolicy
 
         parts = _composed_parts(directory)
-        return ComposedPolicy(load_policy(parts["reader"], **make_policy_kwargs), load_policy(parts["controller"]))
+        path, meta = _load_meta(directory)
+        return ComposedPolicy(load_policy(parts["reader"], **make_policy_kwargs), load_policy(parts["controller"]),
+                              _symmetric_yaw(meta.get("symmetric_yaw"), path))
     config = read_config(directory)
     unread = {name: None for name in _PROVENANCE_FIELDS}
     actor = make_policy(config.replace(**unread), **make_policy_kwargs)

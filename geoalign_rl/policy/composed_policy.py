@@ -13,8 +13,13 @@ chunk execution (horizon, replanning, initial noise, ensembling), so ``Replannin
 collector and ``geoalign eval`` run it unchanged. :attr:`module` and :meth:`stage` are the reader's,
 so the closed-loop readout diagnostics hook its pose stage as they hook a reader's.
 
+A body the cameras see modulo a turn (a cube: 4-fold) has its yaw entries rewritten from the n-fold
+harmonic before the controller reads them (``symmetric_yaw``, :class:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw`):
+the readout can learn that harmonic, not the quaternion.
+
 On disk it is a directory (``policy.checkpoint.save_composed``) holding both checkpoints whole,
-``reader/`` and ``controller/``, and a ``config.json`` naming them with their weights' sha256.
+``reader/`` and ``controller/``, and a ``config.json`` naming them with their weights' sha256 (and the
+symmetric bodies, when the task has any).
 
 Example:
     >>> import torch
@@ -46,6 +51,7 @@ from torch import nn
 
 from geoalign_rl import keys
 from geoalign_rl.policy.config import GeoAlignConfig
+from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
 
 __all__ = ["ComposedPolicy", "CHUNK_FIELDS"]
 
@@ -61,9 +67,10 @@ class ComposedPolicy(TensorDictModuleBase):
         controller: a state-only oracle policy of the same task whose state is the reader's joint state
             followed by the poses the readout predicts (``state_dim == reader's state_dim +
             object_pose_dim``), without the TCP entries, and the same action dim.
+        symmetric_yaw: rewrites the yaw entries of the bodies seen modulo a turn (``None``: none).
     """
 
-    def __init__(self, reader: Any, controller: Any):
+    def __init__(self, reader: Any, controller: Any, symmetric_yaw: SymmetricYaw | None = None):
         super().__init__()
         if keys.POSE_STAGE not in reader.module:
             raise ValueError("a composed policy needs a reader with an object-pose readout (trained with "
@@ -77,7 +84,10 @@ class ComposedPolicy(TensorDictModuleBase):
         if c.action_dim != r.action_dim:
             raise ValueError(f"the controller's action_dim is {c.action_dim}: expected the reader's {r.action_dim} "
                              "(both policies must come from the same task)")
-        self.reader, self.controller = reader, controller
+        if symmetric_yaw is not None and len(symmetric_yaw.layout) != r.object_pose_dim:
+            raise ValueError(f"symmetric_yaw names {len(symmetric_yaw.layout)} pose entries: expected the reader's "
+                             f"object_pose_dim {r.object_pose_dim}")
+        self.reader, self.controller, self.symmetric_yaw = reader, controller, symmetric_yaw
         self.in_keys = list(reader.in_keys)
         self.out_keys = [keys.ACTION_CHUNK]
 
@@ -108,11 +118,13 @@ class ComposedPolicy(TensorDictModuleBase):
         return self
 
     def poses(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``[*B, P]``: the reader's predicted poses (denormalized) for the observation ``tensordict``."""
+        """``[*B, P]``: the reader's predicted poses (denormalized, symmetric yaws made consistent) for the
+        observation ``tensordict``: what the controller reads after the joint state."""
         td = tensordict.copy()
         for stage in self.reader.conditioning_stages():
             td = stage(td)
-        return self.reader.stage(keys.POSE_STAGE).readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))
+        poses = self.reader.stage(keys.POSE_STAGE).readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))  # [*B, P]
+        return poses if self.symmetric_yaw is None else self.symmetric_yaw(poses)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         poses = self.poses(tensordict)  # [*B, P]

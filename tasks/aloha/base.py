@@ -54,6 +54,10 @@ class AlohaTask:
     # Bodies symmetric about their vertical axis (a plate, a ring, a bottle): the oracle observation
     # gives their position only, as their yaw is no information (a random number per episode).
     axisymmetric: ClassVar[tuple[str, ...]] = ()
+    # Bodies that look the same after a turn of 2 pi / n about the vertical ({body: n}; a cube: 4):
+    # their yaw can be read off an image modulo 2 pi / n only, so a readout predicts it through the
+    # n-fold harmonic of the oracle observation (policy.symmetric_yaw.SymmetricYaw).
+    yaw_symmetry: ClassVar[dict[str, int]] = {}
 
     def build_scene(self, spec) -> None:
         """Adds the task's objects to the ALOHA ``mujoco.MjSpec``."""

@@ -67,6 +67,7 @@ class PlateRelation(GeometryTask):
 
     relation: ClassVar[str] = ""
     axisymmetric = ("plate",)  # the oracle gives their position only
+    yaw_symmetry = {"block": 4}  # a cube
     max_episode_steps = 300  # the expert takes about 150 steps at 20 Hz
     max_dense_reward = 4.0
 

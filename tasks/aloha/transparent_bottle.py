@@ -48,6 +48,7 @@ class TransparentBottle(GeometryTask):
 
     instruction = "put the ice cube into the transparent bottle"
     axisymmetric = ("bottle",)  # the oracle gives their position only
+    yaw_symmetry = {"ice_cube": 4}  # a cube
     max_episode_steps = 300  # the expert takes about 140 steps at 20 Hz
     max_dense_reward = 5.0
 

@@ -23,14 +23,16 @@ ALOHA = {"state_dim": 14, "action_dim": 14, "processor": {"relative_action_dims"
 
 
 def _pair(aloha: bool = False):
-    """A tiny reader (one camera, object-pose readout) and its oracle controller (horizon 6, replan 3)."""
+    """A tiny reader (one camera, object-pose readout) and its oracle controller (horizon 6, replan 3); with
+    ``aloha``, for transfer_cube's interface (its oracle serves the cube's 13 entries)."""
     torch.manual_seed(0)
     extra = {"camera_names": ("cam_high",), "gep": {"num_views": 1}, **ALOHA} if aloha else {}
-    reader = make_policy(tiny_config(variant="rgb_only", object_pose_dim=P, initial_noise="zeros", **extra)).eval()
-    reader.stage(keys.POSE_STAGE).readout.fit(torch.randn(50, P) * 0.1)
+    pose_dim = 13 if aloha else P
+    reader = make_policy(tiny_config(variant="rgb_only", object_pose_dim=pose_dim, initial_noise="zeros", **extra)).eval()
+    reader.stage(keys.POSE_STAGE).readout.fit(torch.randn(50, pose_dim) * 0.1)
     S = reader.config.state_dim
     control = {k: v for k, v in extra.items() if k not in ("camera_names", "gep", "state_dim")}
-    controller = make_policy(tiny_config(variant="rgb_only", camera_names=(), state_dim=S + P, oracle_state=True,
+    controller = make_policy(tiny_config(variant="rgb_only", camera_names=(), state_dim=S + pose_dim, oracle_state=True,
                                          horizon=6, replan_every=3, initial_noise="zeros", **control)).eval()
     return reader, controller
 
@@ -150,3 +152,38 @@ def test_geoalign_policy_compose_then_eval_on_an_aloha_env(tmp_path, capsys):
     assert {r["variant"] for r in records} == {"rgb_only_readout+controller"}
     assert records[0]["provenance"]["checkpoint"] == weights_digest(tmp_path / "p")
     assert json.loads((tmp_path / "p" / "config.json").read_text())["format"] == "geoalign_rl.policy.composed/1"
+
+
+def test_compose_reads_the_tasks_symmetric_bodies_and_the_controller_gets_consistent_yaws(tmp_path, capsys):
+    """plate_top's block is a cube: `policy compose` records its 4-fold yaw (from the reader's demonstrations'
+    task), and the composed policy hands the controller entries rewritten from the 4-fold harmonic."""
+    from geoalign_rl.cli import main
+    from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
+
+    torch.manual_seed(0)
+    P16 = 16  # plate xyz, block xyz + quaternion + cos/sin(k yaw) for k = 1, 2, 4
+    reader = make_policy(tiny_config(variant="rgb_only", object_pose_dim=P16, camera_names=("cam_high",),
+                                     gep={"num_views": 1}, **ALOHA)).eval()
+    reader.stage(keys.POSE_STAGE).readout.fit(torch.randn(50, P16))
+    controller = make_policy(tiny_config(variant="rgb_only", camera_names=(), state_dim=14 + P16, oracle_state=True,
+                                         **{k: v for k, v in ALOHA.items() if k != "state_dim"})).eval()
+    save_policy(reader, tmp_path / "r", demo_seeds={"aloha/plate_top": {0}})
+    save_policy(controller, tmp_path / "c")
+    argv = ["policy", "compose", "--reader", str(tmp_path / "r"), "--controller", str(tmp_path / "c")]
+    assert main([*argv, "--out", str(tmp_path / "p")]) == 0
+    assert "{'oracle/block/joint': 4}" in capsys.readouterr().out
+    policy = load_policy(tmp_path / "p")
+    assert isinstance(policy.symmetric_yaw, SymmetricYaw) and policy.symmetric_yaw.orders == {"oracle/block/joint": 4}
+    td = _obs(reader)
+    with torch.no_grad():
+        raw = ComposedPolicy(reader, controller).poses(td.clone())
+        poses = policy.poses(td.clone())
+    torch.testing.assert_close(poses, policy.symmetric_yaw(raw))
+    torch.testing.assert_close(poses[:6], raw[:6])  # positions unchanged
+    assert not torch.allclose(poses[6:13], raw[6:13])  # quaternion and k = 1, 2 rewritten
+    with pytest.raises(SystemExit, match="serves 13 pose entries: expected the reader's object_pose_dim 16"):
+        main([*argv, "--out", str(tmp_path / "q"), "--task", "aloha/transfer_cube"])
+    save_policy(reader, tmp_path / "r2")  # no demonstration record: the task must be named
+    with pytest.raises(SystemExit, match="records the demonstrations of no task: expected one task; name it with --task"):
+        main(["policy", "compose", "--reader", str(tmp_path / "r2"), "--controller", str(tmp_path / "c"),
+              "--out", str(tmp_path / "q")])
