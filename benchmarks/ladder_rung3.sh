@@ -9,7 +9,9 @@
 #
 #   bash benchmarks/ladder_rung3.sh ROOT [TASK ...]     (default: the 8 geometry tasks, one after the other)
 #   NUM=100 ...             pixel demonstrations per task (seeds 0..; the controller's own demos are seeds 0-~1100)
-#   STEPS=6000 ...          steps of the reader's first training (the DAgger refits: 4000, then 2500)
+#   STEPS=6000 ...          steps of the reader's first training
+#   REFIT_STEPS="4000 2500" steps of the two DAgger refits
+#   STARTS=2000 ...         start frames (one env step each, seeds 10000..)
 #   MAX_STEPS=96 ...        env steps of each DAgger rollout (the reach and the grasp, where the readout matters)
 #   ROLLOUTS=150 ...        rollouts per DAgger round
 #   CONTROLLERS=DIR ...     where the controllers are (default benchmarks/ladder_policies)
@@ -29,6 +31,8 @@ TASKS=("$@")
 GEOALIGN=${GEOALIGN:-.venv/bin/geoalign}
 NUM=${NUM:-100}
 STEPS=${STEPS:-6000}
+read -r REFIT_1 REFIT_2 <<< "${REFIT_STEPS:-4000 2500}"
+STARTS=${STARTS:-2000}
 MAX_STEPS=${MAX_STEPS:-96}
 ROLLOUTS=${ROLLOUTS:-150}
 CONTROLLERS=${CONTROLLERS:-benchmarks/ladder_policies}
@@ -51,16 +55,16 @@ for t in "${TASKS[@]}"; do
   $GEOALIGN --threads 1 train --demos "$D" --out "$W/run" --steps "$STEPS" "${READER[@]}" --pose-readout-lr-scale 3
   compose "$W/run/policy" "$W/composed_0"
   # the start frames (the readout's first look decides the reach) and the composed policy's own rollouts
-  $GEOALIGN --threads 1 demos rollouts "$W/composed_0" --task "aloha/$t" --seed 10000 --episodes 2000 --max-steps 1 \
+  $GEOALIGN --threads 1 demos rollouts "$W/composed_0" --task "aloha/$t" --seed 10000 --episodes "$STARTS" --max-steps 1 \
       "${ENS[@]}" --out "$W/starts"
   $GEOALIGN --threads 1 demos rollouts "$W/composed_0" --task "aloha/$t" --seed 4000 --episodes "$ROLLOUTS" \
       --max-steps "$MAX_STEPS" "${ENS[@]}" --out "$W/rollouts_1"
-  $GEOALIGN --threads 1 train --demos "$D" --out "$W/dagger_1" --steps 4000 --lr 1e-4 "${READER[@]}" \
+  $GEOALIGN --threads 1 train --demos "$D" --out "$W/dagger_1" --steps "$REFIT_1" --lr 1e-4 "${READER[@]}" \
       --pose-readout-lr-scale 5 --pose-demos "$W/rollouts_1" "$W/starts" --pose-share 0.25 0.25 --init-from "$W/run/policy"
   compose "$W/dagger_1/policy" "$W/composed_1"
   $GEOALIGN --threads 1 demos rollouts "$W/composed_1" --task "aloha/$t" --seed $((4000 + ROLLOUTS)) --episodes "$ROLLOUTS" \
       --max-steps "$MAX_STEPS" "${ENS[@]}" --out "$W/rollouts_2"
-  $GEOALIGN --threads 1 train --demos "$D" --out "$W/dagger_2" --steps 2500 --lr 1e-4 "${READER[@]}" \
+  $GEOALIGN --threads 1 train --demos "$D" --out "$W/dagger_2" --steps "$REFIT_2" --lr 1e-4 "${READER[@]}" \
       --pose-readout-lr-scale 5 --pose-demos "$W/rollouts_1" "$W/rollouts_2" "$W/starts" --pose-share 0.125 0.125 0.25 \
       --init-from "$W/dagger_1/policy"
   compose "$W/dagger_2/policy" "$W/composed_2"
