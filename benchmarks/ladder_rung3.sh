@@ -42,12 +42,19 @@ ENS=(--ensemble-decay 0.01 --initial-noise zeros)  # ACT temporal ensembling, th
 # not used by the composition; it costs a quarter of an image head's step)
 READER=(--variant rgb_only --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every 1000
         --initial-noise zeros --object-pose-readout --pose-readout keypoints --no-head-images --pose-teacher 1)
-compose() {  # compose READER_POLICY OUT: the reader with the task's controller (kept when already written)
-  [ -f "$2/config.json" ] || $GEOALIGN policy compose --reader "$1" --controller "$CONTROLLER" --out "$2"
+compose() {  # compose READER_POLICY OUT: the reader with the task's controller (the same composition is kept;
+  $GEOALIGN policy compose --reader "$1" --controller "$CONTROLLER" --out "$2"  # another one is refused)
 }
+for t in "${TASKS[@]}"; do  # every task's controller first, not after hours of the others
+  [ -f "$CONTROLLERS/$t/config.json" ] || { echo "no controller for $t in $CONTROLLERS (rung 1: benchmarks/ladder_rung1.sh)"; exit 2; }
+done
+[ -n "$REFIT_2" ] || { echo "REFIT_STEPS=${REFIT_STEPS}: expected two step counts (the two DAgger refits)"; exit 2; }
+# the seeds of each stage must miss the test seeds and each other (geoalign eval would refuse them at the end)
+[ $((NUM * 2)) -lt "$TEST_SEED" ] && [ $((4000 + 2 * ROLLOUTS)) -le 10000 ] && [ $((TEST_SEED + 50)) -le 4000 ] || {
+  echo "NUM=$NUM, ROLLOUTS=$ROLLOUTS, TEST_SEED=$TEST_SEED: expected demos (seeds 0..~2 NUM) below the test seeds"\
+       "TEST_SEED..+49, those below the rollouts' 4000..4000+2 ROLLOUTS, and those below the start frames' 10000.."; exit 2; }
 for t in "${TASKS[@]}"; do
   CONTROLLER=$CONTROLLERS/$t
-  [ -f "$CONTROLLER/config.json" ] || { echo "no controller for $t in $CONTROLLERS (rung 1: benchmarks/ladder_rung1.sh)"; exit 2; }
   D=$ROOT/demos/$t
   W=$ROOT/$t
   $GEOALIGN demos collect --task "aloha/$t" --num "$NUM" --seed 0 --cameras cam_high cam_right_wrist --image-size 112 \

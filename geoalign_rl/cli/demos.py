@@ -187,7 +187,7 @@ def run_rollouts(args: argparse.Namespace) -> int:
     from geoalign_rl.rendering import configure_rendering
 
     configure_rendering()
-    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.policy.checkpoint import load_policy, weights_digest
     from geoalign_rl.training.rollouts import record_rollouts
 
     actor = load_policy(args.policy)
@@ -196,6 +196,7 @@ def run_rollouts(args: argparse.Namespace) -> int:
     report = record_rollouts(actor, args.task, args.out, seeds=range(args.seed, args.seed + args.episodes),
                              pose_source=args.pose, ensemble_decay=args.ensemble_decay,
                              replan_every=args.replan_every, policy_name=str(args.policy.resolve()),
+                             policy_digest=weights_digest(args.policy),
                              **({} if args.max_steps is None else {"max_episode_steps": args.max_steps}),
                              **({"start_pose_noise": args.start_noise} if args.start_noise else {}))
     print(f"{report.root}: {report.episodes} rollouts of {args.task} ({report.added} added; "

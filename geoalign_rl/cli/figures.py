@@ -61,6 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _policy_figure(args: argparse.Namespace) -> int:
     from geoalign_rl.diagnostics.figures import attention_panel, depth_panel, rollout_inputs
+    from geoalign_rl.config import ConfigError
     from geoalign_rl.policy.checkpoint import load_policy
 
     if args.figure == "depth" and (args.ckpt is None) == (args.gep is None):
@@ -76,7 +77,10 @@ def _policy_figure(args: argparse.Namespace) -> int:
                            max_depth=x["max_depth"], camera_names=x["camera_names"])
         print(f"wrote {path}")
         return 0
-    actor = load_policy(args.ckpt, keep_intermediates=True)
+    try:
+        actor = load_policy(args.ckpt, single=f"geoalign figures {args.figure}", keep_intermediates=True)
+    except ConfigError as err:
+        raise SystemExit(f"geoalign figures {args.figure}: {err}") from None
     actor.eval()
     x = rollout_inputs(actor, args.task, seed=args.seed, steps=args.steps)
     if args.figure == "depth":

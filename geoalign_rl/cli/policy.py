@@ -55,7 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reader", type=Path, required=True,
                    help="policy checkpoint with an object-pose readout (trained with --object-pose-readout)")
     p.add_argument("--controller", type=Path, required=True,
-                   help="state-only oracle policy of the same task (trained on demos collected with --oracle)")
+                   help="state-only oracle policy of the same task (trained on demos collected with --oracle); "
+                   "composing the same pair into the same --out again keeps it")
     p.add_argument("--task", default=None, help="the task both were trained on, whose bodies seen modulo a turn (a cube) "
                    "get their yaw made consistent (default: the reader's demonstrations' task)")
     add_common(p, "out", out={"required": True, "help": "new directory for the composed policy (both parts copied)"})
@@ -109,7 +110,7 @@ def _compose(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError, FileExistsError, ConfigError) as err:
         raise SystemExit(f"geoalign policy compose: {err}") from None
     yaws = "" if not symmetric else f"; yaws seen modulo a turn: {symmetric['orders']}"
-    print(f"wrote the composed policy (reader {args.reader}, controller {args.controller}) to {out}{yaws}")
+    print(f"the composed policy (reader {args.reader}, controller {args.controller}) is in {out}{yaws}")
     return 0
 
 
@@ -144,6 +145,7 @@ def _symmetric_yaw(reader: Path, task: str | None) -> dict | None:
 def _reliance(args: argparse.Namespace) -> int:
     from collections import Counter
 
+    from geoalign_rl.config import ConfigError
     from geoalign_rl.demos.store import DemoStore, DemoStoreError
     from geoalign_rl.diagnostics.state_reliance import DEFAULT_TIMES, format_reliance, state_reliance
     from geoalign_rl.policy.checkpoint import load_policy
@@ -164,9 +166,11 @@ def _reliance(args: argparse.Namespace) -> int:
             raise fail(f"--held-out {args.held_out} is invalid: task {task!r} has only {n} successful "
                        "demonstrations (the training kept at least one)")
     try:
-        actor = load_policy(args.policy)
+        actor = load_policy(args.policy, single="geoalign policy reliance")
     except FileNotFoundError as err:
         raise fail(f"no policy checkpoint at {args.policy}: {err}") from None
+    except ConfigError as err:
+        raise fail(str(err)) from None
     _, held_out = split_episodes(store, args.held_out)
     try:
         rows = state_reliance(actor, store, held_out, args.times or DEFAULT_TIMES)

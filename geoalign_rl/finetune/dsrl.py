@@ -137,10 +137,13 @@ class DSRLTrainer:
     def __init__(self, policy_dir: str | os.PathLike, run_dir: str | os.PathLike, config: FinetuneConfig | None = None,
                  *, task: str | None = None, env_factory: Callable[[], EnvBase] | None = None,
                  env_overrides: dict[str, Any] | None = None, show_progress: bool = True):
-        from geoalign_rl.policy.checkpoint import load_policy, read_config
+        from geoalign_rl.policy.checkpoint import is_composed, load_policy, read_config
 
         if (task is None) == (env_factory is None):
             raise ValueError("give exactly one of task= (a registered task id) or env_factory= (() -> env)")
+        if (Path(policy_dir) / "config.json").is_file() and is_composed(policy_dir):  # DSRL steers one flow head's noise: the controller's, not a composition
+            raise ConfigError(f"{policy_dir} is a composed policy (a reader and a controller): fine-tuning needs one "
+                              "policy's checkpoint; give its reader/ or controller/")
         self.config = config or FinetuneConfig.from_preset("cpu")
         if task is not None:  # its evaluations must be held out from the base policy's demonstrations
             from geoalign_rl.policy.checkpoint import demo_seed_overlap, read_demo_seeds

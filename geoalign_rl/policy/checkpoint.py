@@ -124,15 +124,11 @@ def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]] | None:
     ``demo_seeds``; ``None`` when neither says (checkpoints written before the record existed)."""
     from geoalign_rl.pretrained import SHIPPED_POLICIES
 
-    if is_composed(directory):  # the seeds of either part's demonstrations; None when neither says
-        parts = [read_demo_seeds(d) for d in _composed_parts(directory).values()]
-        if all(p is None for p in parts):
+    if is_composed(directory):  # both parts' seeds, resolved when composed (None: a part had no record)
+        path, meta = _load_meta(directory)
+        if meta.get("demo_seeds") is None:
             return None
-        out: dict[str, set[int]] = {}
-        for part in parts:
-            for task, seeds in (part or {}).items():
-                out.setdefault(task, set()).update(seeds)
-        return out
+        return _seed_sets(meta["demo_seeds"], path)
     path, meta = _read_meta(directory)
     if "demo_seeds" not in meta:
         here = path.parent.resolve()
@@ -140,7 +136,11 @@ def read_demo_seeds(directory: str | os.PathLike) -> dict[str, set[int]] | None:
             if entry.path.resolve() == here:
                 return {entry.task: set(range(entry.demo_seeds[0], entry.demo_seeds[1] + 1))}
         return None
-    ranges = meta["demo_seeds"]
+    return _seed_sets(meta["demo_seeds"], path)
+
+
+def _seed_sets(ranges, path: Path) -> dict[str, set[int]]:
+    """``{task: seeds}`` of a config.json's ``demo_seeds`` record (``{task: [[first, last], ...]}``), checked."""
     if not isinstance(ranges, dict):
         raise ConfigError(f"{path}: demo_seeds is {ranges!r}: expected {{task: [[first, last], ...]}}")
     out: dict[str, set[int]] = {}
@@ -190,6 +190,15 @@ def _read_meta(directory: str | os.PathLike) -> tuple[Path, dict]:
         raise ConfigError(f"{path} is a composed policy (a reader and a controller, {COMPOSED_FORMAT!r}): expected "
                           f"one policy's checkpoint ({FORMAT!r}) here; give its reader/ or controller/")
     return path, meta
+
+
+def _format_of(directory: Path) -> str | None:
+    """The ``format`` of ``directory``'s config.json, whatever it is (``None``: no readable one), for
+    files that only need to know whether it is composed (a fine-tuned run's parts have their own formats)."""
+    try:
+        return json.loads((directory / CONFIG).read_text()).get("format")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def is_composed(directory: str | os.PathLike) -> bool:
@@ -255,20 +264,41 @@ def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, dire
     from geoalign_rl.policy.composed_policy import ComposedPolicy
 
     sources = {"reader": checkpoint_dir(reader), "controller": checkpoint_dir(controller)}
+    for name, source in sources.items():
+        if is_composed(source):
+            raise ConfigError(f"the {name} {source} is a composed policy: expected one policy's checkpoint")
     symmetric_yaw = symmetric_yaw if symmetric_yaw and symmetric_yaw.get("orders") else None
+    if symmetric_yaw is not None:
+        symmetric_yaw = {"layout": list(symmetric_yaw["layout"]), "orders": dict(symmetric_yaw["orders"])}
     ComposedPolicy(load_policy(sources["reader"]), load_policy(sources["controller"]),  # refuses a pair that does not fit
                    _symmetric_yaw(symmetric_yaw, directory))
+    seeds = {name: read_demo_seeds(source) for name, source in sources.items()}  # before copying: shipped ones by path
+    tasks = [set(s) for s in seeds.values() if s]
+    if len(tasks) == 2 and not tasks[0] & tasks[1]:
+        raise ConfigError(f"the reader was trained on {sorted(tasks[0])} and the controller on {sorted(tasks[1])}: "
+                          "expected policies of the same task")
+    meta = {"format": COMPOSED_FORMAT, "parts": {name: weights_digest(source) for name, source in sources.items()},
+            "sources": {name: str(source.resolve()) for name, source in sources.items()}}
+    if symmetric_yaw is not None:
+        meta["symmetric_yaw"] = symmetric_yaw
+    # the seeds either part's training saw (None, so evaluations warn, when a part has no record)
+    meta["demo_seeds"] = None if any(s is None for s in seeds.values()) else {
+        task: [list(r) for r in seed_ranges(set().union(*(s.get(task, set()) for s in seeds.values())))]
+        for task in sorted(set().union(*seeds.values()))}
     directory = Path(directory)
     if (directory / CONFIG).exists():
-        raise FileExistsError(f"{directory / CONFIG} exists: expected a new directory for the composed policy")
+        _, old = _load_meta(directory)
+        same = old.get("format") == COMPOSED_FORMAT and all(old.get(k) == meta.get(k) for k in
+                                                            ("parts", "symmetric_yaw", "demo_seeds"))
+        if same:
+            return directory  # this very composition is already written
+        raise FileExistsError(f"{directory / CONFIG} exists and holds another composition (other weights or "
+                              "settings): expected a new directory for the composed policy")
     directory.mkdir(parents=True, exist_ok=True)
     for name, source in sources.items():
         shutil.copytree(source, directory / name, dirs_exist_ok=True)
-    meta = {"format": COMPOSED_FORMAT, "parts": {name: weights_digest(directory / name) for name in COMPOSED_PARTS},
-            "sources": {name: str(source.resolve()) for name, source in sources.items()}}
-    if symmetric_yaw is not None:
-        meta["symmetric_yaw"] = {"layout": list(symmetric_yaw["layout"]), "orders": dict(symmetric_yaw["orders"])}
     atomic_write_text(directory / CONFIG, json.dumps(meta, indent=2) + "\n")  # last: a half-copied one has none
+    _composed_parts(directory)  # the copies are the weights composed
     return directory
 
 
@@ -327,16 +357,20 @@ def _diff(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]
     return out
 
 
-def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignActor:
+def load_policy(directory: str | os.PathLike, *, single: str | None = None, **make_policy_kwargs) -> GeoAlignActor:
     """Rebuilds the actor from a checkpoint's config and loads its weights strictly.
 
     The GEP files the config names are not read (the backbone starts random and its weights come
     from ``model.safetensors``), so a checkpoint loads after they moved or were deleted; the
     returned actor's config still names them, as provenance. A composed checkpoint loads as a
-    :class:`~geoalign_rl.policy.composed_policy.ComposedPolicy` of its two parts.
+    :class:`~geoalign_rl.policy.composed_policy.ComposedPolicy` of its two parts, unless ``single``
+    names what needs one policy's network (e.g. ``"train --init-from"``): then it is refused.
     """
     directory = checkpoint_dir(directory)
     if is_composed(directory):
+        if single:
+            raise ConfigError(f"{directory} is a composed policy (a reader and a controller): {single} needs one "
+                              f"policy's checkpoint; give its reader/ or controller/")
         from geoalign_rl.policy.composed_policy import ComposedPolicy
 
         parts = _composed_parts(directory)
@@ -352,11 +386,10 @@ def load_policy(directory: str | os.PathLike, **make_policy_kwargs) -> GeoAlignA
 
 def weights_digest(directory: str | os.PathLike) -> str:
     """The sha256 (hex) of a checkpoint's ``model.safetensors``: which weights produced a result (of a
-    composed checkpoint: its parts', ``"reader+controller"``)."""
+    composed checkpoint: ``"composed:"`` and its config.json's, which names both parts' and its settings)."""
     directory = checkpoint_dir(directory)
-    if (directory / CONFIG).is_file() and is_composed(directory):
-        parts = _load_meta(directory)[1]["parts"]
-        return "+".join(str(parts[name]) for name in COMPOSED_PARTS)
+    if _format_of(directory) == COMPOSED_FORMAT:  # its config.json pins both parts and settings
+        return "composed:" + file_sha256(directory / CONFIG)
     path = directory / WEIGHTS
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: expected the weights written by save_policy")

@@ -72,6 +72,8 @@ class ComposedPolicy(TensorDictModuleBase):
 
     def __init__(self, reader: Any, controller: Any, symmetric_yaw: SymmetricYaw | None = None):
         super().__init__()
+        if isinstance(reader, ComposedPolicy) or isinstance(controller, ComposedPolicy):
+            raise ValueError("a composed policy's reader and controller are single policies: got a composed one")
         if keys.POSE_STAGE not in reader.module:
             raise ValueError("a composed policy needs a reader with an object-pose readout (trained with "
                              "--object-pose-readout): this one has no pose stage")

@@ -431,7 +431,7 @@ def _load_initial_weights(actor, init_from) -> None:
     - Both: only the pose normalization is loaded."""
     from geoalign_rl.policy.checkpoint import load_policy
 
-    source = load_policy(init_from)
+    source = load_policy(init_from, single="init_from")
     mine, theirs = actor.config.to_dict(), source.config.to_dict()
     changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
     may_differ = {"pose_readout", "head_reads_images", "pose_teacher_prob", "pose_teacher_noise"}

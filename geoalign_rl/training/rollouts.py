@@ -82,7 +82,8 @@ class _StepPolicy:
 
 def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Iterable[int],
                     pose_source: str = "predicted", ensemble_decay: float | None = None,
-                    replan_every: int | None = None, policy_name: str = "", **env_options: Any) -> RolloutReport:
+                    replan_every: int | None = None, policy_name: str = "", policy_digest: str = "",
+                    **env_options: Any) -> RolloutReport:
     """Records ``actor``'s rollouts on ``task``, one per seed, into the store at ``out``.
 
     Args:
@@ -93,6 +94,8 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
             the true pose, for states nearer the expert's).
         ensemble_decay, replan_every: chunk execution (default: the actor's config).
         policy_name: provenance written to the store (e.g. the policy directory).
+        policy_digest: the policy's ``weights_digest``, pinned with the settings (a store refuses rollouts of
+            other weights under the same name).
         env_options: more ``make_env`` options (e.g. ``max_episode_steps``).
     """
     from geoalign_rl.demos import DemoWriter
@@ -111,7 +114,8 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
     chunks = ReplanningPolicy(actor, replan_every, ensemble_decay=ensemble_decay)
     fed = OracleFedPolicy(chunks, actor, pose_source)
     # what the store pins: the settings in effect (the policy's defaults resolved)
-    settings = _jsonable({"policy": str(policy_name), "pose_source": pose_source,
+    settings = _jsonable({"policy": str(policy_name), **({"weights": policy_digest} if policy_digest else {}),
+                          "pose_source": pose_source,
                           "ensemble_decay": None if chunks.ensemble is None else chunks.ensemble.decay,
                           "replan_every": chunks.replan_every, "initial_noise": actor.config.initial_noise,
                           "env_options": {k: v for k, v in sorted(env_options.items())}})

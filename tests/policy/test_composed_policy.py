@@ -110,14 +110,26 @@ def test_a_composed_checkpoint_loads_whole_and_keeps_both_parts_seeds(tmp_path):
     td = _obs(reader)
     torch.testing.assert_close(_chunk(again, td), _chunk(ComposedPolicy(reader, controller), td))
     assert read_demo_seeds(out) == {"aloha/plate_top": {0, 1, 2, 3, 900}}
-    assert weights_digest(out) == f"{weights_digest(tmp_path / 'r')}+{weights_digest(tmp_path / 'c')}"
+    digest = weights_digest(out)
+    assert digest.startswith("composed:") and digest != weights_digest(tmp_path / "r")
     with pytest.raises(ConfigError, match="is a composed policy"):
         read_config(out)  # a single policy's reader: one clear line
-    with pytest.raises(FileExistsError, match="exists"):
-        save_composed(tmp_path / "r", tmp_path / "c", out)  # never over a written one
+    with pytest.raises(ConfigError, match="init_from needs one policy's checkpoint; give its reader/ or controller/"):
+        load_policy(out, single="init_from")
+    with pytest.raises(ValueError, match="single policies"):
+        ComposedPolicy(again, controller)
+    assert save_composed(tmp_path / "r", tmp_path / "c", out) == out  # the same composition again: kept
+    save_policy(make_policy(controller.config), tmp_path / "c2", demo_seeds={"aloha/plate_top": {5}})
+    with pytest.raises(FileExistsError, match="holds another composition"):
+        save_composed(tmp_path / "r", tmp_path / "c2", out)  # never over another one
     with pytest.raises(ValueError, match="expected an oracle-state policy"):
         save_composed(tmp_path / "r", tmp_path / "r", tmp_path / "wrong")
     assert not (tmp_path / "wrong").exists()  # a pair that does not compose writes nothing
+    save_policy(controller, tmp_path / "left", demo_seeds={"aloha/plate_left": {0}})
+    with pytest.raises(ConfigError, match=r"trained on \['aloha/plate_top'\] and the controller on \['aloha/plate_left'\]"):
+        save_composed(tmp_path / "r", tmp_path / "left", tmp_path / "wrong")
+    save_policy(controller, tmp_path / "unrecorded")  # a part without a seed record: the composition has none
+    assert read_demo_seeds(save_composed(tmp_path / "r", tmp_path / "unrecorded", tmp_path / "u")) is None
     weights = out / "controller" / "model.safetensors"  # a part changed after composing is refused
     state = load_file(weights)
     first = next(iter(state))
@@ -134,17 +146,21 @@ def test_geoalign_policy_compose_then_eval_on_an_aloha_env(tmp_path, capsys):
     from geoalign_rl.reporting.episode_log import EpisodeLog
 
     reader, controller = _pair(aloha=True)
-    save_policy(reader, tmp_path / "r", demo_seeds={"aloha/transfer_cube": {0}})
+    save_policy(reader, tmp_path / "r", demo_seeds={"aloha/transfer_cube": {0, 4000}})  # 4000: a readout rollout
     save_policy(controller, tmp_path / "c", demo_seeds={"aloha/transfer_cube": set(range(10))})
     assert main(["policy", "compose", "--reader", str(tmp_path / "r"), "--controller", str(tmp_path / "c"),
                  "--out", str(tmp_path / "p")]) == 0
-    assert "wrote the composed policy" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="geoalign policy compose: .*exists"):
-        main(["policy", "compose", "--reader", str(tmp_path / "r"), "--controller", str(tmp_path / "c"),
+    assert "the composed policy" in capsys.readouterr().out
+    save_policy(make_policy(controller.config), tmp_path / "c2", demo_seeds={"aloha/transfer_cube": {0}})
+    with pytest.raises(SystemExit, match="geoalign policy compose: .*holds another composition"):
+        main(["policy", "compose", "--reader", str(tmp_path / "r"), "--controller", str(tmp_path / "c2"),
               "--out", str(tmp_path / "p")])
     refused = main(["eval", "--ckpt", str(tmp_path / "p"), "--task", "aloha/transfer_cube", "--episodes", "2",
                     "--seed", "9", "--max-steps", "4", "--out", str(tmp_path / "refused")])
     assert refused != 0 and "include 1 seed of the policy's demonstrations (9; " in capsys.readouterr().err
+    refused = main(["eval", "--ckpt", str(tmp_path / "p"), "--task", "aloha/transfer_cube", "--episodes", "1",
+                    "--seed", "4000", "--max-steps", "4", "--out", str(tmp_path / "refused")])
+    assert refused != 0 and "(4000; " in capsys.readouterr().err  # the reader's seeds too
     assert main(["eval", "--ckpt", str(tmp_path / "p"), "--task", "aloha/transfer_cube", "--episodes", "2",
                  "--seed", "10", "--max-steps", "4", "--ensemble-decay", "0.01", "--out", str(tmp_path / "eval")]) == 0
     records = list(EpisodeLog(next((tmp_path / "eval").glob("*.jsonl"))).records())
@@ -181,6 +197,10 @@ def test_compose_reads_the_tasks_symmetric_bodies_and_the_controller_gets_consis
     torch.testing.assert_close(poses, policy.symmetric_yaw(raw))
     torch.testing.assert_close(poses[:6], raw[:6])  # positions unchanged
     assert not torch.allclose(poses[6:13], raw[6:13])  # quaternion and k = 1, 2 rewritten
+    fed = td.select(keys.INSTRUCTION).set(keys.STATE, torch.cat([td[keys.STATE], poses]))
+    torch.testing.assert_close(_chunk(policy, td), _chunk(controller, fed))  # the controller reads them
+    unfed = td.select(keys.INSTRUCTION).set(keys.STATE, torch.cat([td[keys.STATE], raw]))
+    assert not torch.allclose(_chunk(policy, td), _chunk(controller, unfed))
     with pytest.raises(SystemExit, match="serves 13 pose entries: expected the reader's object_pose_dim 16"):
         main([*argv, "--out", str(tmp_path / "q"), "--task", "aloha/transfer_cube"])
     save_policy(reader, tmp_path / "r2")  # no demonstration record: the task must be named

@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from geoalign_rl import keys
 from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
 
 PREFIX = "oracle/block/joint"
@@ -70,3 +71,22 @@ def test_the_aloha_oracle_env_serves_its_tasks_symmetries():
             SymmetricYaw(env.state_layout[14:], want)  # each names the entries it needs
         finally:
             env.close()
+
+
+def test_on_plate_top_resets_the_rewritten_entries_are_those_of_the_yaw_modulo_a_quarter_turn():
+    """The true oracle state of 10 resets: positions and the 4-fold harmonic pass; the quaternion and the
+    k = 1, 2 harmonics become those of the block turned back into (-pi/4, pi/4]."""
+    from geoalign_rl.tasks import make_env
+
+    env = make_env("aloha/plate_top", oracle=True, cameras=(), depth=False)
+    try:
+        canonical = SymmetricYaw(env.state_layout[14:], env.oracle_yaw_symmetry)
+        poses = torch.stack([env.reset(seed=s)[keys.STATE][14:].float() for s in range(10)])  # [10, 16]
+    finally:
+        env.close()
+    out = canonical(poses)
+    yaw = torch.atan2(poses[:, -1], poses[:, -2]) / 4  # the true yaw, turned into (-pi/4, pi/4]
+    torch.testing.assert_close(out[:, :6], poses[:, :6])
+    torch.testing.assert_close(out[:, -2:], poses[:, -2:], atol=1e-6, rtol=0)
+    torch.testing.assert_close(out[:, 6:], _pose(yaw)[:, 6:], atol=1e-5, rtol=0)
+    assert (poses[:, 6:13] - out[:, 6:13]).abs().max() > 0.1  # some resets were turned
