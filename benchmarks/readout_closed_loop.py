@@ -69,7 +69,10 @@ def main(argv: list[str] | None = None) -> int:
         lo, hi = wilson_interval(k, n)
         print(f"\n## pose source: {source}: {k}/{n} = {100 * k / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] "
               f"(seeds {args.seed}-{args.seed + n - 1}, {wall:.0f} s)\n")
-        print(format_closed_loop(records, rows))
+        bodies = sorted({b for r in rows for b in r.by_body})
+        for body in bodies or [None]:  # one table per task object (the plate tasks: the plate and the block)
+            print(f"\n{body or 'the first object'}:\n")
+            print(format_closed_loop(records, rows, body=body))
         if args.out:
             payload = {"source": source, "ckpt": str(args.ckpt), "controller": args.controller, "task": args.task, "seed": args.seed, "wall_s": wall,
                        "records": [dataclasses.asdict(r) for r in records],

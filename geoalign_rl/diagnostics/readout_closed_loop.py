@@ -8,7 +8,8 @@ runs the policy on an env built with ``oracle=True``, which serves the true pose
 state, and gives the policy only what it is deployed with (the first ``config.state_dim`` entries):
 
 - ``pose_source="predicted"``: the policy as deployed; each time the readout runs, its position error
-  (cm, the first object's ``x, y, z``) against the env's true pose is recorded;
+  (cm, ``x, y, z``) against the env's true pose is recorded for every task object (``bodies``: on an
+  ALOHA plate task the plate and the block, read off the env's ``state_layout``);
 - ``pose_source="privileged"``: the head reads the env's **true** pose instead of the prediction
   (normalized by the readout's own statistics), the readout still runs and is still measured. Its
   success rate is what a perfect readout would give this head; the gap to ``predicted`` is what the
@@ -38,7 +39,7 @@ Example:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -48,7 +49,7 @@ from tensordict.nn import TensorDictModuleBase
 from geoalign_rl import keys
 from geoalign_rl.policy.composed_policy import ComposedPolicy
 
-__all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutStep", "closed_loop_readout",
+__all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutStep", "closed_loop_readout", "pose_bodies",
            "format_closed_loop"]
 
 POSE_SOURCES = ("predicted", "privileged")
@@ -56,11 +57,32 @@ POSE_SOURCES = ("predicted", "privileged")
 
 @dataclass(frozen=True)
 class ReadoutStep:
-    """One run of the readout in closed loop: episode ``seed``, env step ``t``, position error (cm)."""
+    """One run of the readout in closed loop: episode ``seed``, env step ``t``, position error (cm) of
+    the first object, and of each object by name (``by_body``; empty when the layout was not given)."""
 
     seed: int
     t: int
     error_cm: float
+    by_body: dict[str, float] = field(default_factory=dict)
+
+
+def pose_bodies(pose_layout) -> dict[str, int]:
+    """``{body: offset of its x}`` in a pose vector laid out as ``pose_layout`` (the oracle env's
+    ``state_layout`` after the joint state: ``oracle/<joint>/<coordinate>``, the body named without its
+    ``/joint`` or ``_joint``), for the bodies whose ``x, y, z`` follow each other.
+
+    >>> pose_bodies(["oracle/plate/joint/x", "oracle/plate/joint/y", "oracle/plate/joint/z",
+    ...              "oracle/block/joint/x", "oracle/block/joint/y", "oracle/block/joint/z", "oracle/block/joint/qw"])
+    {'plate': 0, 'block': 3}
+    """
+    names = list(pose_layout)
+    out = {}
+    for i, name in enumerate(names[:-2]):
+        stem = name.rsplit("/", 1)[0]
+        if name.endswith("/x") and names[i + 1] == stem + "/y" and names[i + 2] == stem + "/z":
+            body = stem.removeprefix("oracle/").removesuffix("/joint").removesuffix("_joint")
+            out[body] = i
+    return out
 
 
 class OracleFedPolicy(TensorDictModuleBase):
@@ -72,6 +94,8 @@ class OracleFedPolicy(TensorDictModuleBase):
         actor: the :class:`~geoalign_rl.policy.actor.GeoAlignActor` with a pose stage.
         pose_source: ``"predicted"`` (the head reads the readout, as deployed) or ``"privileged"``
             (the head reads the env's true pose).
+        bodies: ``{name: offset of its x in the pose}`` of the objects whose error is recorded
+            (:func:`pose_bodies`); ``None``: the first three entries only, as ``error_cm``.
 
     The input's :data:`~geoalign_rl.keys.STATE` is ``[state_dim + object_pose_dim]`` (the oracle env's);
     the policy sees ``[state_dim]``, and the full state is put back afterwards. :attr:`rows` collects a
@@ -79,7 +103,8 @@ class OracleFedPolicy(TensorDictModuleBase):
     run on every env at each call: one env, or a batch that replans every step (ensembling).
     """
 
-    def __init__(self, policy: Any, actor: Any, pose_source: str = "predicted", init_key: str = "is_init"):
+    def __init__(self, policy: Any, actor: Any, pose_source: str = "predicted", init_key: str = "is_init",
+                 bodies: dict[str, int] | None = None):
         super().__init__()
         if keys.POSE_STAGE not in actor.module:
             raise ValueError("OracleFedPolicy needs a policy with an object-pose readout (trained with "
@@ -87,6 +112,11 @@ class OracleFedPolicy(TensorDictModuleBase):
         if pose_source not in POSE_SOURCES:
             raise ValueError(f"pose_source={pose_source!r} is invalid: expected one of {POSE_SOURCES}")
         self.policy, self.actor, self.pose_source, self.init_key = policy, actor, pose_source, init_key
+        P = actor.config.object_pose_dim
+        bad = {b: i for b, i in (bodies or {}).items() if not 0 <= i <= P - 3}
+        if bad:
+            raise ValueError(f"bodies={bad} is invalid: expected offsets of x, y, z inside the {P}-entry pose")
+        self.bodies = dict(bodies or {})
         self.in_keys = list(getattr(policy, "in_keys", actor.in_keys))
         self.out_keys = list(getattr(policy, "out_keys", actor.out_keys))
         self.rows: list[ReadoutStep] = []
@@ -109,8 +139,12 @@ class OracleFedPolicy(TensorDictModuleBase):
             raise ValueError(f"the actor ran on {flat.shape[0]} of {self._true.shape[0]} envs (a partial replan): "
                              "OracleFedPolicy cannot tell which; run one env, or replan every step (ensembling)")
         true = self._true.float()  # [N, P]
-        error = 100 * (readout.denormalize(flat)[..., :3] - true[..., :3]).norm(dim=-1)  # [N] cm
-        self.rows += [ReadoutStep(s, t, float(e)) for s, t, e in zip(self._seeds, self._t, error.tolist())]
+        pred = readout.denormalize(flat)  # [N, P]
+        error = 100 * (pred[..., :3] - true[..., :3]).norm(dim=-1)  # [N] cm
+        by_body = {b: (100 * (pred[..., i:i + 3] - true[..., i:i + 3]).norm(dim=-1)).tolist()  # {body: [N] cm}
+                   for b, i in self.bodies.items()}
+        self.rows += [ReadoutStep(s, t, float(e), {b: float(v[n]) for b, v in by_body.items()})
+                      for n, (s, t, e) in enumerate(zip(self._seeds, self._t, error.tolist()))]
         if self.pose_source == "privileged":  # the stage's outputs become the true pose (a composed policy reads pose_n)
             state = head_state.reshape(flat.shape[0], -1)[:, :-P]  # [N, S]
             taught = readout.normalize(true).to(state.dtype)  # [N, P]
@@ -153,33 +187,39 @@ def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose
 
     ``env_options`` go to ``make_env`` beside the policy's own (e.g. ``max_episode_steps``). Returns
     ``(records, rows)``: the :class:`~geoalign_rl.evaluation.EpisodeRecord` of each episode and the
-    :class:`ReadoutStep` of each readout call (one per env step and episode with ensembling)."""
+    :class:`ReadoutStep` of each readout call (one per env step and episode with ensembling), with the
+    error of every object of the env's layout in ``by_body``."""
     from geoalign_rl.evaluation import evaluate
     from geoalign_rl.policy.replanning import ReplanningPolicy
     from geoalign_rl.tasks import make_env
 
     if controller is not None and pose_source != "predicted":
         raise ValueError(f"pose_source={pose_source!r} is invalid with a controller: expected 'predicted' (the "
-                         "controller fed the true poses is the oracle policy itself: evaluate it with geoalign eval)")
+                         "controller fed the true poses needs no readout: evaluate it with geoalign eval on the oracle env)")
     chunks = actor if controller is None else ComposedPolicy(actor, controller)
-    fed = OracleFedPolicy(ReplanningPolicy(chunks, replan_every, ensemble_decay=ensemble_decay), actor, pose_source)
+    env = make_env(task, **{**actor.config.env_options(), **env_options, "oracle": True})
     try:
-        env = make_env(task, **{**actor.config.env_options(), **env_options, "oracle": True})
+        S, P = actor.config.state_dim, actor.config.object_pose_dim
+        bodies = pose_bodies(tuple(getattr(env, "state_layout", ()))[S:S + P])
+        fed = OracleFedPolicy(ReplanningPolicy(chunks, replan_every, ensemble_decay=ensemble_decay), actor,
+                              pose_source, bodies=bodies)
         try:
             with torch.inference_mode():
                 records = evaluate(env, fed, num_episodes=episodes, seed=seed, task=task)
         finally:
-            env.close()
+            fed.close()
     finally:
-        fed.close()
+        env.close()
     ran = {r.seed for r in records}  # the collector may start an episode past the last one
     rows = {(row.seed, row.t): row for row in fed.rows if row.seed in ran}  # a step seen twice (the collector's
     return records, list(rows.values())                                     # first call) counts once, the last
 
 
-def format_closed_loop(records, rows, bins=((0, 1), (1, 20), (20, 60), (60, 120), (120, 10**9))) -> str:
+def format_closed_loop(records, rows, bins=((0, 1), (1, 20), (20, 60), (60, 120), (120, 10**9)),
+                       body: str | None = None) -> str:
     """A markdown table: the readout's mean position error (cm) per range of env steps, over the
-    successful and the failed episodes separately.
+    successful and the failed episodes separately; of the first object, or of ``body``
+    (:attr:`ReadoutStep.by_body`).
 
     >>> from geoalign_rl.evaluation import EpisodeRecord
     >>> recs = [EpisodeRecord("t", 0, True, 3, 1.0, 0.1), EpisodeRecord("t", 1, False, 3, 0.0, 0.1)]
@@ -188,7 +228,14 @@ def format_closed_loop(records, rows, bins=((0, 1), (1, 20), (20, 60), (60, 120)
     | --- | ---: | ---: | ---: | ---: |
     | 0 | 2.00 | 1.00 | 3.00 | 2 |
     | 20-59 | 5.00 | - | 5.00 | 1 |
+    >>> print(format_closed_loop(recs, [ReadoutStep(0, 0, 1.0, {"block": 0.5})], body="block").splitlines()[-1])
+    | 0 | 0.50 | 0.50 | - | 1 |
     """
+    if body is not None:
+        missing = sorted({r.seed for r in rows if body not in r.by_body})
+        if missing:
+            known = sorted({b for r in rows for b in r.by_body})
+            raise ValueError(f"body={body!r} is not among the recorded objects {known} (seeds {missing[:5]})")
     success = {r.seed: r.success for r in records}
     lines = ["| env steps | all episodes (cm) | successes (cm) | failures (cm) | readout calls |",
              "| --- | ---: | ---: | ---: | ---: |"]
@@ -196,12 +243,15 @@ def format_closed_loop(records, rows, bins=((0, 1), (1, 20), (20, 60), (60, 120)
     def mean(values):
         return f"{sum(values) / len(values):.2f}" if values else "-"
 
+    def error(r):
+        return r.error_cm if body is None else r.by_body[body]
+
     for lo, hi in bins:
         sel = [r for r in rows if lo <= r.t < hi]
         if not sel:
             continue
         label = f"{lo}" if hi == lo + 1 else (f"{lo}+" if hi >= 10**9 else f"{lo}-{hi - 1}")
-        lines.append(f"| {label} | {mean([r.error_cm for r in sel])} | "
-                     f"{mean([r.error_cm for r in sel if success.get(r.seed)])} | "
-                     f"{mean([r.error_cm for r in sel if not success.get(r.seed)])} | {len(sel)} |")
+        lines.append(f"| {label} | {mean([error(r) for r in sel])} | "
+                     f"{mean([error(r) for r in sel if success.get(r.seed)])} | "
+                     f"{mean([error(r) for r in sel if not success.get(r.seed)])} | {len(sel)} |")
     return "\n".join(lines)

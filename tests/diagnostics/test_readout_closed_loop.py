@@ -86,8 +86,41 @@ def test_closed_loop_on_an_aloha_env():
     assert [r.seed for r in records] == [5, 6]
     assert sorted((r.seed, r.t) for r in rows) == [(s, t) for s in (5, 6) for t in range(4)]
     assert all(r.error_cm > 0 for r in rows)
+    assert all(list(r.by_body) == ["red_box"] and r.by_body["red_box"] == pytest.approx(r.error_cm) for r in rows)
     table = format_closed_loop(records, rows)
     assert "| 0 |" in table and "| 1-19 |" in table
+    assert format_closed_loop(records, rows, body="red_box") == table
+    with pytest.raises(ValueError, match="body='plate' is not among the recorded objects \\['red_box'\\]"):
+        format_closed_loop(records, rows, body="plate")
+
+
+def test_every_object_of_the_layout_is_measured():
+    """A plate task's pose holds the plate (x, y, z) and the block (x, y, z, quaternion, yaw harmonics):
+    each one's error is its own slice's, not the first object's."""
+    from geoalign_rl.diagnostics.readout_closed_loop import pose_bodies
+
+    layout = [f"oracle/plate/joint/{c}" for c in "xyz"] + [f"oracle/block/joint/{c}" for c in "xyz"] + ["oracle/block/joint/qw"]
+    bodies = pose_bodies(layout)
+    assert bodies == {"plate": 0, "block": 3}
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=len(layout), initial_noise="zeros")).eval()
+    actor.stage("pose").readout.fit(torch.randn(50, len(layout)) * 0.1)
+    S = actor.config.state_dim
+    full = torch.randn(S + len(layout))
+    fed = OracleFedPolicy(actor, actor, bodies=bodies)
+    with torch.no_grad():
+        fed(_obs(actor, full.clone()))
+    fed.close()
+    cond = _obs(actor, full[:S].clone())
+    with torch.no_grad():
+        for stage in actor.conditioning_stages():
+            cond = stage(cond)
+    pred = actor.stage("pose").readout.denormalize(cond[keys.OBJECT_POSE_NORMALIZED])
+    (row,) = fed.rows
+    for body, i in bodies.items():
+        assert row.by_body[body] == pytest.approx(float(100 * (pred[i:i + 3] - full[S + i:S + i + 3]).norm()), rel=1e-5)
+    assert row.error_cm == row.by_body["plate"]
+    with pytest.raises(ValueError, match="bodies=\\{'block': 5\\} is invalid"):
+        OracleFedPolicy(actor, actor, bodies={"block": 5})
 
 
 def test_format_groups_by_step_range():
