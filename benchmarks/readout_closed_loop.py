@@ -5,8 +5,11 @@ Runs a policy trained with ``--object-pose-readout`` on an env that also serves 
 ``predicted`` (as deployed) and ``privileged`` (the head reads the true pose instead of its readout).
 Prints per source the success rate with its Wilson 95% interval and the readout's position error per
 range of env steps (:mod:`geoalign_rl.diagnostics.readout_closed_loop`); ``--out DIR`` keeps one JSON
-file per source (the episode records and every readout error). Use validation seeds (the ladder's
-2000+) for choices, the held-out test seeds (1000+) only to report.
+file per source (the episode records and every readout error, per task object). Use validation seeds
+(the ladder's 2000+) for choices, the held-out test seeds (1000+; rung 3: 3000+) only to report. A composed
+policy (`geoalign policy compose`, rung 3) runs as deployed with ``predicted``; with ``privileged`` its
+controller reads the env's true poses through the composition's symmetric yaw: the ceiling of a perfect
+readout.
 
     .venv/bin/python benchmarks/readout_closed_loop.py runs/ladder/rung2p/train_pose_12k/policy \
         --task aloha/transfer_cube --episodes 20 --seed 2000 --ensemble-decay 0.01 --initial-noise zeros \
@@ -26,7 +29,9 @@ from geoalign_rl.policy.config import INITIAL_NOISE
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("ckpt", help="policy directory of a run trained with --object-pose-readout")
+    p.add_argument("ckpt", help="policy directory of a run trained with --object-pose-readout, or a composed policy "
+                   "(geoalign policy compose: with --pose privileged its controller reads the true poses, through the "
+                   "composition's symmetric yaw)")
     p.add_argument("--task", required=True)
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=2000, help="first seed (validation seeds: keep them apart from the test seeds)")
