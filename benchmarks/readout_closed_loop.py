@@ -35,7 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--task", required=True)
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=2000, help="first seed (validation seeds: keep them apart from the test seeds)")
-    p.add_argument("--pose", nargs="+", default=["predicted", "privileged"], choices=("predicted", "privileged"))
+    p.add_argument("--pose", nargs="+", default=None, choices=("predicted", "privileged"),
+                   help="default: both (with --controller: predicted)")
+    p.add_argument("--max-episode-steps", type=int, default=None, help="default: the task's budget")
     p.add_argument("--ensemble-decay", type=float, default=None, help="ACT temporal ensembling (default: the policy's)")
     p.add_argument("--replan-every", type=int, default=None, help="default: the policy's")
     p.add_argument("--initial-noise", choices=INITIAL_NOISE, default=None, help="default: the policy's")
@@ -46,6 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes {args.episodes} is invalid: expected at least 1")
+    if args.pose is None:
+        args.pose = ["predicted"] if args.controller else ["predicted", "privileged"]
+    if args.controller and args.pose != ["predicted"]:
+        p.error(f"--pose {' '.join(args.pose)} is invalid with --controller: expected --pose predicted (the controller fed "
+                "the true poses: a composed checkpoint, `geoalign policy compose`, with --pose privileged)")
 
     import torch
 
@@ -59,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     actor.set_inference(initial_noise=args.initial_noise)
     controller = None
     if args.controller:
-        controller = load_policy(args.controller)
+        controller = load_policy(args.controller, single="--controller")
         controller.eval()
         controller.set_inference(initial_noise=args.initial_noise)
     if args.out:
@@ -68,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         records, rows = closed_loop_readout(actor, args.task, episodes=args.episodes, seed=args.seed, pose_source=source,
                                             ensemble_decay=args.ensemble_decay, replan_every=args.replan_every,
-                                            controller=controller)
+                                            controller=controller,
+                                            **({"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}))
         wall = time.perf_counter() - t0
         k, n = sum(r.success for r in records), len(records)
         lo, hi = wilson_interval(k, n)

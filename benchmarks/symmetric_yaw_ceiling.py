@@ -80,22 +80,38 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1:
         p.error(f"--episodes {args.episodes} is invalid: expected at least 1")
 
+    from geoalign_rl.config import ConfigError
     from geoalign_rl.evaluation import evaluate
-    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.policy.checkpoint import demo_seed_overlap, load_policy, read_demo_seeds
     from geoalign_rl.policy.replanning import ReplanningPolicy
     from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
     from geoalign_rl.reporting.wilson import wilson_interval
     from geoalign_rl.tasks import make_env
 
     torch.set_num_threads(args.threads)
-    controller = load_policy(args.controller, single="the symmetric-yaw ceiling").eval()
-    if not controller.config.oracle_state:
-        p.error(f"{args.controller} does not read the oracle state: expected a rung-1 state-only policy")
+    try:
+        controller = load_policy(args.controller, single="the symmetric-yaw ceiling").eval()
+        seeds = read_demo_seeds(args.controller)
+    except (ConfigError, FileNotFoundError, ValueError) as e:
+        p.error(f"{args.controller}: {e}")
+    if not controller.config.oracle_state or controller.config.oracle_tcp:
+        p.error(f"{args.controller} reads oracle_state={controller.config.oracle_state}, oracle_tcp="
+                f"{controller.config.oracle_tcp}: expected a rung-1 state-only policy without TCP entries (one a "
+                "composed policy can use)")
+    if seeds is not None and args.task not in seeds:
+        p.error(f"{args.controller} was trained on {sorted(seeds)}: expected a controller of --task {args.task}")
+    overlap = demo_seed_overlap(seeds[args.task], args.seed, args.episodes, args.task) if seeds else None
+    if overlap:
+        p.error(f"{overlap}: expected seeds no demonstration used (the ladder's validation seeds 2000+)")
     options = dict(controller.config.env_options())
     if args.max_episode_steps:
         options["max_episode_steps"] = args.max_episode_steps
     env = make_env(args.task, **options)
     try:
+        try:
+            controller.config.check_env(env)
+        except ConfigError as e:
+            p.error(f"{args.controller} does not fit {args.task}'s oracle env: {e}")
         layout = tuple(env.state_layout)
         orders = dict(getattr(env, "oracle_yaw_symmetry", {}) or {})
         if not orders:

@@ -48,6 +48,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from geoalign_rl import keys
 from geoalign_rl.policy.composed_policy import ComposedPolicy
+from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
 
 __all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutStep", "closed_loop_readout", "pose_bodies",
            "format_closed_loop"]
@@ -63,7 +64,7 @@ class ReadoutStep:
     seed: int
     t: int
     error_cm: float
-    by_body: dict[str, float] = field(default_factory=dict)
+    by_body: dict[str, float] = field(default_factory=dict, hash=False)
 
 
 def pose_bodies(pose_layout) -> dict[str, int]:
@@ -183,7 +184,9 @@ def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose
     """Evaluates ``actor`` on ``task`` (seeds ``seed ..``) with the env's true poses beside it.
 
     With ``controller`` (a state-only oracle policy) the chunks come from it, fed the actor's predicted
-    poses (:class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`); ``pose_source`` must then be ``"predicted"``.
+    poses (:class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`, with the env's symmetric yaws made
+    consistent as ``geoalign policy compose`` does); ``pose_source`` must then be ``"predicted"``. A composed
+    ``actor`` (a checkpoint of ``geoalign policy compose``) runs as it is, with either source.
 
     ``env_options`` go to ``make_env`` beside the policy's own (e.g. ``max_episode_steps``). Returns
     ``(records, rows)``: the :class:`~geoalign_rl.evaluation.EpisodeRecord` of each episode and the
@@ -195,12 +198,17 @@ def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose
 
     if controller is not None and pose_source != "predicted":
         raise ValueError(f"pose_source={pose_source!r} is invalid with a controller: expected 'predicted' (the "
-                         "controller fed the true poses needs no readout: evaluate it with geoalign eval on the oracle env)")
-    chunks = actor if controller is None else ComposedPolicy(actor, controller)
+                         "controller fed the true poses: a composed checkpoint with pose_source='privileged', or "
+                         "benchmarks/symmetric_yaw_ceiling.py)")
     env = make_env(task, **{**actor.config.env_options(), **env_options, "oracle": True})
     try:
         S, P = actor.config.state_dim, actor.config.object_pose_dim
-        bodies = pose_bodies(tuple(getattr(env, "state_layout", ()))[S:S + P])
+        layout = tuple(getattr(env, "state_layout", ()))[S:S + P]
+        bodies = pose_bodies(layout)
+        chunks = actor
+        if controller is not None:  # as `geoalign policy compose` builds it: the env's symmetric yaws
+            orders = dict(getattr(env, "oracle_yaw_symmetry", {}) or {})
+            chunks = ComposedPolicy(actor, controller, SymmetricYaw(layout, orders) if orders else None)
         fed = OracleFedPolicy(ReplanningPolicy(chunks, replan_every, ensemble_decay=ensemble_decay), actor,
                               pose_source, bodies=bodies)
         try:

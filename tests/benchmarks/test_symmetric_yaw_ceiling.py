@@ -32,11 +32,32 @@ def test_the_controller_reads_the_rewritten_yaw_and_the_env_state_is_kept(benchm
     fed = script.SymmetricYawFed(Controller(), SymmetricYaw(layout, {"b": 4}), start=1)
     state = torch.tensor([7.0, math.cos(yaw), math.sin(yaw), math.cos(4 * yaw), math.sin(4 * yaw)])
     td = TensorDict({keys.STATE: state.clone()}, [])
-    fed(td)
+    assert fed(td)[keys.ACTION_CHUNK].shape == (2, 3)
     assert torch.equal(td[keys.STATE], state)  # given back as the env served it
     (read,) = seen
     assert read[0] == 7.0  # the joint state passes
     assert read[1:3].tolist() == pytest.approx([math.cos(0.3), math.sin(0.3)], abs=1e-6)  # the canonical yaw
+
+
+def test_only_the_symmetric_source_rewrites(benchmark_script, monkeypatch, capsys):
+    script = benchmark_script("symmetric_yaw_ceiling")
+    calls = []
+    forward = script.SymmetricYawFed.forward
+    monkeypatch.setattr(script.SymmetricYawFed, "forward", lambda self, td: calls.append(1) or forward(self, td))
+    common = ["--task", "aloha/plate_top", "--episodes", "1", "--seed", "2000", "--max-episode-steps", "2"]
+    assert script.main([PLATE_TOP, *common, "--sources", "true"]) == 0 and not calls
+    assert script.main([PLATE_TOP, *common, "--sources", "symmetric"]) == 0 and calls
+
+
+def test_a_controller_of_another_task_or_its_own_seeds_are_refused(benchmark_script, capsys):
+    script = benchmark_script("symmetric_yaw_ceiling")
+    bottle = PLATE_TOP.replace("plate_top", "transparent_bottle")
+    with pytest.raises(SystemExit):
+        script.main([bottle, "--task", "aloha/plate_top", "--episodes", "1"])
+    assert "expected a controller of --task aloha/plate_top" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        script.main([PLATE_TOP, "--task", "aloha/plate_top", "--episodes", "5", "--seed", "0"])
+    assert "seeds 0-4 of aloha/plate_top include 5 seeds of the policy's demonstrations" in capsys.readouterr().err
 
 
 def test_both_sources_run_on_the_oracle_env(benchmark_script, tmp_path, capsys):
@@ -49,8 +70,8 @@ def test_both_sources_run_on_the_oracle_env(benchmark_script, tmp_path, capsys):
     assert [r["seed"] for r in json.loads((tmp_path / "symmetric.json").read_text())["records"]] == [2000]
 
 
-def test_a_task_without_symmetric_bodies_is_a_one_line_error(benchmark_script, capsys):
+def test_a_task_the_controller_was_not_trained_on_is_a_one_line_error(benchmark_script, capsys):
     script = benchmark_script("symmetric_yaw_ceiling")
     with pytest.raises(SystemExit):
         script.main([PLATE_TOP, "--task", "aloha/transfer_cube", "--episodes", "1"])
-    assert "has no body seen modulo a turn" in capsys.readouterr().err
+    assert "expected a controller of --task aloha/transfer_cube" in capsys.readouterr().err
