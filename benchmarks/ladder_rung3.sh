@@ -4,7 +4,7 @@
 # trained on demonstrations with images, composed with that task's rung-1 DART controller
 # (benchmarks/ladder_policies/TASK, a state-only oracle policy), refined by readout DAgger on the composed
 # policy's own rollouts (the simulator labels every frame with the true poses), and the composition is
-# evaluated with `geoalign eval` on 50 held-out test seeds. The recipe is rung 2's transfer_cube recipe
+# evaluated with `geoalign eval` on 50 held-out test seeds (3050-3099). The recipe is rung 2's transfer_cube recipe
 # (geoalign_rl/pretrained.py, transfer_cube_perception_control) with its head replaced by the controller.
 #
 #   bash benchmarks/ladder_rung3.sh ROOT [TASK ...]     (default: the 8 geometry tasks, one after the other)
@@ -15,8 +15,9 @@
 #   MAX_STEPS=96 ...        env steps of each DAgger rollout (the reach and the grasp, where the readout matters)
 #   ROLLOUTS=150 ...        rollouts per DAgger round
 #   CONTROLLERS=DIR ...     where the controllers are (default benchmarks/ladder_policies)
-#   TEST_SEED=3000 ...      first of the 50 test seeds (no demonstration, rollout or choice used 3000-3049;
-#                           the rollouts use seeds 4000-4299 and the start frames 10000-11999)
+#   TEST_SEED=3050 ...      first of the 50 test seeds (no demonstration, rollout or choice used 3050-3099:
+#                           the shipped controllers were kept for their score on 3000-3049; the rollouts use
+#                           seeds 4000-4299 and the start frames 10000-11999)
 #   SKIP_TEST=1 ...         stop before the test evaluation (e.g. to validate on seeds 2000-2049 first)
 #
 # Every stage resumes when rerun (collection and rollouts skip recorded seeds, trainings resume from their
@@ -36,7 +37,7 @@ STARTS=${STARTS:-2000}
 MAX_STEPS=${MAX_STEPS:-96}
 ROLLOUTS=${ROLLOUTS:-150}
 CONTROLLERS=${CONTROLLERS:-benchmarks/ladder_policies}
-TEST_SEED=${TEST_SEED:-3000}
+TEST_SEED=${TEST_SEED:-3050}
 ENS=(--ensemble-decay 0.01 --initial-noise zeros)  # ACT temporal ensembling, the flow from zeros (rung 1's)
 # the reader: a keypoint readout beside a head that reads no image, taught on the true poses (the head is
 # not used by the composition; it costs a quarter of an image head's step)
