@@ -14,6 +14,8 @@
 #   STARTS=2000 ...         start frames (one env step each, seeds 10000..)
 #   MAX_STEPS=96 ...        env steps of each DAgger rollout (the reach and the grasp, where the readout matters)
 #   ROLLOUTS=150 ...        rollouts per DAgger round
+#   CAMERA_ZOOM="cam_high=2" ...  cameras rendered zoomed in (demos collect --camera-zoom; the reader, its rollouts
+#                           and its evaluation keep that zoom; default: none)
 #   CONTROLLERS=DIR ...     where the controllers are (default benchmarks/ladder_policies)
 #   TEST_SEED=3050 ...      first of the 50 test seeds (no demonstration, rollout or choice used 3050-3099:
 #                           the shipped controllers were kept for their score on 3000-3049; the rollouts use
@@ -37,6 +39,8 @@ STARTS=${STARTS:-2000}
 MAX_STEPS=${MAX_STEPS:-96}
 ROLLOUTS=${ROLLOUTS:-150}
 CONTROLLERS=${CONTROLLERS:-benchmarks/ladder_policies}
+ZOOM=()
+[ -z "${CAMERA_ZOOM:-}" ] || read -r -a ZOOM <<< "--camera-zoom $CAMERA_ZOOM"
 TEST_SEED=${TEST_SEED:-3050}
 ENS=(--ensemble-decay 0.01 --initial-noise zeros)  # ACT temporal ensembling, the flow from zeros (rung 1's)
 # the reader: a keypoint readout beside a head that reads no image, taught on the true poses (the head is
@@ -59,7 +63,7 @@ for t in "${TASKS[@]}"; do
   D=$ROOT/demos/$t
   W=$ROOT/$t
   $GEOALIGN demos collect --task "aloha/$t" --num "$NUM" --seed 0 --cameras cam_high cam_right_wrist --image-size 112 \
-      --oracle --out "$D"
+      --oracle ${ZOOM[@]+"${ZOOM[@]}"} --out "$D"
   $GEOALIGN --threads 1 train --demos "$D" --out "$W/run" --steps "$STEPS" "${READER[@]}" --pose-readout-lr-scale 3
   compose "$W/run/policy" "$W/composed_0"
   # the start frames (the readout's first look decides the reach) and the composed policy's own rollouts

@@ -67,7 +67,7 @@ from geoalign_rl.config import check
 from geoalign_rl.envs.mujoco import MujocoConfig, MujocoEnv, import_mujoco
 
 __all__ = ["AlohaConfig", "AlohaEnv", "ALOHA_CAMERAS", "ALOHA_STATE_LAYOUT", "CONTROL_MODES", "ORACLE_COORDINATES",
-           "TCP_OFFSET", "aloha_assets_dir", "tcp_position"]
+           "TCP_OFFSET", "aloha_assets_dir", "pose_bodies", "tcp_position"]
 
 # The paper's three views -> gym-aloha's camera names.
 ALOHA_CAMERAS = {"cam_high": "top", "cam_left_wrist": "left_wrist", "cam_right_wrist": "right_wrist"}
@@ -93,6 +93,25 @@ TCP_OFFSET = 0.135
 # surface (z = 0), the slab's footprint (x +-0.61 m, y 0.6 +-0.38 m), 30 cm deep.
 TABLE_BASE_DEPTH = 0.005
 TABLE_BASE_HALF_SIZE = (0.6096, 0.381, 0.15)
+
+
+def pose_bodies(pose_layout) -> dict[str, int]:
+    """``{body: offset of its x}`` in a pose vector laid out as ``pose_layout`` (an oracle env's
+    ``state_layout`` after the joint state: ``oracle/<joint>/<coordinate>``, the body named without its
+    ``/joint`` or ``_joint``), for the bodies whose ``x, y, z`` follow each other.
+
+    >>> pose_bodies(["oracle/plate/joint/x", "oracle/plate/joint/y", "oracle/plate/joint/z",
+    ...              "oracle/block/joint/x", "oracle/block/joint/y", "oracle/block/joint/z", "oracle/block/joint/qw"])
+    {'plate': 0, 'block': 3}
+    """
+    names = list(pose_layout)
+    out = {}
+    for i, name in enumerate(names[:-2]):
+        stem = name.rsplit("/", 1)[0]
+        if name.endswith("/x") and names[i + 1] == stem + "/y" and names[i + 2] == stem + "/z":
+            body = stem.removeprefix("oracle/").removesuffix("/joint").removesuffix("_joint")
+            out[body] = i
+    return out
 
 
 def aloha_assets_dir() -> Path:

@@ -45,14 +45,15 @@ def bright_square_batch(n, generator, low, high, size=32):
 
 
 def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "cam_right_wrist"),
-                             task="aloha/plate_top", oracle_dims=0, state_dim=14, action_dim=14, oracle_tcp=False):
+                             task="aloha/plate_top", oracle_dims=0, state_dim=14, action_dim=14, oracle_tcp=False,
+                             metadata=None):
     """Writes random ALOHA-shaped episodes (14-D state and action, 28x28 uint8 cameras) to a store at ``root``
     (another robot's with ``state_dim``, ``action_dim``: ManiSkill's Panda has 16 and 7).
 
     With the tiny policy's horizon 16 most of their chunks are padded, which the training tests rely on.
     ``oracle_dims > 0``: the state has that many more (random) entries and the store says it was collected
     with ``--oracle``, as ``demos collect --oracle`` records the objects' poses (and ``--oracle-tcp`` with
-    ``oracle_tcp``).
+    ``oracle_tcp``). ``metadata``: the collection record instead (e.g. ``{"rollouts": {...}}``).
     """
     from tensordict import TensorDict
 
@@ -60,7 +61,8 @@ def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "ca
     from geoalign_rl.demos import DemoWriter
 
     g = torch.Generator().manual_seed(0)
-    metadata = {"collect": {"oracle": True, **({"oracle_tcp": True} if oracle_tcp else {})}} if oracle_dims else None
+    if metadata is None and oracle_dims:
+        metadata = {"collect": {"oracle": True, **({"oracle_tcp": True} if oracle_tcp else {})}}
     with DemoWriter(root, metadata=metadata) as writer:
         for seed, T in enumerate(lengths):
             frames = {keys.STATE: torch.randn(T, state_dim + oracle_dims, generator=g),

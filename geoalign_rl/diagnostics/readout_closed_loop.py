@@ -50,7 +50,7 @@ from geoalign_rl import keys
 from geoalign_rl.policy.composed_policy import ComposedPolicy
 from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
 
-__all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutStep", "closed_loop_readout", "pose_bodies",
+__all__ = ["POSE_SOURCES", "OracleFedPolicy", "ReadoutStep", "closed_loop_readout",
            "format_closed_loop"]
 
 POSE_SOURCES = ("predicted", "privileged")
@@ -67,25 +67,6 @@ class ReadoutStep:
     by_body: dict[str, float] = field(default_factory=dict, hash=False)
 
 
-def pose_bodies(pose_layout) -> dict[str, int]:
-    """``{body: offset of its x}`` in a pose vector laid out as ``pose_layout`` (the oracle env's
-    ``state_layout`` after the joint state: ``oracle/<joint>/<coordinate>``, the body named without its
-    ``/joint`` or ``_joint``), for the bodies whose ``x, y, z`` follow each other.
-
-    >>> pose_bodies(["oracle/plate/joint/x", "oracle/plate/joint/y", "oracle/plate/joint/z",
-    ...              "oracle/block/joint/x", "oracle/block/joint/y", "oracle/block/joint/z", "oracle/block/joint/qw"])
-    {'plate': 0, 'block': 3}
-    """
-    names = list(pose_layout)
-    out = {}
-    for i, name in enumerate(names[:-2]):
-        stem = name.rsplit("/", 1)[0]
-        if name.endswith("/x") and names[i + 1] == stem + "/y" and names[i + 2] == stem + "/z":
-            body = stem.removeprefix("oracle/").removesuffix("/joint").removesuffix("_joint")
-            out[body] = i
-    return out
-
-
 class OracleFedPolicy(TensorDictModuleBase):
     """Runs ``policy`` (built on ``actor``, which has an object-pose readout) on an oracle env.
 
@@ -96,7 +77,7 @@ class OracleFedPolicy(TensorDictModuleBase):
         pose_source: ``"predicted"`` (the head reads the readout, as deployed) or ``"privileged"``
             (the head reads the env's true pose).
         bodies: ``{name: offset of its x in the pose}`` of the objects whose error is recorded
-            (:func:`pose_bodies`); ``None``: the first three entries only, as ``error_cm``.
+            (:func:`geoalign_rl.envs.aloha.pose_bodies`); ``None``: the first three entries only, as ``error_cm``.
 
     The input's :data:`~geoalign_rl.keys.STATE` is ``[state_dim + object_pose_dim]`` (the oracle env's);
     the policy sees ``[state_dim]``, and the full state is put back afterwards. :attr:`rows` collects a
@@ -192,6 +173,7 @@ def closed_loop_readout(actor: Any, task: str, *, episodes: int, seed: int, pose
     ``(records, rows)``: the :class:`~geoalign_rl.evaluation.EpisodeRecord` of each episode and the
     :class:`ReadoutStep` of each readout call (one per env step and episode with ensembling), with the
     error of every object of the env's layout in ``by_body``."""
+    from geoalign_rl.envs.aloha import pose_bodies
     from geoalign_rl.evaluation import evaluate
     from geoalign_rl.policy.replanning import ReplanningPolicy
     from geoalign_rl.tasks import make_env

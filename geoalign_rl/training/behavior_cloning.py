@@ -39,7 +39,7 @@ from geoalign_rl.training.distributed import DistributedContext, policy_activati
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
 __all__ = ["train_policy", "policy_config_for_store", "split_episodes", "held_out_batch", "open_loop_action_error",
-           "export_run_policy", "training_seeds", "split_object_pose", "object_position_error_cm", "readout_only"]
+           "export_run_policy", "training_seeds", "split_object_pose", "object_position_error_cm", "readout_bodies", "readout_only"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -278,10 +278,15 @@ def train_policy(
             index = starts[val_batch[keys.EPISODE]] + val_batch[keys.STEP].reshape(-1)
             val_batch.set(keys.GEP_FEATURES, cache[index.numpy()])
 
+        bodies = readout_bodies(store, config)  # each object's error too: the first is not always the grasped one
+
         def validate(module) -> dict[str, float]:
             out = {"val_action_error": open_loop_action_error(module.actor_network, val_batch)}
             if config.object_pose_dim:
                 out["val_object_position_error_cm"] = object_position_error_cm(module.actor_network, val_batch)
+            for body, offset in bodies.items():
+                out[f"val_position_error_cm_{body}"] = object_position_error_cm(module.actor_network, val_batch,
+                                                                                offset=offset)
             return out
 
     groups = train_config.optimizer_groups(actor.parameter_groups())  # the training config owns the rates
@@ -406,6 +411,10 @@ def _open_pose_demos(pose_demos, pose_share, config, store, feature_cache):
             if mine != theirs:
                 raise ConfigError(f"{path} does not match the demonstrations: {key} is {mine} there, expected "
                                   f"{theirs} (record the rollouts with the policy's cameras, image size and oracle state)")
+        zoom = _store_camera_zoom(pose_store, config.camera_names)
+        if zoom != config.camera_zoom:
+            raise ConfigError(f"{path} does not match the demonstrations: its frames were rendered with camera zoom "
+                              f"{zoom}, expected {config.camera_zoom} (record the rollouts with a policy of this store)")
         if {e.task for e in pose_store.episodes} - {e.task for e in store.episodes}:
             raise ConfigError(f"{path} holds tasks {sorted({e.task for e in pose_store.episodes})}: expected "
                               f"those of the demonstrations, {sorted({e.task for e in store.episodes})}")
@@ -463,8 +472,10 @@ def _load_initial_weights(actor, init_from) -> None:
 
 
 def _store_camera_zoom(store: DemoStore, cameras: tuple[str, ...]) -> dict[str, float]:
-    """The zoom its collection recorded for ``cameras`` (``demos collect --camera-zoom``; ``{}``: none)."""
-    zoom = store.manifest.get("collection", {}).get("collect", {}).get("camera_zoom") or {}
+    """The zoom its collection recorded for ``cameras`` (``demos collect --camera-zoom``, or the policy's
+    for rollouts, ``record_rollouts``; ``{}``: none)."""
+    collection = store.manifest.get("collection", {})
+    zoom = (collection["rollouts"] if "rollouts" in collection else collection.get("collect", {})).get("camera_zoom") or {}
     return {c: float(z) for c, z in zoom.items() if c in cameras}
 
 
@@ -575,17 +586,43 @@ def readout_only(batch: TensorDictBase) -> TensorDictBase:
 
 
 @torch.no_grad()
-def object_position_error_cm(actor, batch: TensorDictBase, reduce: bool = True) -> float | torch.Tensor:
-    """Mean distance (cm) between the readout's predicted and the true position of the first task object
-    (the pose's first three entries, ``x, y, z`` in metres in ALOHA's oracle layout) over ``batch``
-    (``reduce=False``: the distance of each sample, ``[*B]``)."""
+def object_position_error_cm(actor, batch: TensorDictBase, reduce: bool = True,
+                             offset: int = 0) -> float | torch.Tensor:
+    """Mean distance (cm) between the readout's predicted and the true position of one task object over
+    ``batch`` (``reduce=False``: the distance of each sample, ``[*B]``): the pose's entries ``offset ..
+    offset + 2``, ``x, y, z`` in metres in ALOHA's oracle layout (``offset=0``: the first object;
+    :func:`readout_bodies` gives each object's)."""
     td = batch.exclude(keys.ACTION_CHUNK, keys.OBJECT_POSE)
     for stage in actor.conditioning_stages():
         td = stage(td)
     readout = actor.stage(keys.POSE_STAGE).readout
-    pred = readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))[..., :3]  # [*B, 3]
-    error = 100 * (pred - batch.get(keys.OBJECT_POSE)[..., :3]).norm(dim=-1)  # [*B]
+    xyz = slice(offset, offset + 3)
+    pred = readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))[..., xyz]  # [*B, 3]
+    error = 100 * (pred - batch.get(keys.OBJECT_POSE)[..., xyz]).norm(dim=-1)  # [*B]
     return float(error.mean()) if reduce else error
+
+
+def readout_bodies(store, config) -> dict[str, int]:
+    """``{object: offset of its x in the object pose}`` for a policy with an object-pose readout trained on
+    ``store``, from the oracle state layout of the store's task (:func:`geoalign_rl.envs.aloha.pose_bodies`);
+    ``{}`` when there is no readout or the store holds other than one ALOHA task (no layout to name them)."""
+    tasks = {e.task for e in store.episodes}
+    if not config.object_pose_dim or len(tasks) != 1 or not next(iter(tasks)).startswith("aloha/"):
+        return {}
+    from geoalign_rl.envs.aloha import pose_bodies
+    from geoalign_rl.tasks import make_env
+
+    oracle_tcp = bool(store.manifest.get("collection", {}).get("collect", {}).get("oracle_tcp"))
+    env = make_env(next(iter(tasks)), oracle=True, oracle_tcp=oracle_tcp, cameras=(), depth=False)
+    try:
+        layout = tuple(env.state_layout)[config.state_dim:]
+    finally:
+        env.close()
+    if len(layout) != config.object_pose_dim:  # a store of another layout: no names rather than wrong ones
+        log.warning("the oracle layout of %s has %d pose entries, the readout %d: no per-object errors",
+                    next(iter(tasks)), len(layout), config.object_pose_dim)
+        return {}
+    return pose_bodies(layout)
 
 
 def held_out_batch(store, config, episodes: list[int], frames: int = 256) -> TensorDictBase:

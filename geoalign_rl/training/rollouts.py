@@ -118,6 +118,9 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
                           "pose_source": pose_source,
                           "ensemble_decay": None if chunks.ensemble is None else chunks.ensemble.decay,
                           "replan_every": chunks.replan_every, "initial_noise": actor.config.initial_noise,
+                          # the frames' zoom (the policy's), which training checks: only when there is one, so
+                          # unzoomed stores recorded before it was pinned resume
+                          **({"camera_zoom": dict(actor.config.camera_zoom)} if actor.config.camera_zoom else {}),
                           "env_options": {k: v for k, v in sorted(env_options.items())}})
     out = Path(out)
     env = None
@@ -159,6 +162,7 @@ class _JointStateView:
 
     def __init__(self, env: Any, state_dim: int):
         self.camera_names, self.image_size, self.action_dim = env.camera_names, env.image_size, env.action_dim
+        self.camera_zoom = dict(getattr(env, "camera_zoom", {}))
         self.state_layout = list(env.state_layout)[:state_dim]
 
 

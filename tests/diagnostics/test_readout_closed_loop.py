@@ -97,7 +97,7 @@ def test_closed_loop_on_an_aloha_env():
 def test_every_object_of_the_layout_is_measured():
     """A plate task's pose holds the plate (x, y, z) and the block (x, y, z, quaternion, yaw harmonics):
     each one's error is its own slice's, not the first object's."""
-    from geoalign_rl.diagnostics.readout_closed_loop import pose_bodies
+    from geoalign_rl.envs.aloha import pose_bodies
 
     layout = [f"oracle/plate/joint/{c}" for c in "xyz"] + [f"oracle/block/joint/{c}" for c in "xyz"] + ["oracle/block/joint/qw"]
     bodies = pose_bodies(layout)

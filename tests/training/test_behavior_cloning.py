@@ -178,6 +178,7 @@ def test_an_object_pose_readout_trains_on_the_oracle_entries_and_evaluates_witho
     assert (metrics / "loss_pose.csv").is_file() and (metrics / "loss_flow.csv").is_file()
     rows = [line.split(",") for line in (metrics / "val_object_position_error_cm.csv").read_text().split()]
     assert [int(float(r[0])) for r in rows] == [2, 4] and all(float(r[1]) > 0 for r in rows)
+    assert not list(metrics.glob("val_position_error_cm_*"))  # 13 entries are not plate_top's layout: no names
     actor = load_policy(policy_dir)
     assert actor.config.object_pose_dim == 13 and "pose" in actor.module.keys()
     readout = actor.stage("pose").readout
@@ -187,6 +188,25 @@ def test_an_object_pose_readout_trains_on_the_oracle_entries_and_evaluates_witho
     assert main(["eval", "--ckpt", str(policy_dir), "--task", "aloha/plate_top", "--episodes", "1", "--seed", "10",
                  "--max-steps", "3", "--out", str(out)]) == 0
     assert "| rgb_only |" in (out / "results.md").read_text()
+
+
+def test_readout_training_logs_each_objects_error(tmp_path):
+    """With the task's oracle layout (plate_top: the plate's x y z, then the block's 13 entries) each object's
+    held-out position error is logged by name; the first one is the plate's, as the older metric."""
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store, readout_bodies
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=16)
+    cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
+    assert readout_bodies(DemoStore(root), cfg) == {"plate": 0, "block": 3}
+    train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1, val_episodes=1, val_every=2)
+    train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False)
+    metrics = tmp_path / "run" / "scalars"
+    plate, block, first = ([float(v) for v in (metrics / f"{name}.csv").read_text().split()[-1].split(",")]
+                           for name in ("val_position_error_cm_plate", "val_position_error_cm_block",
+                                        "val_object_position_error_cm"))
+    assert plate == first and block[0] == 2 and block[1] > 0 and block != plate
 
 
 def _readout_setup(tmp_path):
@@ -260,6 +280,9 @@ def test_training_mixes_a_rollout_store_into_each_batch(tmp_path):
     refused("without an object-pose readout", cfg=oracle_policy, pose_demos=rollouts, pose_share=0.25)
     other = write_aloha_shaped_store(tmp_path / "other", lengths=(4,), oracle_dims=12)
     refused("does not match the demonstrations: observation/state", pose_demos=other, pose_share=0.25)
+    zoomed = write_aloha_shaped_store(tmp_path / "zoomed", lengths=(4,), oracle_dims=13,  # a zoomed policy's rollouts
+                                      metadata={"rollouts": {"camera_zoom": {"cam_high": 2.0}}})
+    refused(r"rendered with camera zoom \{'cam_high': 2\.0\}, expected \{\}", pose_demos=zoomed, pose_share=0.25)
     assert not (tmp_path / "refused" / "run.json").exists()
 
 

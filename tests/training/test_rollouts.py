@@ -85,3 +85,12 @@ def test_a_maniskill_readout_policys_rollouts_hold_the_true_cube_and_target(tmp_
     assert bool((cube[:, 2] > 0.015).all()) and bool((cube[:, :2].abs() <= 0.1 + 1e-4).all())  # on the table
     torch.testing.assert_close(goal[:, 1], cube[:, 1], atol=1e-4, rtol=0)  # PushCube: the target beside the cube
     assert bool((goal[:, 0] - cube[:, 0] > 0.1).all())
+
+
+def test_a_zoomed_policys_rollouts_record_its_zoom(tmp_path):
+    """The frames' zoom is the policy's; the store says so, and training on it checks it (behavior_cloning)."""
+    actor = _actor(object_pose_dim=13, camera_zoom={"cam_high": 2.0})
+    record_rollouts(actor, "aloha/transfer_cube", tmp_path / "r", seeds=[0], max_episode_steps=2)
+    assert DemoStore(tmp_path / "r").manifest["collection"]["rollouts"]["camera_zoom"] == {"cam_high": 2.0}
+    record_rollouts(_actor(object_pose_dim=13), "aloha/transfer_cube", tmp_path / "plain", seeds=[0], max_episode_steps=2)
+    assert "camera_zoom" not in DemoStore(tmp_path / "plain").manifest["collection"]["rollouts"]  # as before
