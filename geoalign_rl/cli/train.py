@@ -67,6 +67,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pose-readout-lr-scale", type=float, metavar="X",
                    help="with --pose-readout keypoints: the readout learns at --lr times this (default 1), e.g. a "
                    "fresh readout on a policy loaded with --init-from")
+    p.add_argument("--pose-mask-symmetric-yaw", action="store_true", default=None,
+                   help="with --object-pose-readout on an ALOHA task with a body seen modulo a turn (the plate tasks' "
+                   "block): its loss leaves out the entries no image can tell (the quaternion, cos/sin of 1 and 2 yaw), "
+                   "which `geoalign policy compose` rewrites from the 4-fold harmonic; for a reader composed with a "
+                   "controller")
     p.add_argument("--no-head-images", action="store_true",
                    help="with --pose-readout keypoints and --variant rgb_only: the action head reads no image token, "
                    "only the instruction, the joint state and the readout's poses (perception, then control; "
@@ -113,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
     given = (("steps", args.steps), ("batch_size", args.batch_size), ("seed", args.seed), ("strategy", args.strategy),
              ("grad_accum", args.grad_accum), ("precision", args.precision), ("ckpt_every", args.ckpt_every),
              ("lr", args.lr), ("ema_decay", args.ema_decay), ("val_episodes", args.val_episodes),
-             ("val_every", args.val_every), ("pose_readout_lr_scale", args.pose_readout_lr_scale))
+             ("val_every", args.val_every), ("pose_readout_lr_scale", args.pose_readout_lr_scale),
+             ("pose_mask_symmetric_yaw", args.pose_mask_symmetric_yaw))
     train_config = TrainConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     policy_overrides = {k: v for k, v in (("gep_checkpoint", args.gep_checkpoint),
                                           ("gep_base_checkpoint", args.gep_base_checkpoint),

@@ -41,6 +41,7 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -71,6 +72,8 @@ class FlowMatchingLoss(LossModule):
         generator: optional ``torch.Generator`` for the noise and the flow times (reproducible runs).
         pose_weight: weight of ``loss_pose``, the object-pose readout's regression on the batch's
             :data:`~geoalign_rl.keys.OBJECT_POSE` (normalized MSE; only for an actor with the readout).
+        pose_ignore: pose entries left out of ``loss_pose`` (its mean is over the others), e.g. the ones an
+            image cannot tell (:meth:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw.unobservable`).
     """
 
     @dataclass
@@ -91,15 +94,26 @@ class FlowMatchingLoss(LossModule):
     default_keys = _AcceptedKeys
     out_keys = ["loss_flow"]  # and "loss_pose" for an actor with an object-pose readout (set per instance)
 
-    def __init__(self, actor: GeoAlignActor, *, generator: torch.Generator | None = None, pose_weight: float = 1.0):
+    def __init__(self, actor: GeoAlignActor, *, generator: torch.Generator | None = None, pose_weight: float = 1.0,
+                 pose_ignore: Sequence[int] = ()):
         super().__init__()
         if not isinstance(actor, GeoAlignActor):
             raise TypeError(f"FlowMatchingLoss needs a GeoAlignActor from make_policy, got {type(actor).__name__}")
         if not (isinstance(pose_weight, (int, float)) and pose_weight >= 0):
             raise ValueError(f"pose_weight={pose_weight!r} is invalid: expected a weight >= 0")
+        P = actor.config.object_pose_dim
+        ignore = sorted({int(i) for i in pose_ignore})
+        if ignore and not (0 <= ignore[0] and ignore[-1] < P and len(ignore) < P):
+            raise ValueError(f"pose_ignore={list(pose_ignore)} is invalid: expected some of the readout's {P} pose "
+                             "entries (0-based), not all")
         self.actor_network = actor
         self.generator = generator
         self.pose_weight = float(pose_weight)
+        # [P] 1 for the entries loss_pose averages, 0 for the ignored ones (None: all; not in the state dict)
+        self._pose_keep = None
+        if ignore:
+            self._pose_keep = torch.ones(P)
+            self._pose_keep[ignore] = 0.0
         if keys.POSE_STAGE in actor.module:
             self.out_keys = ["loss_flow", "loss_pose"]
 
@@ -194,7 +208,10 @@ class FlowMatchingLoss(LossModule):
         target = self._pose_target(batch)
         pred = td.get(keys.OBJECT_POSE_NORMALIZED).float()  # [*B, P]; float32 under autocast too
         target_n = actor.stage(keys.POSE_STAGE).readout.normalize(target)  # [*B, P]
-        return ((pred - target_n) ** 2).mean()
+        if self._pose_keep is None:
+            return ((pred - target_n) ** 2).mean()
+        keep = self._pose_keep.to(pred.device)  # [P]
+        return ((pred - target_n) ** 2 * keep).sum(-1).mean() / keep.sum()
 
     @torch.no_grad()
     def draw_sample_randomness(self, batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:

@@ -62,6 +62,20 @@ class SymmetricYaw(nn.Module):
             harmonics = [(int(m[2]), entries[c], m[1] == "sin") for c in entries if (m := _HARMONIC.match(c))]
             self._bodies.append((n, entries[f"cos{n}yaw"], entries[f"sin{n}yaw"], quat, harmonics))
 
+    def unobservable(self) -> list[int]:
+        """The pose entries an image cannot tell and :meth:`forward` rewrites from the n-fold harmonic alone:
+        each symmetric body's quaternion and its ``cos/sin(k yaw)`` with ``k`` not a multiple of ``n`` (what a
+        readout composed with this rewrite need not learn, ``TrainConfig.pose_mask_symmetric_yaw``).
+
+        >>> SymmetricYaw(("oracle/block/joint/x", "oracle/block/joint/qw", "oracle/block/joint/cos1yaw",
+        ...               "oracle/block/joint/cos4yaw", "oracle/block/joint/sin4yaw"), {"oracle/block/joint": 4}).unobservable()
+        [1, 2]
+        """
+        out = []
+        for n, _, _, quat, harmonics in self._bodies:
+            out += [*quat.values(), *(i for k, i, _ in harmonics if k % n)]
+        return sorted(out)
+
     def forward(self, poses: torch.Tensor) -> torch.Tensor:
         out = poses.clone()  # [*B, P]
         for n, cos_n, sin_n, quat, harmonics in self._bodies:

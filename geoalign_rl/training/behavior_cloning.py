@@ -39,7 +39,8 @@ from geoalign_rl.training.distributed import DistributedContext, policy_activati
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
 __all__ = ["train_policy", "policy_config_for_store", "split_episodes", "held_out_batch", "open_loop_action_error",
-           "export_run_policy", "training_seeds", "split_object_pose", "object_position_error_cm", "readout_bodies", "readout_only"]
+           "export_run_policy", "training_seeds", "split_object_pose", "object_position_error_cm", "readout_bodies",
+           "readout_only", "symmetric_pose_entries"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -264,7 +265,8 @@ def train_policy(
             batch.set(keys.GEP_FEATURES, cache[index.numpy()])
         return batch
 
-    loss = FlowMatchingLoss(actor)
+    loss = FlowMatchingLoss(actor, pose_ignore=symmetric_pose_entries(store, config) if
+                            train_config.pose_mask_symmetric_yaw else ())
 
     def augment(batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:
         for cam in config.camera_names:
@@ -602,6 +604,40 @@ def object_position_error_cm(actor, batch: TensorDictBase, reduce: bool = True,
     return float(error.mean()) if reduce else error
 
 
+def symmetric_pose_entries(store, config) -> list[int]:
+    """The object-pose entries a camera cannot tell for ``store``'s one ALOHA task (its bodies seen modulo a
+    turn: :meth:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw.unobservable` on the oracle layout), which
+    ``TrainConfig.pose_mask_symmetric_yaw`` leaves out of the readout's loss; a :class:`ConfigError` where
+    there is no readout, no such task or no such body."""
+    from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
+
+    tasks = sorted({e.task for e in store.episodes})
+    what = "TrainConfig.pose_mask_symmetric_yaw=True (--pose-mask-symmetric-yaw) is invalid"
+    if not config.object_pose_dim:
+        raise ConfigError(f"{what} for a policy without an object-pose readout: expected --object-pose-readout")
+    if len(tasks) != 1 or not tasks[0].startswith("aloha/"):
+        raise ConfigError(f"{what} for a store of tasks {tasks}: expected one ALOHA task (its oracle layout names "
+                          "the entries)")
+    env = _oracle_env(store, tasks[0])
+    try:
+        layout, orders = tuple(env.state_layout)[config.state_dim:], dict(env.oracle_yaw_symmetry)
+    finally:
+        env.close()
+    if len(layout) != config.object_pose_dim or not orders:
+        raise ConfigError(f"{what} for {tasks[0]}: expected a task with a body seen modulo a turn (yaw_symmetry, "
+                          f"e.g. the plate tasks' block) and its {config.object_pose_dim} pose entries; it has "
+                          f"{len(layout)} and symmetric bodies {sorted(orders)}")
+    return SymmetricYaw(layout, orders).unobservable()
+
+
+def _oracle_env(store, task: str):
+    """``task``'s oracle env as ``store`` was collected (with the TCP entries when it has them), no camera."""
+    from geoalign_rl.tasks import make_env
+
+    oracle_tcp = bool(store.manifest.get("collection", {}).get("collect", {}).get("oracle_tcp"))
+    return make_env(task, oracle=True, oracle_tcp=oracle_tcp, cameras=(), depth=False)
+
+
 def readout_bodies(store, config) -> dict[str, int]:
     """``{object: offset of its x in the object pose}`` for a policy with an object-pose readout trained on
     ``store``, from the oracle state layout of the store's task (:func:`geoalign_rl.envs.aloha.pose_bodies`);
@@ -610,10 +646,8 @@ def readout_bodies(store, config) -> dict[str, int]:
     if not config.object_pose_dim or len(tasks) != 1 or not next(iter(tasks)).startswith("aloha/"):
         return {}
     from geoalign_rl.envs.aloha import pose_bodies
-    from geoalign_rl.tasks import make_env
 
-    oracle_tcp = bool(store.manifest.get("collection", {}).get("collect", {}).get("oracle_tcp"))
-    env = make_env(next(iter(tasks)), oracle=True, oracle_tcp=oracle_tcp, cameras=(), depth=False)
+    env = _oracle_env(store, next(iter(tasks)))
     try:
         layout = tuple(env.state_layout)[config.state_dim:]
     finally:

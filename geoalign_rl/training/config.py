@@ -49,6 +49,12 @@ class TrainConfig(PresetConfig):
     # (train --init-from), and alone on this project's transfer_cube frames it learned at 1e-3 where the
     # loaded head is fine-tuned at 1e-4 (benchmarks/LADDER.md rung 2, "A keypoint readout").
     pose_readout_lr_scale: float = 1.0
+    # The object-pose loss leaves out what a camera cannot tell of a body seen modulo a turn (a cube's
+    # quaternion and its cos/sin(k yaw) with k not a multiple of 4: the task's yaw_symmetry), entries whose
+    # best prediction is an average of the n yaws, no pose, and whose irreducible error only adds noise
+    # to the readout's gradient. For a reader composed with a controller, which rewrites those entries
+    # from the n-fold harmonic (policy.symmetric_yaw; `geoalign policy compose`). False: every entry.
+    pose_mask_symmetric_yaw: bool = False
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
     # Exponential moving average of the weights, exported as the policy when > 0 (0: off; the paper
     # does not say). Diffusion Policy's warm-up: decay_t = min(ema_decay, 1 - (1 + t)^-0.75).
@@ -93,6 +99,8 @@ class TrainConfig(PresetConfig):
         check(self.encoder_lr_scale > 0, "encoder_lr_scale", self.encoder_lr_scale, "a positive multiplier of lr")
         check(self.pose_readout_lr_scale > 0, "pose_readout_lr_scale", self.pose_readout_lr_scale,
               "a positive multiplier of lr")
+        check(isinstance(self.pose_mask_symmetric_yaw, bool), "pose_mask_symmetric_yaw", self.pose_mask_symmetric_yaw,
+              "True or False")
         check(0 <= self.warmup_ratio < 1, "warmup_ratio", self.warmup_ratio, "a fraction in [0, 1)")
         check(self.precision in ("float32", "bfloat16"), "precision", self.precision, "'float32' or 'bfloat16'")
         check(len(self.color_jitter) == 4 and all(v >= 0 for v in self.color_jitter), "color_jitter",
@@ -109,7 +117,7 @@ class TrainConfig(PresetConfig):
 
     # Fields added since checkpoints were first written, with the value older code trained with: a
     # checkpoint that lacks one resumes with it.
-    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"pose_readout_lr_scale": 1.0}
+    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"pose_readout_lr_scale": 1.0, "pose_mask_symmetric_yaw": False}
 
     # Fields that a resumed run may change (world-size-like: they leave the result the same).
     EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("grad_accum", "strategy")

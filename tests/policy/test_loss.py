@@ -157,6 +157,37 @@ def test_an_object_pose_readout_adds_its_regression_on_the_batch_poses():
         loss(td.exclude(keys.OBJECT_POSE))
 
 
+def test_ignored_pose_entries_leave_the_pose_loss():
+    """pose_ignore: loss_pose is the mean over the other entries; the ignored ones' targets change nothing
+    (those a camera cannot tell of a symmetric body, TrainConfig.pose_mask_symmetric_yaw)."""
+    import pytest
+
+    from geoalign_rl.policy.actor import make_policy
+
+    torch.manual_seed(0)
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=5))
+    td = _batch()
+    td[keys.OBJECT_POSE] = torch.randn(4, 5)
+    readout = actor.stage("pose").readout
+    readout.fit(td[keys.OBJECT_POSE])
+    loss = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0), pose_ignore=[1, 3])
+    with torch.no_grad():
+        cond = td.exclude(keys.ACTION_CHUNK, keys.OBJECT_POSE)
+        for stage in actor.conditioning_stages():
+            cond = stage(cond)
+        sq = (cond.get(keys.OBJECT_POSE_NORMALIZED) - readout.normalize(td[keys.OBJECT_POSE])) ** 2  # [4, 5]
+        torch.testing.assert_close(loss(td)["loss_pose"], sq[:, [0, 2, 4]].mean())
+        other = td.clone()
+        other[keys.OBJECT_POSE][:, [1, 3]] += 10.0
+        torch.testing.assert_close(loss(other)["loss_pose"], loss(td)["loss_pose"])
+        other[keys.OBJECT_POSE][:, 0] += 10.0
+        assert loss(other)["loss_pose"] > loss(td)["loss_pose"]
+    assert "_pose_keep" not in str(list(loss.state_dict()))  # checkpoints keep their keys
+    for bad in ([5], [-1], [0, 1, 2, 3, 4]):
+        with pytest.raises(ValueError, match=r"pose_ignore=.* is invalid: expected some of the readout's 5"):
+            FlowMatchingLoss(actor, pose_ignore=bad)
+
+
 def test_a_keypoint_readout_reads_the_images_and_only_its_own_loss_trains_it():
     """pose_readout="keypoints": the pose stage reads the camera images (not the semantic tokens); the
     flow loss leaves its trunk without a gradient and the pose loss leaves the semantic encoder without one."""

@@ -209,6 +209,34 @@ def test_readout_training_logs_each_objects_error(tmp_path):
     assert plate == first and block[0] == 2 and block[1] > 0 and block != plate
 
 
+def test_the_symmetric_yaw_mask_leaves_the_blocks_unobservable_entries_out(tmp_path):
+    """--pose-mask-symmetric-yaw on plate_top: the block's quaternion and cos/sin of 1 and 2 yaw (entries 6-13
+    after the plate's x y z and the block's x y z) leave the readout's loss; refused where there is nothing
+    to mask, in one line, before a run is pinned."""
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store, symmetric_pose_entries
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=16)
+    cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
+    assert symmetric_pose_entries(DemoStore(root), cfg) == list(range(6, 14))
+    train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1)
+    losses = []
+    for name, mask in (("plain", False), ("masked", True)):
+        train_policy(root, tmp_path / name, policy_config=cfg, train_config=train.replace(pose_mask_symmetric_yaw=mask),
+                     show_progress=False)
+        losses.append((tmp_path / name / "scalars" / "loss_pose.csv").read_text().split()[0])
+    assert losses[0] != losses[1]  # the same first batch, another loss
+    cube = write_aloha_shaped_store(tmp_path / "cube", task="aloha/transfer_cube", oracle_dims=13)
+    for store, match in ((cube, "with a body seen modulo a turn"), (root, "without an object-pose readout")):
+        config = (policy_config_for_store(DemoStore(store), "tiny", "rgb_only", object_pose_readout=True)
+                  if store == cube else policy_config_for_store(DemoStore(store), "tiny", "rgb_only"))
+        with pytest.raises(ConfigError, match=r"pose_mask_symmetric_yaw=True \(--pose-mask-symmetric-yaw\) is invalid .*" + match):
+            train_policy(store, tmp_path / "refused", policy_config=config,
+                         train_config=train.replace(pose_mask_symmetric_yaw=True), show_progress=False)
+    assert not (tmp_path / "refused" / "run.json").exists()
+
+
 def _readout_setup(tmp_path):
     from geoalign_rl.demos import DemoStore
     from geoalign_rl.training.behavior_cloning import policy_config_for_store

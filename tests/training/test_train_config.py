@@ -83,12 +83,14 @@ def test_a_run_started_before_the_optimizer_fields_moved_resumes(aloha_shaped_st
     del pinned["policy"]["camera_zoom"]  # older code had no zoom (GeoAlignConfig.ADDED_FIELDS)
     del pinned["policy"]["oracle_tcp"]  # nor TCP entries
     del pinned["train"]["pose_readout_lr_scale"]  # nor this (TrainConfig.ADDED_FIELDS)
+    del pinned["train"]["pose_mask_symmetric_yaw"]  # nor the symmetric-yaw mask
     (run / "run.json").write_text(json.dumps(pinned, indent=2))
     import torch
 
     (last,) = run.rglob("last.pt")  # the checkpoint's own TrainConfig, as older code wrote it
     state = torch.load(last, weights_only=True)
-    state["config"] = json.dumps({k: v for k, v in json.loads(state["config"]).items() if k != "pose_readout_lr_scale"})
+    state["config"] = json.dumps({k: v for k, v in json.loads(state["config"]).items()
+                                  if k not in ("pose_readout_lr_scale", "pose_mask_symmetric_yaw")})
     torch.save(state, last)
     train_policy(aloha_shaped_store, run, policy_config=policy, train_config=_train(),
                  show_progress=False)  # resumes (nothing left to train) instead of refusing other settings
