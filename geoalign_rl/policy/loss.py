@@ -72,8 +72,9 @@ class FlowMatchingLoss(LossModule):
         generator: optional ``torch.Generator`` for the noise and the flow times (reproducible runs).
         pose_weight: weight of ``loss_pose``, the object-pose readout's regression on the batch's
             :data:`~geoalign_rl.keys.OBJECT_POSE` (normalized MSE; only for an actor with the readout).
-        pose_ignore: pose entries left out of ``loss_pose`` (its mean is over the others), e.g. the ones an
-            image cannot tell (:meth:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw.unobservable`).
+        pose_ignore: pose entries left out of ``loss_pose``, e.g. the ones an image cannot tell
+            (:meth:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw.unobservable`); its mean is over the others,
+            so each of them weighs more than without (``loss_pose`` of masked and unmasked runs differ in scale).
     """
 
     @dataclass
@@ -102,18 +103,19 @@ class FlowMatchingLoss(LossModule):
         if not (isinstance(pose_weight, (int, float)) and pose_weight >= 0):
             raise ValueError(f"pose_weight={pose_weight!r} is invalid: expected a weight >= 0")
         P = actor.config.object_pose_dim
-        ignore = sorted({int(i) for i in pose_ignore})
-        if ignore and not (0 <= ignore[0] and ignore[-1] < P and len(ignore) < P):
+        ignore = sorted(set(pose_ignore))
+        if ignore and not (P and all(isinstance(i, int) and not isinstance(i, bool) for i in ignore)
+                           and 0 <= ignore[0] and ignore[-1] < P and len(ignore) < P):
             raise ValueError(f"pose_ignore={list(pose_ignore)} is invalid: expected some of the readout's {P} pose "
-                             "entries (0-based), not all")
+                             "entries (0-based ints), not all" if P else
+                             f"pose_ignore={list(pose_ignore)} is invalid for an actor without an object-pose readout: "
+                             "expected none")
         self.actor_network = actor
         self.generator = generator
         self.pose_weight = float(pose_weight)
-        # [P] 1 for the entries loss_pose averages, 0 for the ignored ones (None: all; not in the state dict)
-        self._pose_keep = None
-        if ignore:
-            self._pose_keep = torch.ones(P)
-            self._pose_keep[ignore] = 0.0
+        # [P] 1 for the entries loss_pose averages, 0 for the ignored ones (None: all); not in the state dict
+        self.register_buffer("_pose_keep", None if not ignore else torch.ones(P).index_fill_(0, torch.tensor(ignore), 0.0),
+                             persistent=False)
         if keys.POSE_STAGE in actor.module:
             self.out_keys = ["loss_flow", "loss_pose"]
 
@@ -210,8 +212,8 @@ class FlowMatchingLoss(LossModule):
         target_n = actor.stage(keys.POSE_STAGE).readout.normalize(target)  # [*B, P]
         if self._pose_keep is None:
             return ((pred - target_n) ** 2).mean()
-        keep = self._pose_keep.to(pred.device)  # [P]
-        return ((pred - target_n) ** 2 * keep).sum(-1).mean() / keep.sum()
+        # the mean over the kept entries: each weighs P / kept as much as without the mask
+        return ((pred - target_n) ** 2 * self._pose_keep).sum(-1).mean() / self._pose_keep.sum()
 
     @torch.no_grad()
     def draw_sample_randomness(self, batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:

@@ -39,8 +39,8 @@ from geoalign_rl.training.distributed import DistributedContext, policy_activati
 from geoalign_rl.training.trainer import Trainer, load_train_state
 
 __all__ = ["train_policy", "policy_config_for_store", "split_episodes", "held_out_batch", "open_loop_action_error",
-           "export_run_policy", "training_seeds", "split_object_pose", "object_position_error_cm", "readout_bodies",
-           "readout_only", "symmetric_pose_entries"]
+           "export_run_policy", "training_seeds", "split_object_pose", "object_position_error_cm", "position_errors_cm",
+           "oracle_pose_layout", "readout_only"]
 
 if TYPE_CHECKING:
     from geoalign_rl.policy.config import GeoAlignConfig
@@ -211,6 +211,23 @@ def train_policy(
         raise ConfigError(f"TrainConfig.pose_readout_lr_scale={train_config.pose_readout_lr_scale!r} is invalid for a "
                           f"policy without a keypoint readout (pose_readout={config.pose_readout!r}, object_pose_dim="
                           f"{config.object_pose_dim}): expected 1.0, or --pose-readout keypoints")
+    pose_layout, no_layout = None, ""  # the readout's entries by name: per-object errors, the symmetric-yaw mask
+    if config.object_pose_dim and (train_config.val_episodes or train_config.pose_mask_symmetric_yaw):
+        try:
+            pose_layout = oracle_pose_layout(store, config)
+        except ConfigError as e:
+            no_layout = str(e)
+    pose_ignore: list[int] = []
+    if train_config.pose_mask_symmetric_yaw:
+        from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
+
+        what = "TrainConfig.pose_mask_symmetric_yaw=True (--pose-mask-symmetric-yaw) is invalid"
+        if pose_layout is None:
+            raise ConfigError(f"{what}: {no_layout or 'the policy has no object-pose readout (expected --object-pose-readout)'}")
+        if not pose_layout[1]:
+            raise ConfigError(f"{what} for {store.episodes[0].task}: it has no body seen modulo a turn (a task's "
+                              "yaw_symmetry, e.g. the plate tasks' block): nothing to mask")
+        pose_ignore = SymmetricYaw(*pose_layout).unobservable()
     ctx = distributed or DistributedContext()
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
@@ -265,8 +282,7 @@ def train_policy(
             batch.set(keys.GEP_FEATURES, cache[index.numpy()])
         return batch
 
-    loss = FlowMatchingLoss(actor, pose_ignore=symmetric_pose_entries(store, config) if
-                            train_config.pose_mask_symmetric_yaw else ())
+    loss = FlowMatchingLoss(actor, pose_ignore=pose_ignore)
 
     def augment(batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:
         for cam in config.camera_names:
@@ -280,15 +296,19 @@ def train_policy(
             index = starts[val_batch[keys.EPISODE]] + val_batch[keys.STEP].reshape(-1)
             val_batch.set(keys.GEP_FEATURES, cache[index.numpy()])
 
-        bodies = readout_bodies(store, config)  # each object's error too: the first is not always the grasped one
+        from geoalign_rl.envs.aloha import pose_bodies
+
+        # each object's error by name too (the first is not always the grasped one), where the layout names them
+        bodies = pose_bodies(pose_layout[0]) if pose_layout else {}
+        if config.object_pose_dim and not bodies and ctx.is_main:
+            log.info("the held-out position error is the first object's only: %s", no_layout or "no body in the layout")
 
         def validate(module) -> dict[str, float]:
             out = {"val_action_error": open_loop_action_error(module.actor_network, val_batch)}
             if config.object_pose_dim:
-                out["val_object_position_error_cm"] = object_position_error_cm(module.actor_network, val_batch)
-            for body, offset in bodies.items():
-                out[f"val_position_error_cm_{body}"] = object_position_error_cm(module.actor_network, val_batch,
-                                                                                offset=offset)
+                errors = position_errors_cm(module.actor_network, val_batch, [0, *bodies.values()]).mean(-1)
+                out["val_object_position_error_cm"] = float(errors[0])
+                out.update({f"val_position_error_cm_{body}": float(e) for body, e in zip(bodies, errors[1:])})
             return out
 
     groups = train_config.optimizer_groups(actor.parameter_groups())  # the training config owns the rates
@@ -416,7 +436,8 @@ def _open_pose_demos(pose_demos, pose_share, config, store, feature_cache):
         zoom = _store_camera_zoom(pose_store, config.camera_names)
         if zoom != config.camera_zoom:
             raise ConfigError(f"{path} does not match the demonstrations: its frames were rendered with camera zoom "
-                              f"{zoom}, expected {config.camera_zoom} (record the rollouts with a policy of this store)")
+                              f"{zoom}, expected {config.camera_zoom} (record the rollouts with a policy of this store, or collect with "
+                              "the same --camera-zoom)")
         if {e.task for e in pose_store.episodes} - {e.task for e in store.episodes}:
             raise ConfigError(f"{path} holds tasks {sorted({e.task for e in pose_store.episodes})}: expected "
                               f"those of the demonstrations, {sorted({e.task for e in store.episodes})}")
@@ -588,75 +609,54 @@ def readout_only(batch: TensorDictBase) -> TensorDictBase:
 
 
 @torch.no_grad()
-def object_position_error_cm(actor, batch: TensorDictBase, reduce: bool = True,
-                             offset: int = 0) -> float | torch.Tensor:
-    """Mean distance (cm) between the readout's predicted and the true position of one task object over
-    ``batch`` (``reduce=False``: the distance of each sample, ``[*B]``): the pose's entries ``offset ..
-    offset + 2``, ``x, y, z`` in metres in ALOHA's oracle layout (``offset=0``: the first object;
-    :func:`readout_bodies` gives each object's)."""
-    td = batch.exclude(keys.ACTION_CHUNK, keys.OBJECT_POSE)
-    for stage in actor.conditioning_stages():
-        td = stage(td)
-    readout = actor.stage(keys.POSE_STAGE).readout
-    xyz = slice(offset, offset + 3)
-    pred = readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))[..., xyz]  # [*B, 3]
-    error = 100 * (pred - batch.get(keys.OBJECT_POSE)[..., xyz]).norm(dim=-1)  # [*B]
+def object_position_error_cm(actor, batch: TensorDictBase, reduce: bool = True) -> float | torch.Tensor:
+    """Mean distance (cm) between the readout's predicted and the true position of the first task object
+    (the pose's first three entries, ``x, y, z`` in metres in ALOHA's oracle layout) over ``batch``
+    (``reduce=False``: the distance of each sample, ``[*B]``)."""
+    error = position_errors_cm(actor, batch, [0])[0]  # [*B]
     return float(error.mean()) if reduce else error
 
 
-def symmetric_pose_entries(store, config) -> list[int]:
-    """The object-pose entries a camera cannot tell for ``store``'s one ALOHA task (its bodies seen modulo a
-    turn: :meth:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw.unobservable` on the oracle layout), which
-    ``TrainConfig.pose_mask_symmetric_yaw`` leaves out of the readout's loss; a :class:`ConfigError` where
-    there is no readout, no such task or no such body."""
-    from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
+@torch.no_grad()
+def position_errors_cm(actor, batch: TensorDictBase, offsets: Sequence[int]) -> torch.Tensor:
+    """``[len(offsets), *B]``: the distance (cm) between the readout's predicted and the true position of each
+    object whose ``x, y, z`` start at an entry of ``offsets`` in the pose (:func:`oracle_pose_layout` and
+    :func:`geoalign_rl.envs.aloha.pose_bodies` name them), from one pass of the policy over ``batch``."""
+    td = batch.exclude(keys.ACTION_CHUNK, keys.OBJECT_POSE)
+    for stage in actor.conditioning_stages():
+        td = stage(td)
+    pred = actor.stage(keys.POSE_STAGE).readout.denormalize(td.get(keys.OBJECT_POSE_NORMALIZED))  # [*B, P]
+    true = batch.get(keys.OBJECT_POSE)  # [*B, P]
+    return torch.stack([100 * (pred[..., o:o + 3] - true[..., o:o + 3]).norm(dim=-1) for o in offsets])
 
+
+def oracle_pose_layout(store, config) -> tuple[tuple[str, ...], dict[str, int]]:
+    """``(names, orders)`` for a policy with an object-pose readout trained on ``store``: the name of each
+    pose entry (the oracle env's ``state_layout`` after the joint state) and ``{layout prefix: n}`` of the
+    bodies seen modulo a turn (``oracle_yaw_symmetry``), from the oracle env of the store's one ALOHA task
+    (built without cameras, with the TCP entries when the store has them). A :class:`ConfigError` says why
+    there is none: no readout, other tasks, an env that cannot be built, or another layout."""
     tasks = sorted({e.task for e in store.episodes})
-    what = "TrainConfig.pose_mask_symmetric_yaw=True (--pose-mask-symmetric-yaw) is invalid"
     if not config.object_pose_dim:
-        raise ConfigError(f"{what} for a policy without an object-pose readout: expected --object-pose-readout")
+        raise ConfigError("the policy has no object-pose readout (expected --object-pose-readout)")
     if len(tasks) != 1 or not tasks[0].startswith("aloha/"):
-        raise ConfigError(f"{what} for a store of tasks {tasks}: expected one ALOHA task (its oracle layout names "
-                          "the entries)")
-    env = _oracle_env(store, tasks[0])
+        raise ConfigError(f"the store holds tasks {tasks}: expected one ALOHA task, whose oracle layout names "
+                          "the pose entries")
+    from geoalign_rl.tasks import make_env
+
+    oracle_tcp = bool(store.manifest.get("collection", {}).get("collect", {}).get("oracle_tcp"))
+    try:
+        env = make_env(tasks[0], oracle=True, oracle_tcp=oracle_tcp, cameras=(), depth=False)
+    except (ImportError, OSError, ValueError) as e:
+        raise ConfigError(f"the oracle env of {tasks[0]} cannot be built ({type(e).__name__}: {e})") from e
     try:
         layout, orders = tuple(env.state_layout)[config.state_dim:], dict(env.oracle_yaw_symmetry)
     finally:
         env.close()
-    if len(layout) != config.object_pose_dim or not orders:
-        raise ConfigError(f"{what} for {tasks[0]}: expected a task with a body seen modulo a turn (yaw_symmetry, "
-                          f"e.g. the plate tasks' block) and its {config.object_pose_dim} pose entries; it has "
-                          f"{len(layout)} and symmetric bodies {sorted(orders)}")
-    return SymmetricYaw(layout, orders).unobservable()
-
-
-def _oracle_env(store, task: str):
-    """``task``'s oracle env as ``store`` was collected (with the TCP entries when it has them), no camera."""
-    from geoalign_rl.tasks import make_env
-
-    oracle_tcp = bool(store.manifest.get("collection", {}).get("collect", {}).get("oracle_tcp"))
-    return make_env(task, oracle=True, oracle_tcp=oracle_tcp, cameras=(), depth=False)
-
-
-def readout_bodies(store, config) -> dict[str, int]:
-    """``{object: offset of its x in the object pose}`` for a policy with an object-pose readout trained on
-    ``store``, from the oracle state layout of the store's task (:func:`geoalign_rl.envs.aloha.pose_bodies`);
-    ``{}`` when there is no readout or the store holds other than one ALOHA task (no layout to name them)."""
-    tasks = {e.task for e in store.episodes}
-    if not config.object_pose_dim or len(tasks) != 1 or not next(iter(tasks)).startswith("aloha/"):
-        return {}
-    from geoalign_rl.envs.aloha import pose_bodies
-
-    env = _oracle_env(store, next(iter(tasks)))
-    try:
-        layout = tuple(env.state_layout)[config.state_dim:]
-    finally:
-        env.close()
-    if len(layout) != config.object_pose_dim:  # a store of another layout: no names rather than wrong ones
-        log.warning("the oracle layout of %s has %d pose entries, the readout %d: no per-object errors",
-                    next(iter(tasks)), len(layout), config.object_pose_dim)
-        return {}
-    return pose_bodies(layout)
+    if len(layout) != config.object_pose_dim:
+        raise ConfigError(f"the oracle layout of {tasks[0]} has {len(layout)} pose entries, the readout "
+                          f"{config.object_pose_dim}: a store of another layout")
+    return layout, orders
 
 
 def held_out_batch(store, config, episodes: list[int], frames: int = 256) -> TensorDictBase:

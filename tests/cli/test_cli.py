@@ -203,3 +203,7 @@ def test_pose_demos_and_init_from_flags_reach_train_policy(tmp_path, monkeypatch
                  "--variant", "rgb_only", "--object-pose-readout", "--pose-demos", str(tmp_path / "r"),
                  "--pose-share", "0.25", "--init-from", str(tmp_path / "p")]) == 0
     assert (seen["pose_demos"], seen["pose_share"], seen["init_from"]) == ([tmp_path / "r"], [0.25], tmp_path / "p")
+    assert seen["train_config"].pose_mask_symmetric_yaw is False  # the preset's, without the flag
+    assert main(["train", "--demos", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--preset", "tiny",
+                 "--variant", "rgb_only", "--object-pose-readout", "--pose-mask-symmetric-yaw"]) == 0
+    assert seen["train_config"].pose_mask_symmetric_yaw is True

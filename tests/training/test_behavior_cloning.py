@@ -194,12 +194,14 @@ def test_readout_training_logs_each_objects_error(tmp_path):
     """With the task's oracle layout (plate_top: the plate's x y z, then the block's 13 entries) each object's
     held-out position error is logged by name; the first one is the plate's, as the older metric."""
     from geoalign_rl.demos import DemoStore
-    from geoalign_rl.training.behavior_cloning import policy_config_for_store, readout_bodies
+    from geoalign_rl.envs.aloha import pose_bodies
+    from geoalign_rl.training.behavior_cloning import oracle_pose_layout, policy_config_for_store
     from tests.conftest import write_aloha_shaped_store
 
     root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=16)
     cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
-    assert readout_bodies(DemoStore(root), cfg) == {"plate": 0, "block": 3}
+    layout, orders = oracle_pose_layout(DemoStore(root), cfg)
+    assert pose_bodies(layout) == {"plate": 0, "block": 3} and orders == {"oracle/block/joint": 4}
     train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1, val_episodes=1, val_every=2)
     train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False)
     metrics = tmp_path / "run" / "scalars"
@@ -214,12 +216,13 @@ def test_the_symmetric_yaw_mask_leaves_the_blocks_unobservable_entries_out(tmp_p
     after the plate's x y z and the block's x y z) leave the readout's loss; refused where there is nothing
     to mask, in one line, before a run is pinned."""
     from geoalign_rl.demos import DemoStore
-    from geoalign_rl.training.behavior_cloning import policy_config_for_store, symmetric_pose_entries
+    from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
+    from geoalign_rl.training.behavior_cloning import oracle_pose_layout, policy_config_for_store
     from tests.conftest import write_aloha_shaped_store
 
     root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=16)
     cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
-    assert symmetric_pose_entries(DemoStore(root), cfg) == list(range(6, 14))
+    assert SymmetricYaw(*oracle_pose_layout(DemoStore(root), cfg)).unobservable() == list(range(6, 14))
     train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1)
     losses = []
     for name, mask in (("plain", False), ("masked", True)):
@@ -228,10 +231,13 @@ def test_the_symmetric_yaw_mask_leaves_the_blocks_unobservable_entries_out(tmp_p
         losses.append((tmp_path / name / "scalars" / "loss_pose.csv").read_text().split()[0])
     assert losses[0] != losses[1]  # the same first batch, another loss
     cube = write_aloha_shaped_store(tmp_path / "cube", task="aloha/transfer_cube", oracle_dims=13)
-    for store, match in ((cube, "with a body seen modulo a turn"), (root, "without an object-pose readout")):
-        config = (policy_config_for_store(DemoStore(store), "tiny", "rgb_only", object_pose_readout=True)
-                  if store == cube else policy_config_for_store(DemoStore(store), "tiny", "rgb_only"))
-        with pytest.raises(ConfigError, match=r"pose_mask_symmetric_yaw=True \(--pose-mask-symmetric-yaw\) is invalid .*" + match):
+    short = write_aloha_shaped_store(tmp_path / "short", oracle_dims=13)  # not plate_top's 16 entries
+    readout = dict(object_pose_readout=True)
+    for store, overrides, match in ((cube, readout, "aloha/transfer_cube: it has no body seen modulo a turn"),
+                                    (short, readout, "has 16 pose entries, the readout 13"),
+                                    (root, {}, "the policy has no object-pose readout")):
+        config = policy_config_for_store(DemoStore(store), "tiny", "rgb_only", **overrides)
+        with pytest.raises(ConfigError, match=r"pose_mask_symmetric_yaw=True \(--pose-mask-symmetric-yaw\) is invalid.*" + match):
             train_policy(store, tmp_path / "refused", policy_config=config,
                          train_config=train.replace(pose_mask_symmetric_yaw=True), show_progress=False)
     assert not (tmp_path / "refused" / "run.json").exists()
@@ -311,6 +317,14 @@ def test_training_mixes_a_rollout_store_into_each_batch(tmp_path):
     zoomed = write_aloha_shaped_store(tmp_path / "zoomed", lengths=(4,), oracle_dims=13,  # a zoomed policy's rollouts
                                       metadata={"rollouts": {"camera_zoom": {"cam_high": 2.0}}})
     refused(r"rendered with camera zoom \{'cam_high': 2\.0\}, expected \{\}", pose_demos=zoomed, pose_share=0.25)
+    zoomed_demos = write_aloha_shaped_store(tmp_path / "zoomed_demos", oracle_dims=13,  # demos collected zoomed
+                                            metadata={"collect": {"oracle": True, "camera_zoom": {"cam_high": 2.0}}})
+    from geoalign_rl.demos import DemoStore
+
+    zoomed_cfg = policy_config_for_store(DemoStore(zoomed_demos), "tiny", "rgb_only", object_pose_readout=True)
+    assert zoomed_cfg.camera_zoom == {"cam_high": 2.0}
+    train_policy(zoomed_demos, tmp_path / "zoomed_run", policy_config=zoomed_cfg, train_config=train,
+                 show_progress=False, pose_demos=zoomed, pose_share=0.25)  # the same zoom: accepted
     assert not (tmp_path / "refused" / "run.json").exists()
 
 
