@@ -79,6 +79,7 @@ __all__ = [
     "OBJECT_POSE",
     "OBJECT_POSE_NORMALIZED",
     "HEAD_STATE",
+    "POSE_KEYPOINTS",
     "LATENT_OBSERVATION",
     "LATENT_ACTION",
     "EPISODE_RETURN",
@@ -147,6 +148,7 @@ ACTION_CHUNK_NORMALIZED = (POLICY, "action_chunk_normalized")  # [H, action_dim]
 OBJECT_POSE = ("privileged", "object_pose")  # float32 [pose_dim]: a demonstration's task-object poses (training only)
 OBJECT_POSE_NORMALIZED = (POLICY, "object_pose_normalized")  # [pose_dim] the readout's prediction, normalized
 HEAD_STATE = (POLICY, "head_state")  # [state_dim + pose_dim] STATE_NORMALIZED, then the detached prediction
+POSE_KEYPOINTS = (POLICY, "pose_keypoints")  # [V, K, 2] a keypoint readout's (x, y) in [-1, 1], per view and keypoint
 
 # -- RL fine-tuning in the flow's noise space (geoalign_rl.finetune) ----------------------------
 LATENT_OBSERVATION = "latent_observation"  # float32 [D]: the noise policy's input, pooled frozen-policy features
@@ -167,7 +169,7 @@ GEP_STAGE = "gep"  # GEPEncoder: camera images (or cached GEP_FEATURES) -> GEP_F
 ALIGNER_STAGE = "aligner"  # StateQueryAligner: GEO_GRID, STATE_NORMALIZED -> GEO_TOKENS, GEO_ATTENTION; not in rgb_only
 SEMANTIC_STAGE = "semantic"  # SemanticEncoder: INSTRUCTION, camera images -> VLM_TOKENS, VLM_MASK
 POSE_STAGE = "pose"  # ObjectPoseReadout (VLM_TOKENS, VLM_MASK) or KeypointPoseReadout (camera images), STATE_NORMALIZED
-#                     -> OBJECT_POSE_NORMALIZED, HEAD_STATE; optional
+#                     -> OBJECT_POSE_NORMALIZED, HEAD_STATE (and POSE_KEYPOINTS from keypoints); optional
 HEAD_STAGE = "head"  # FlowMatchingHead: -> ACTION_CHUNK_NORMALIZED
 POSTPROCESS_STAGE = "postprocess"  # ActionCodec: ACTION_CHUNK_NORMALIZED, STATE -> ACTION_CHUNK
 STAGES = (PREPROCESS_STAGE, GEP_STAGE, ALIGNER_STAGE, SEMANTIC_STAGE, POSE_STAGE, HEAD_STAGE, POSTPROCESS_STAGE)

@@ -46,7 +46,7 @@ def bright_square_batch(n, generator, low, high, size=32):
 
 def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "cam_right_wrist"),
                              task="aloha/plate_top", oracle_dims=0, state_dim=14, action_dim=14, oracle_tcp=False,
-                             metadata=None):
+                             metadata=None, calibration=False):
     """Writes random ALOHA-shaped episodes (14-D state and action, 28x28 uint8 cameras) to a store at ``root``
     (another robot's with ``state_dim``, ``action_dim``: ManiSkill's Panda has 16 and 7).
 
@@ -54,6 +54,8 @@ def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "ca
     ``oracle_dims > 0``: the state has that many more (random) entries and the store says it was collected
     with ``--oracle``, as ``demos collect --oracle`` records the objects' poses (and ``--oracle-tcp`` with
     ``oracle_tcp``). ``metadata``: the collection record instead (e.g. ``{"rollouts": {...}}``).
+    ``calibration``: each camera's intrinsic and extrinsic too, as the env serves them: a 28x28 pinhole
+    (focal length 28, principal point at the centre) at the world origin looking along +z.
     """
     from tensordict import TensorDict
 
@@ -70,6 +72,10 @@ def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "ca
                       ("next", keys.DONE): torch.arange(T).eq(T - 1).unsqueeze(-1)}
             for cam in cameras:
                 frames[keys.image_key(cam)] = torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8, generator=g)
+                if calibration:
+                    intrinsic = torch.tensor([[28.0, 0, 14], [0, 28.0, 14], [0, 0, 1]])
+                    frames[keys.intrinsic_key(cam)] = intrinsic.expand(T, 3, 3).clone()
+                    frames[keys.extrinsic_key(cam)] = torch.eye(4).expand(T, 4, 4).clone()
             writer.add_episode(TensorDict(frames, batch_size=[T]), task=task, seed=seed, success=True,
                                instruction="place the red block on top of the plate")
     return root

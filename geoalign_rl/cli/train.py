@@ -72,6 +72,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "block): its loss leaves out the entries no image can tell (the quaternion, cos/sin of 1 and 2 yaw), "
                    "which `geoalign policy compose` rewrites from the 4-fold harmonic; for a reader composed with a "
                    "controller")
+    p.add_argument("--pose-keypoint-weight", type=float, metavar="W",
+                   help="with --pose-readout keypoints on an ALOHA store with camera calibrations: keypoint i of each "
+                   "view is pulled to task object i's true centre projected there (loss_keypoints times W; default 0, off)")
     p.add_argument("--no-head-images", action="store_true",
                    help="with --pose-readout keypoints and --variant rgb_only: the action head reads no image token, "
                    "only the instruction, the joint state and the readout's poses (perception, then control; "
@@ -119,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
              ("grad_accum", args.grad_accum), ("precision", args.precision), ("ckpt_every", args.ckpt_every),
              ("lr", args.lr), ("ema_decay", args.ema_decay), ("val_episodes", args.val_episodes),
              ("val_every", args.val_every), ("pose_readout_lr_scale", args.pose_readout_lr_scale),
-             ("pose_mask_symmetric_yaw", args.pose_mask_symmetric_yaw))
+             ("pose_mask_symmetric_yaw", args.pose_mask_symmetric_yaw),
+             ("pose_keypoint_weight", args.pose_keypoint_weight))
     train_config = TrainConfig.from_preset(args.preset, **{k: v for k, v in given if v is not None})
     policy_overrides = {k: v for k, v in (("gep_checkpoint", args.gep_checkpoint),
                                           ("gep_base_checkpoint", args.gep_base_checkpoint),

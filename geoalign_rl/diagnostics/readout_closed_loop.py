@@ -114,7 +114,7 @@ class OracleFedPolicy(TensorDictModuleBase):
     def _on_pose(self, module, inputs, output):
         if self._true is None:  # the actor ran outside this wrapper's forward: leave it alone
             return output
-        pose_n, head_state = output  # [*lead, P], [*lead, S + P]
+        pose_n, head_state, *rest = output  # [*lead, P], [*lead, S + P] (and a keypoint readout's keypoints)
         readout, P = module.readout, pose_n.shape[-1]
         flat = pose_n.reshape(-1, P).float()  # [N, P]
         if flat.shape[0] != self._true.shape[0]:
@@ -132,7 +132,7 @@ class OracleFedPolicy(TensorDictModuleBase):
             taught = readout.normalize(true).to(state.dtype)  # [N, P]
             head_state = torch.cat([state, taught], dim=-1).reshape(head_state.shape)  # [*lead, S + P]
             pose_n = taught.to(pose_n.dtype).reshape(pose_n.shape)  # [*lead, P]
-        return pose_n, head_state
+        return pose_n, head_state, *rest
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         S, P = self.actor.config.state_dim, self.actor.config.object_pose_dim

@@ -118,5 +118,26 @@ class KeypointPoseReadout(PoseNormalization):
         maps = self.to_maps(self.trunk(x))  # [B*V, K, H/4, W/4]
         return self.spatial_softmax(maps).view(B, V, -1, 2)  # [B, V, K, 2]
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.mlp(self.keypoints(images).flatten(1))  # [B, pose_dim]
+    def forward(self, images: torch.Tensor, return_keypoints: bool = False):
+        """``[B, pose_dim]`` normalized poses (and the keypoints ``[B, V, K, 2]`` with ``return_keypoints``)."""
+        keypoints = self.keypoints(images)  # [B, V, K, 2]
+        poses = self.mlp(keypoints.flatten(1))  # [B, pose_dim]
+        return (poses, keypoints) if return_keypoints else poses
+
+    STRIDE = 4  # the trunk's: map cell j is centred on image pixel 4 j (two 3x3 convolutions of stride 2, padding 1)
+
+    @classmethod
+    def keypoint_coordinates(cls, uv: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
+        """``uv [..., 2]``, continuous image coordinates (``u`` right, ``v`` down; pixel ``i`` spans ``[i, i + 1]``,
+        OpenCV's projection) of an ``image_size = (H, W)`` view -> the keypoints' ``(x, y)`` there: the
+        spatial softmax's coordinates, -1 and 1 at the centres of the map's first and last cells.
+
+        >>> KeypointPoseReadout.keypoint_coordinates(torch.tensor([[0.5, 0.5], [108.5, 56.5]]), (112, 112))
+        tensor([[-1.0000, -1.0000],
+                [ 1.0000,  0.0370]])
+        """
+        out = []
+        for c, size in zip(uv.unbind(-1), (image_size[1], image_size[0])):
+            cells = -(-(-(-size // 2)) // 2)  # ceil(ceil(size / 2) / 2): the map's cells along this axis
+            out.append(-1.0 + 2.0 * (c - 0.5) / (cls.STRIDE * (cells - 1)))
+        return torch.stack(out, dim=-1)

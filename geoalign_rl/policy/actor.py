@@ -198,13 +198,14 @@ class PoseStage(nn.Module):
         *x, state = inputs
         if self.reads_images:
             images, lead = _flatten_batch(torch.stack(x, dim=-4), 4)  # [N, V, 3, H, W]
-            pose = self.readout(images)  # [N, P]
+            pose, keypoints = self.readout(images, return_keypoints=True)  # [N, P], [N, V, K, 2]
         else:
             vlm_tokens, vlm_mask = x
             tokens, lead = _flatten_batch(vlm_tokens, 2)  # [N, L_v, d_v]
             pose = self.readout(tokens, vlm_mask.reshape(tokens.shape[:2]))  # [N, P]
         head_state = torch.cat([state.reshape(pose.shape[0], -1), pose.detach()], dim=-1)  # [N, S + P]
-        return pose.reshape(*lead, -1), head_state.reshape(*lead, -1)
+        out = pose.reshape(*lead, -1), head_state.reshape(*lead, -1)
+        return (*out, keypoints.reshape(*lead, *keypoints.shape[1:])) if self.reads_images else out
 
 
 class HeadStage(nn.Module):
@@ -411,9 +412,10 @@ def make_policy(
         else:
             readout = ObjectPoseReadout(config.d_v, config.object_pose_dim, num_heads=config.semantic.num_heads)
             pose_in = [keys.VLM_TOKENS, keys.VLM_MASK, keys.STATE_NORMALIZED]
-        stages[keys.POSE_STAGE] = TensorDictModule(
-            PoseStage(readout), in_keys=pose_in, out_keys=[keys.OBJECT_POSE_NORMALIZED, keys.HEAD_STATE],
-        )
+        pose_out = [keys.OBJECT_POSE_NORMALIZED, keys.HEAD_STATE]
+        if config.pose_readout == "keypoints":  # its keypoints too (TrainConfig.pose_keypoint_weight supervises them)
+            pose_out.append(keys.POSE_KEYPOINTS)
+        stages[keys.POSE_STAGE] = TensorDictModule(PoseStage(readout), in_keys=pose_in, out_keys=pose_out)
         head_in[0] = keys.HEAD_STATE
     head_in += [keys.FLOW_NOISE, keys.STATE, keys.SEED]
     head = FlowMatchingHead(config.head, config.state_dim + config.object_pose_dim, config.action_dim, config.horizon,

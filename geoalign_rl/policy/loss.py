@@ -72,6 +72,12 @@ class FlowMatchingLoss(LossModule):
         generator: optional ``torch.Generator`` for the noise and the flow times (reproducible runs).
         pose_weight: weight of ``loss_pose``, the object-pose readout's regression on the batch's
             :data:`~geoalign_rl.keys.OBJECT_POSE` (normalized MSE; only for an actor with the readout).
+        keypoint_objects: with a keypoint readout, the offset of each object's ``x`` in the pose whose centre
+            supervises a keypoint: object ``i`` (``x, y, z`` in the world frame), projected into each camera with the
+            batch's intrinsic and extrinsic (:func:`~geoalign_rl.keys.intrinsic_key`), is the target of keypoint
+            ``i`` of that view where it falls inside the image (``loss_keypoints``, the mean squared distance in
+            the keypoints' [-1, 1] coordinates, times ``keypoint_weight``).
+        keypoint_weight: weight of ``loss_keypoints`` (> 0 exactly when ``keypoint_objects`` are given).
         pose_ignore: pose entries left out of ``loss_pose``, e.g. the ones an image cannot tell
             (:meth:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw.unobservable`); its mean is over the others,
             so each of them weighs more than without (``loss_pose`` of masked and unmasked runs differ in scale).
@@ -96,7 +102,7 @@ class FlowMatchingLoss(LossModule):
     out_keys = ["loss_flow"]  # and "loss_pose" for an actor with an object-pose readout (set per instance)
 
     def __init__(self, actor: GeoAlignActor, *, generator: torch.Generator | None = None, pose_weight: float = 1.0,
-                 pose_ignore: Sequence[int] = ()):
+                 pose_ignore: Sequence[int] = (), keypoint_objects: Sequence[int] = (), keypoint_weight: float = 0.0):
         super().__init__()
         if not isinstance(actor, GeoAlignActor):
             raise TypeError(f"FlowMatchingLoss needs a GeoAlignActor from make_policy, got {type(actor).__name__}")
@@ -110,6 +116,15 @@ class FlowMatchingLoss(LossModule):
                              "entries (0-based ints), not all" if P else
                              f"pose_ignore={list(pose_ignore)} is invalid for an actor without an object-pose readout: "
                              "expected none")
+        objects = list(keypoint_objects)
+        keypoints = keys.POSE_STAGE in actor.module and actor.stage(keys.POSE_STAGE).reads_images
+        if (bool(objects) != (keypoint_weight > 0) or (objects and not keypoints)
+                or not all(isinstance(o, int) and not isinstance(o, bool) and 0 <= o <= P - 3 for o in objects)
+                or (objects and len(objects) > actor.stage(keys.POSE_STAGE).readout.to_maps.out_channels)):
+            raise ValueError(f"keypoint_objects={objects}, keypoint_weight={keypoint_weight!r} are invalid: expected "
+                             "a positive weight with the x offsets of at most num_keypoints objects in the pose of a "
+                             "keypoint readout (pose_readout='keypoints'), or neither")
+        self.keypoint_objects, self.keypoint_weight = objects, float(keypoint_weight)
         self.actor_network = actor
         self.generator = generator
         self.pose_weight = float(pose_weight)
@@ -129,6 +144,8 @@ class FlowMatchingLoss(LossModule):
         keys_.discard(keys.SEED)
         if keys.POSE_STAGE in self.actor_network.module:
             keys_.add(keys.OBJECT_POSE)
+        if self.keypoint_objects:
+            keys_.update(k(c) for c in self.actor_network.config.camera_names for k in (keys.intrinsic_key, keys.extrinsic_key))
         return sorted(keys_, key=str)
 
     @dispatch
@@ -177,6 +194,8 @@ class FlowMatchingLoss(LossModule):
         out = {"loss_flow": loss}
         if keys.POSE_STAGE in actor.module:
             out["loss_pose"] = self.pose_weight * self._pose_loss(actor, td, tensordict)
+        if self.keypoint_objects:
+            out["loss_keypoints"] = self.keypoint_weight * self._keypoint_loss(actor, td, tensordict)
         return TensorDict(out, batch_size=[])
 
     def _teacher_forced(self, actor: GeoAlignActor, s: torch.Tensor, batch: TensorDictBase) -> torch.Tensor:
@@ -214,6 +233,31 @@ class FlowMatchingLoss(LossModule):
             return ((pred - target_n) ** 2).mean()
         # the mean over the kept entries: each weighs P / kept as much as without the mask
         return ((pred - target_n) ** 2 * self._pose_keep).sum(-1).mean() / self._pose_keep.sum()
+
+    def _keypoint_loss(self, actor: GeoAlignActor, td: TensorDictBase, batch: TensorDictBase) -> torch.Tensor:
+        """Mean squared distance between keypoint ``i`` of each view and object ``i``'s projected centre there,
+        over the (sample, view, object) where that centre is in front of the camera and inside its image."""
+        cams = actor.config.camera_names
+        kp = td.get(keys.POSE_KEYPOINTS).float()  # [*B, V, K, 2]
+        N, O = kp[..., 0, 0, 0].numel(), len(self.keypoint_objects)
+        kp = kp.reshape(N, len(cams), -1, 2)[:, :, :O]  # [N, V, O, 2]
+        with torch.no_grad():
+            pose = self._pose_target(batch).reshape(N, -1)  # [N, P]
+            centres = torch.stack([pose[:, o:o + 3] for o in self.keypoint_objects], dim=1)  # [N, O, 3] world
+            targets, inside = [], []
+            for cam in cams:
+                H, W = batch.get(keys.image_key(cam)).shape[-2:]
+                K = batch.get(keys.intrinsic_key(cam)).reshape(N, 3, 3).float()
+                E = batch.get(keys.extrinsic_key(cam)).reshape(N, 4, 4).float()
+                p = centres @ E[:, :3, :3].transpose(1, 2) + E[:, None, :3, 3]  # [N, O, 3] camera frame (OpenCV)
+                z = p[..., 2]  # [N, O]
+                uvw = p @ K.transpose(1, 2)  # [N, O, 3]
+                uv = uvw[..., :2] / z.clamp_min(1e-6)[..., None]  # [N, O, 2] pixels
+                targets.append(actor.stage(keys.POSE_STAGE).readout.keypoint_coordinates(uv, (H, W)))
+                inside.append((z > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H))
+            target, inside = torch.stack(targets, dim=1), torch.stack(inside, dim=1).float()  # [N, V, O, 2], [N, V, O]
+        d2 = ((kp - target) ** 2).sum(-1)  # [N, V, O]
+        return (d2 * inside).sum() / inside.sum().clamp_min(1.0)
 
     @torch.no_grad()
     def draw_sample_randomness(self, batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:

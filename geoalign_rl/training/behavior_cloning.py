@@ -212,7 +212,8 @@ def train_policy(
                           f"policy without a keypoint readout (pose_readout={config.pose_readout!r}, object_pose_dim="
                           f"{config.object_pose_dim}): expected 1.0, or --pose-readout keypoints")
     pose_layout, no_layout = None, ""  # the readout's entries by name: per-object errors, the symmetric-yaw mask
-    if config.object_pose_dim and (train_config.val_episodes or train_config.pose_mask_symmetric_yaw):
+    if config.object_pose_dim and (train_config.val_episodes or train_config.pose_mask_symmetric_yaw
+                                   or train_config.pose_keypoint_weight):
         try:
             pose_layout = oracle_pose_layout(store, config)
         except ConfigError as e:
@@ -228,6 +229,21 @@ def train_policy(
             raise ConfigError(f"{what} for {store.episodes[0].task}: it has no body seen modulo a turn (a task's "
                               "yaw_symmetry, e.g. the plate tasks' block): nothing to mask")
         pose_ignore = SymmetricYaw(*pose_layout).unobservable()
+    keypoint_objects: list[int] = []
+    calibration = [k(c) for c in config.camera_names for k in (keys.intrinsic_key, keys.extrinsic_key)]
+    if train_config.pose_keypoint_weight:
+        from geoalign_rl.envs.aloha import pose_bodies
+
+        what = f"TrainConfig.pose_keypoint_weight={train_config.pose_keypoint_weight!r} (--pose-keypoint-weight) is invalid"
+        if config.pose_readout != "keypoints" or pose_layout is None:
+            raise ConfigError(f"{what}: " + (no_layout or f"expected a keypoint readout (--pose-readout keypoints), "
+                                             f"got pose_readout={config.pose_readout!r}"))
+        for s in [store, *pose_stores]:
+            missing = ["/".join(k) for k in calibration if "/".join(k) not in s.schema]
+            if missing:
+                raise ConfigError(f"{what} for {s.root}: it has no camera calibration {missing} (collect with the "
+                                  "env's camera_params, as `demos collect` and `demos rollouts` do)")
+        keypoint_objects = list(pose_bodies(pose_layout[0]).values())
     ctx = distributed or DistributedContext()
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}
@@ -253,7 +269,7 @@ def train_policy(
     torch.manual_seed(train_config.seed)  # the same initial weights in every process and every rerun
     actor = make_policy(config, use_cached_features=cache is not None)
 
-    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
+    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE] + (calibration if keypoint_objects else [])
     train_episodes, val_episodes = split_episodes(store, train_config.val_episodes)
     sampler = ActionChunkSampler(store, horizon=config.horizon, batch_size=train_config.batch_size, obs_keys=obs_keys,
                                  episodes=train_episodes)
@@ -282,7 +298,8 @@ def train_policy(
             batch.set(keys.GEP_FEATURES, cache[index.numpy()])
         return batch
 
-    loss = FlowMatchingLoss(actor, pose_ignore=pose_ignore)
+    loss = FlowMatchingLoss(actor, pose_ignore=pose_ignore, keypoint_objects=keypoint_objects,
+                            keypoint_weight=train_config.pose_keypoint_weight)
 
     def augment(batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:
         for cam in config.camera_names:

@@ -55,6 +55,11 @@ class TrainConfig(PresetConfig):
     # to the readout's gradient. For a reader composed with a controller, which rewrites those entries
     # from the n-fold harmonic (policy.symmetric_yaw; `geoalign policy compose`). False: every entry.
     pose_mask_symmetric_yaw: bool = False
+    # A keypoint readout's keypoints supervised by the task objects' true centres: object i's centre, projected
+    # into each camera with the frame's calibration, is the target of keypoint i there (FlowMatchingLoss
+    # keypoint_objects; loss_keypoints times this weight). The pose MLP alone left the keypoints 4-6 px
+    # from plate_top's block (benchmarks/LADDER.md rung 3). 0: off.
+    pose_keypoint_weight: float = 0.0
     precision: str = "float32"  # "float32" | "bfloat16" (autocast; the paper trains in BF16 on GPU)
     # Exponential moving average of the weights, exported as the policy when > 0 (0: off; the paper
     # does not say). Diffusion Policy's warm-up: decay_t = min(ema_decay, 1 - (1 + t)^-0.75).
@@ -99,6 +104,8 @@ class TrainConfig(PresetConfig):
         check(self.encoder_lr_scale > 0, "encoder_lr_scale", self.encoder_lr_scale, "a positive multiplier of lr")
         check(self.pose_readout_lr_scale > 0, "pose_readout_lr_scale", self.pose_readout_lr_scale,
               "a positive multiplier of lr")
+        check(self.pose_keypoint_weight >= 0, "pose_keypoint_weight", self.pose_keypoint_weight,
+              "a weight >= 0 (0: the keypoints unsupervised)")
         check(isinstance(self.pose_mask_symmetric_yaw, bool), "pose_mask_symmetric_yaw", self.pose_mask_symmetric_yaw,
               "True or False")
         check(0 <= self.warmup_ratio < 1, "warmup_ratio", self.warmup_ratio, "a fraction in [0, 1)")
@@ -117,7 +124,8 @@ class TrainConfig(PresetConfig):
 
     # Fields added since checkpoints were first written, with the value older code trained with: a
     # checkpoint that lacks one resumes with it.
-    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"pose_readout_lr_scale": 1.0, "pose_mask_symmetric_yaw": False}
+    ADDED_FIELDS: ClassVar[dict[str, Any]] = {"pose_readout_lr_scale": 1.0, "pose_mask_symmetric_yaw": False,
+                                               "pose_keypoint_weight": 0.0}
 
     # Fields that a resumed run may change (world-size-like: they leave the result the same).
     EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("grad_accum", "strategy")

@@ -188,7 +188,7 @@ def test_a_head_without_images_sees_the_scene_only_through_the_keypoint_readout(
         assert not torch.allclose(a[keys.OBJECT_POSE_NORMALIZED], b[keys.OBJECT_POSE_NORMALIZED])
         assert not torch.allclose(a[keys.ACTION_CHUNK], b[keys.ACTION_CHUNK])
         pose = actor.stage("pose")
-        hook = pose.register_forward_hook(lambda m, i, out: (out[0], a[keys.HEAD_STATE]))  # image 0's poses
+        hook = pose.register_forward_hook(lambda m, i, out: (out[0], a[keys.HEAD_STATE], *out[2:]))  # image 0's poses
         try:
             fixed = actor(observe(1))
         finally:

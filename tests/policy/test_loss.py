@@ -188,6 +188,43 @@ def test_ignored_pose_entries_leave_the_pose_loss():
             FlowMatchingLoss(actor, pose_ignore=bad)
 
 
+def test_keypoint_supervision_pulls_keypoint_i_to_object_is_projected_centre():
+    """keypoint_objects: object i's centre, projected with the batch's calibration, is the target of keypoint
+    i of each view; centres behind the camera or outside the image are left out; the trunk gets a gradient."""
+    import pytest
+
+    from geoalign_rl.models.keypoint_pose_readout import KeypointPoseReadout
+    from geoalign_rl.policy.actor import make_policy
+
+    torch.manual_seed(0)
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=6, pose_readout="keypoints"))
+    td = _batch()  # 4 samples, 28x28 views
+    cams = actor.config.camera_names
+    # object 0 straight ahead of every camera at 1 m (the image centre), object 1 behind it (left out)
+    td[keys.OBJECT_POSE] = torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0, -1.0]).expand(4, 6).clone()
+    for cam in cams:
+        td[keys.intrinsic_key(cam)] = torch.tensor([[28.0, 0, 14], [0, 28.0, 14], [0, 0, 1]]).expand(4, 3, 3).clone()
+        td[keys.extrinsic_key(cam)] = torch.eye(4).expand(4, 4, 4).clone()
+    actor.stage("pose").readout.fit(td[keys.OBJECT_POSE] + torch.randn(4, 6))
+    loss = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0), keypoint_objects=[0, 3],
+                            keypoint_weight=2.0)
+    assert keys.intrinsic_key(cams[0]) in loss.in_keys
+    out = loss(td)
+    images = torch.stack([td[keys.image_key(c)] for c in cams], 1)
+    with torch.no_grad():
+        kp = actor.stage("pose").readout.keypoints(images)  # [4, V, K, 2]
+    centre = KeypointPoseReadout.keypoint_coordinates(torch.tensor([14.0, 14.0]), (28, 28))
+    torch.testing.assert_close(out["loss_keypoints"], 2.0 * ((kp[:, :, 0] - centre) ** 2).sum(-1).mean())
+    out["loss_keypoints"].backward()
+    assert actor.stage("pose").readout.trunk[0].weight.grad.abs().sum() > 0
+    for bad in (dict(keypoint_objects=[0]), dict(keypoint_weight=1.0), dict(keypoint_objects=[4], keypoint_weight=1.0)):
+        with pytest.raises(ValueError, match="keypoint_objects=.* are invalid"):
+            FlowMatchingLoss(actor, **bad)
+    tokens = make_policy(tiny_config(variant="rgb_only", object_pose_dim=6))
+    with pytest.raises(ValueError, match="keypoint_objects=.* are invalid"):
+        FlowMatchingLoss(tokens, keypoint_objects=[0], keypoint_weight=1.0)
+
+
 def test_a_keypoint_readout_reads_the_images_and_only_its_own_loss_trains_it():
     """pose_readout="keypoints": the pose stage reads the camera images (not the semantic tokens); the
     flow loss leaves its trunk without a gradient and the pose loss leaves the semantic encoder without one."""

@@ -243,6 +243,26 @@ def test_the_symmetric_yaw_mask_leaves_the_blocks_unobservable_entries_out(tmp_p
     assert not (tmp_path / "refused" / "run.json").exists()
 
 
+def test_keypoint_supervision_trains_on_the_stores_calibration(tmp_path):
+    """--pose-keypoint-weight: the batches carry each camera's calibration and loss_keypoints is logged;
+    refused in one line for a token readout or a store without calibration, before a run is pinned."""
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=16, calibration=True)
+    cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True, pose_readout="keypoints")
+    train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1, pose_keypoint_weight=0.5)
+    train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False)
+    assert float((tmp_path / "run" / "scalars" / "loss_keypoints.csv").read_text().split()[0].split(",")[1]) > 0
+    plain = write_aloha_shaped_store(tmp_path / "plain", oracle_dims=16)
+    tokens = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
+    for store, config, match in ((root, tokens, "expected a keypoint readout"), (plain, cfg, "has no camera calibration")):
+        with pytest.raises(ConfigError, match=r"pose_keypoint_weight=0\.5 \(--pose-keypoint-weight\) is invalid.*" + match):
+            train_policy(store, tmp_path / "refused", policy_config=config, train_config=train, show_progress=False)
+    assert not (tmp_path / "refused" / "run.json").exists()
+
+
 def _readout_setup(tmp_path):
     from geoalign_rl.demos import DemoStore
     from geoalign_rl.training.behavior_cloning import policy_config_for_store

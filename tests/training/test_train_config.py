@@ -39,7 +39,8 @@ def test_a_keypoint_readout_learns_in_its_own_group_at_pose_readout_lr_scale():
 
 
 @pytest.mark.parametrize("field, value", [("weight_decay", -1.0), ("encoder_lr_scale", 0.0), ("lr", 0.0),
-                                          ("pose_readout_lr_scale", 0.0), ("pose_mask_symmetric_yaw", 1)])
+                                          ("pose_readout_lr_scale", 0.0), ("pose_mask_symmetric_yaw", 1),
+                                          ("pose_keypoint_weight", -1.0)])
 def test_bad_optimizer_settings_are_refused(field, value):
     with pytest.raises(ConfigError, match=rf"TrainConfig.{field}={value!r} is invalid"):
         TrainConfig.from_preset("tiny", **{field: value})
