@@ -16,6 +16,8 @@
 #   ROLLOUTS=150 ...        rollouts per DAgger round
 #   CAMERA_ZOOM="cam_high=2" ...  cameras rendered zoomed in (demos collect --camera-zoom; the reader, its rollouts
 #                           and its evaluation keep that zoom; default: none)
+#   READER_ARGS="--pose-mask-symmetric-yaw --pose-keypoint-weight 10" ...  more `geoalign train` options for the
+#                           reader and its two refits (default: none)
 #   CONTROLLERS=DIR ...     where the controllers are (default benchmarks/ladder_policies)
 #   TEST_SEED=3050 ...      first of the 50 test seeds (no demonstration, rollout or choice used 3050-3099:
 #                           the shipped controllers were kept for their score on 3000-3049; the rollouts use
@@ -47,6 +49,7 @@ ENS=(--ensemble-decay 0.01 --initial-noise zeros)  # ACT temporal ensembling, th
 # not used by the composition; it costs a quarter of an image head's step)
 READER=(--variant rgb_only --absolute-actions --ema-decay 0.999 --val-episodes 10 --val-every 1000
         --initial-noise zeros --object-pose-readout --pose-readout keypoints --no-head-images --pose-teacher 1)
+[ -z "${READER_ARGS:-}" ] || { read -r -a EXTRA <<< "$READER_ARGS"; READER+=("${EXTRA[@]}"); }
 compose() {  # compose READER_POLICY OUT: the reader with the task's controller (the same composition is kept;
   $GEOALIGN policy compose --reader "$1" --controller "$CONTROLLER" --out "$2"  # another one is refused)
 }
