@@ -89,6 +89,7 @@ __all__ = [
     "LOSS_MASK_MEAN",
     "LOSS_POSE_TEACHER",
     "LOSS_POSE_NOISE",
+    "LOSS_KEYPOINT_MEAN",
     "PREPROCESS_STAGE",
     "GEP_STAGE",
     "ALIGNER_STAGE",
@@ -162,6 +163,7 @@ LOSS_STATE_KEEP = (POLICY, "loss_state_keep")  # [] bool, False where state drop
 LOSS_MASK_MEAN = (POLICY, "loss_mask_mean")  # [] unpadded loss entries per sample, averaged over the global batch
 LOSS_POSE_TEACHER = (POLICY, "loss_pose_teacher")  # [] bool, True where the head reads the true poses (pose_teacher_prob)
 LOSS_POSE_NOISE = (POLICY, "loss_pose_noise")  # [pose_dim] N(0, 1) draws, scaled by pose_teacher_noise there
+LOSS_KEYPOINT_MEAN = (POLICY, "loss_keypoint_mean")  # [] supervised keypoints per sample, averaged over the global batch
 
 # -- Actor stages (geoalign_rl.policy.actor.make_policy), in the order they run ------------------
 PREPROCESS_STAGE = "preprocess"  # StateNormalizer: STATE -> STATE_NORMALIZED

@@ -54,8 +54,9 @@ def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "ca
     ``oracle_dims > 0``: the state has that many more (random) entries and the store says it was collected
     with ``--oracle``, as ``demos collect --oracle`` records the objects' poses (and ``--oracle-tcp`` with
     ``oracle_tcp``). ``metadata``: the collection record instead (e.g. ``{"rollouts": {...}}``).
-    ``calibration``: each camera's intrinsic and extrinsic too, as the env serves them: a 28x28 pinhole
-    (focal length 28, principal point at the centre) at the world origin looking along +z.
+    ``calibration``: each camera's intrinsic and extrinsic too, as the env serves them: a wide 28x28 pinhole
+    (focal length 2.8 px, principal point at the centre) at the world origin looking along +z, so that most
+    random poses in front of it fall inside its image.
     """
     from tensordict import TensorDict
 
@@ -73,7 +74,7 @@ def write_aloha_shaped_store(root, lengths=(12, 9, 15), cameras=("cam_high", "ca
             for cam in cameras:
                 frames[keys.image_key(cam)] = torch.randint(0, 256, (T, 3, 28, 28), dtype=torch.uint8, generator=g)
                 if calibration:
-                    intrinsic = torch.tensor([[28.0, 0, 14], [0, 28.0, 14], [0, 0, 1]])
+                    intrinsic = torch.tensor([[2.8, 0, 14], [0, 2.8, 14], [0, 0, 1]])
                     frames[keys.intrinsic_key(cam)] = intrinsic.expand(T, 3, 3).clone()
                     frames[keys.extrinsic_key(cam)] = torch.eye(4).expand(T, 4, 4).clone()
             writer.add_episode(TensorDict(frames, batch_size=[T]), task=task, seed=seed, success=True,

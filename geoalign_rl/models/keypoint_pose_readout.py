@@ -16,7 +16,9 @@ tokens, so only its loss trains it and any semantic encoder, a VLM included, can
 three 3x3 convolutions (stride 2, 2, 1) with channel LayerNorm and GELU, ``[3, S, S] -> [width, S/4,
 S/4]`` (28x28 for a 112x112 view), a 1x1 convolution to ``num_keypoints`` maps, a spatial softmax with
 a learned temperature per keypoint, and an MLP from the ``V x K`` keypoints ``(x, y)`` in [-1, 1] to
-the poses, normalized as every readout is (:class:`PoseNormalization`).
+the poses, normalized as every readout is (:class:`PoseNormalization`). Training may also pull keypoint
+``i`` of each view to object ``i``'s true centre projected there (``TrainConfig.pose_keypoint_weight``;
+:meth:`KeypointPoseReadout.keypoint_coordinates` maps the projection's pixels to the keypoints' coordinates).
 
 Example:
     >>> import torch
@@ -124,7 +126,8 @@ class KeypointPoseReadout(PoseNormalization):
         poses = self.mlp(keypoints.flatten(1))  # [B, pose_dim]
         return (poses, keypoints) if return_keypoints else poses
 
-    STRIDE = 4  # the trunk's: map cell j is centred on image pixel 4 j (two 3x3 convolutions of stride 2, padding 1)
+    STRIDE = 4  # the trunk's: map cell j is centred on image pixel 4 j (two 3x3 convolutions of stride 2, padding 1;
+    #            a test checks it against the trunk)
 
     @classmethod
     def keypoint_coordinates(cls, uv: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:

@@ -7,7 +7,8 @@ Every model module is wrapped once as a ``TensorDictModule``; the named children
     aligner     GEO_GRID, STATE_NORMALIZED              -> GEO_TOKENS, GEO_ATTENTION (StateQueryAligner)
     semantic    INSTRUCTION, image_key(cam) per camera  -> VLM_TOKENS, VLM_MASK    (SemanticEncoder)
     pose        VLM_*, STATE_NORMALIZED                 -> OBJECT_POSE_NORMALIZED, HEAD_STATE (ObjectPoseReadout;
-                with pose_readout="keypoints": image_key(cam) per camera, STATE_NORMALIZED, KeypointPoseReadout)
+                with pose_readout="keypoints": image_key(cam) per camera, STATE_NORMALIZED, KeypointPoseReadout,
+                and POSE_KEYPOINTS out too)
     head        STATE_NORMALIZED (HEAD_STATE with pose), VLM_*, GEO_TOKENS, [FLOW_NOISE] -> ACTION_CHUNK_NORMALIZED (FlowMatchingHead)
     postprocess ACTION_CHUNK_NORMALIZED, STATE          -> ACTION_CHUNK (ActionCodec: absolute targets)
 

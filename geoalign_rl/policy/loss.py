@@ -9,7 +9,8 @@ through the actor's processor (relative deltas where configured, normalized); ``
 (``GeoAlignConfig.object_pose_dim``) also returns ``loss_pose``, the readout's error on the batch's
 privileged poses (:data:`~geoalign_rl.keys.OBJECT_POSE`); with ``GeoAlignConfig.pose_teacher_prob``
 > 0 a share of the samples' head reads those true poses (plus noise) instead of the readout's
-prediction (teacher forcing).
+prediction (teacher forcing). A keypoint readout with ``keypoint_objects`` also returns ``loss_keypoints``,
+its keypoints' distance to the objects' projected centres.
 
 The per-sample randomness (``eps``, ``tau``, the state-dropout and teacher-forcing draws) comes from the global RNG (or
 ``generator``), unless the batch already holds it: :meth:`FlowMatchingLoss.draw_sample_randomness`
@@ -118,12 +119,13 @@ class FlowMatchingLoss(LossModule):
                              "expected none")
         objects = list(keypoint_objects)
         keypoints = keys.POSE_STAGE in actor.module and actor.stage(keys.POSE_STAGE).reads_images
-        if (bool(objects) != (keypoint_weight > 0) or (objects and not keypoints)
-                or not all(isinstance(o, int) and not isinstance(o, bool) and 0 <= o <= P - 3 for o in objects)
-                or (objects and len(objects) > actor.stage(keys.POSE_STAGE).readout.to_maps.out_channels)):
-            raise ValueError(f"keypoint_objects={objects}, keypoint_weight={keypoint_weight!r} are invalid: expected "
-                             "a positive weight with the x offsets of at most num_keypoints objects in the pose of a "
-                             "keypoint readout (pose_readout='keypoints'), or neither")
+        K = actor.stage(keys.POSE_STAGE).readout.to_maps.out_channels if keypoints else 0
+        if (not isinstance(keypoint_weight, (int, float)) or keypoint_weight < 0 or bool(objects) != (keypoint_weight > 0)
+                or (objects and not keypoints) or len(objects) > K
+                or not all(isinstance(o, int) and not isinstance(o, bool) and 0 <= o <= P - 3 for o in objects)):
+            raise ValueError(f"keypoint_objects={objects}, keypoint_weight={keypoint_weight!r} are invalid: expected a "
+                             f"positive weight with at most {K} offsets in [0, {max(P - 3, 0)}] (each object's x in "
+                             f"the {P}-entry pose) for a keypoint readout (pose_readout='keypoints'), or neither")
         self.keypoint_objects, self.keypoint_weight = objects, float(keypoint_weight)
         self.actor_network = actor
         self.generator = generator
@@ -132,7 +134,7 @@ class FlowMatchingLoss(LossModule):
         self.register_buffer("_pose_keep", None if not ignore else torch.ones(P).index_fill_(0, torch.tensor(ignore), 0.0),
                              persistent=False)
         if keys.POSE_STAGE in actor.module:
-            self.out_keys = ["loss_flow", "loss_pose"]
+            self.out_keys = ["loss_flow", "loss_pose", *(["loss_keypoints"] if objects else [])]
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -234,30 +236,44 @@ class FlowMatchingLoss(LossModule):
         # the mean over the kept entries: each weighs P / kept as much as without the mask
         return ((pred - target_n) ** 2 * self._pose_keep).sum(-1).mean() / self._pose_keep.sum()
 
-    def _keypoint_loss(self, actor: GeoAlignActor, td: TensorDictBase, batch: TensorDictBase) -> torch.Tensor:
-        """Mean squared distance between keypoint ``i`` of each view and object ``i``'s projected centre there,
-        over the (sample, view, object) where that centre is in front of the camera and inside its image."""
-        cams = actor.config.camera_names
-        kp = td.get(keys.POSE_KEYPOINTS).float()  # [*B, V, K, 2]
-        N, O = kp[..., 0, 0, 0].numel(), len(self.keypoint_objects)
-        kp = kp.reshape(N, len(cams), -1, 2)[:, :, :O]  # [N, V, O, 2]
-        with torch.no_grad():
-            pose = self._pose_target(batch).reshape(N, -1)  # [N, P]
+    @torch.no_grad()
+    def _keypoint_targets(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(targets [N, V, O, 2], supervised [N, V, O])``: each object's true centre projected into each view
+        (OpenCV, the batch's calibration) in the keypoints' coordinates, and where it lies in front of the
+        camera and within the spatial softmax's reach (the map's first to last cell centre). In float32
+        (autocast off): a bfloat16 projection would move the targets by a fraction of a pixel."""
+        actor = self.actor_network
+        readout = actor.stage(keys.POSE_STAGE).readout
+        with torch.autocast(self._pose_target(batch).device.type, enabled=False):
+            pose = self._pose_target(batch)
+            N = pose[..., 0].numel()
+            pose = pose.reshape(N, -1)  # [N, P]
             centres = torch.stack([pose[:, o:o + 3] for o in self.keypoint_objects], dim=1)  # [N, O, 3] world
-            targets, inside = [], []
-            for cam in cams:
+            targets, supervised = [], []
+            for cam in actor.config.camera_names:
                 H, W = batch.get(keys.image_key(cam)).shape[-2:]
                 K = batch.get(keys.intrinsic_key(cam)).reshape(N, 3, 3).float()
                 E = batch.get(keys.extrinsic_key(cam)).reshape(N, 4, 4).float()
                 p = centres @ E[:, :3, :3].transpose(1, 2) + E[:, None, :3, 3]  # [N, O, 3] camera frame (OpenCV)
                 z = p[..., 2]  # [N, O]
-                uvw = p @ K.transpose(1, 2)  # [N, O, 3]
-                uv = uvw[..., :2] / z.clamp_min(1e-6)[..., None]  # [N, O, 2] pixels
-                targets.append(actor.stage(keys.POSE_STAGE).readout.keypoint_coordinates(uv, (H, W)))
-                inside.append((z > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H))
-            target, inside = torch.stack(targets, dim=1), torch.stack(inside, dim=1).float()  # [N, V, O, 2], [N, V, O]
-        d2 = ((kp - target) ** 2).sum(-1)  # [N, V, O]
-        return (d2 * inside).sum() / inside.sum().clamp_min(1.0)
+                uv = (p @ K.transpose(1, 2))[..., :2] / z.clamp_min(1e-6)[..., None]  # [N, O, 2] pixels
+                xy = readout.keypoint_coordinates(uv, (H, W))  # [N, O, 2]
+                targets.append(xy)
+                supervised.append((z > 0) & (xy.abs() <= 1).all(-1))
+        return torch.stack(targets, dim=1), torch.stack(supervised, dim=1)
+
+    def _keypoint_loss(self, actor: GeoAlignActor, td: TensorDictBase, batch: TensorDictBase) -> torch.Tensor:
+        """Squared distance between keypoint ``i`` of each view and object ``i``'s projected centre there, summed
+        over the supervised (sample, view, object) and divided by their number in the global batch
+        (``LOSS_KEYPOINT_MEAN`` from :meth:`draw_sample_randomness`; without it, this batch's), so that the
+        slices of a batch compute their shares of its loss."""
+        kp = td.get(keys.POSE_KEYPOINTS).float()  # [*B, V, K, 2]
+        N, O = kp[..., 0, 0, 0].numel(), len(self.keypoint_objects)
+        kp = kp.reshape(N, len(actor.config.camera_names), -1, 2)[:, :, :O]  # [N, V, O, 2]
+        target, supervised = self._keypoint_targets(batch)  # [N, V, O, 2], [N, V, O]
+        mean = batch.get(keys.LOSS_KEYPOINT_MEAN, None)
+        count = supervised.sum().float() if mean is None else mean.reshape(-1)[0].float() * N
+        return (((kp - target) ** 2).sum(-1) * supervised).sum() / count.clamp_min(1.0)
 
     @torch.no_grad()
     def draw_sample_randomness(self, batch: TensorDictBase, generator: torch.Generator) -> TensorDictBase:
@@ -287,4 +303,7 @@ class FlowMatchingLoss(LossModule):
         if entries <= 0:
             raise ValueError("the action mask selects no entry: every chunk step of the batch is padding")
         batch.set(keys.LOSS_MASK_MEAN, (entries / N).expand(N).clone())
+        if self.keypoint_objects:  # the supervised keypoints of the whole batch: every slice divides by it
+            supervised = self._keypoint_targets(batch)[1].sum().float()
+            batch.set(keys.LOSS_KEYPOINT_MEAN, (supervised / N).expand(N).clone())
         return batch

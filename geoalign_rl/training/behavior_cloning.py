@@ -235,15 +235,20 @@ def train_policy(
         from geoalign_rl.envs.aloha import pose_bodies
 
         what = f"TrainConfig.pose_keypoint_weight={train_config.pose_keypoint_weight!r} (--pose-keypoint-weight) is invalid"
-        if config.pose_readout != "keypoints" or pose_layout is None:
-            raise ConfigError(f"{what}: " + (no_layout or f"expected a keypoint readout (--pose-readout keypoints), "
-                                             f"got pose_readout={config.pose_readout!r}"))
+        if config.pose_readout != "keypoints" or not config.object_pose_dim:
+            raise ConfigError(f"{what}: expected a keypoint readout (--object-pose-readout --pose-readout keypoints), "
+                              f"got pose_readout={config.pose_readout!r}, object_pose_dim={config.object_pose_dim}")
+        if pose_layout is None:
+            raise ConfigError(f"{what}: {no_layout}")
         for s in [store, *pose_stores]:
             missing = ["/".join(k) for k in calibration if "/".join(k) not in s.schema]
             if missing:
                 raise ConfigError(f"{what} for {s.root}: it has no camera calibration {missing} (collect with the "
                                   "env's camera_params, as `demos collect` and `demos rollouts` do)")
-        keypoint_objects = list(pose_bodies(pose_layout[0]).values())
+        # the task's objects (not the TCP entries of an --oracle-tcp store: those are the grippers)
+        keypoint_objects = [o for b, o in pose_bodies(pose_layout[0]).items() if not b.startswith("tcp_")]
+        if not keypoint_objects:
+            raise ConfigError(f"{what}: the pose layout of {store.episodes[0].task} names no object with x, y, z")
     ctx = distributed or DistributedContext()
     run_settings = {"policy": config.to_dict(), "train": train_config.result_dict(),
                     "demos": str(Path(demos).resolve()), "feature_cache": str(feature_cache or "")}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 
 import pytest
+import torch
 
 from geoalign_rl.policy.actor import make_policy, tiny_config
 
@@ -28,7 +29,8 @@ def aloha_actor(_actor_cache):
     """``aloha_actor(variant="geoalign")``: a fresh copy of a tiny ALOHA actor with intermediates kept."""
 
     def build(variant="geoalign"):
-        if variant not in _actor_cache:
+        if variant not in _actor_cache:  # seeded: its weights (and the episodes it runs) do not depend on test order
+            torch.manual_seed(0)
             _actor_cache[variant] = make_policy(aloha_tiny_config(), variant=variant, keep_intermediates=True)
         return copy.deepcopy(_actor_cache[variant])
 

@@ -62,3 +62,20 @@ def test_it_learns_the_position_of_a_bright_square_to_a_fraction_of_a_pixel_cell
         error = (readout.denormalize(readout(images)) - xy).norm(dim=-1).mean()
     baseline = (xy.mean(0) - xy).norm(dim=-1).mean()
     assert error < 0.1 * baseline and error < 2.0, (float(error), float(baseline))
+
+
+def test_keypoint_coordinates_match_the_trunks_map():
+    """The map cell count the coordinates assume is the trunk's, for even and odd sizes, and the centre of
+    cell j (image pixel STRIDE j, continuous STRIDE j + 0.5) maps to the spatial softmax's j-th coordinate."""
+    import torch
+
+    from geoalign_rl.models.keypoint_pose_readout import KeypointPoseReadout
+
+    readout = KeypointPoseReadout(num_views=1, pose_dim=3, num_keypoints=2, width=4, hidden=8)
+    for H, W in ((28, 28), (112, 112), (30, 41)):
+        h, w = readout.trunk(torch.zeros(1, 3, H, W)).shape[-2:]
+        js, ks = torch.arange(w).float(), torch.arange(h).float()
+        uv = torch.stack([KeypointPoseReadout.STRIDE * js + 0.5, torch.full_like(js, KeypointPoseReadout.STRIDE * ks[-1] + 0.5)], -1)
+        xy = KeypointPoseReadout.keypoint_coordinates(uv, (H, W))
+        torch.testing.assert_close(xy[:, 0], torch.linspace(-1, 1, w))
+        torch.testing.assert_close(xy[:, 1], torch.ones(w))

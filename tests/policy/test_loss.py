@@ -190,35 +190,48 @@ def test_ignored_pose_entries_leave_the_pose_loss():
 
 def test_keypoint_supervision_pulls_keypoint_i_to_object_is_projected_centre():
     """keypoint_objects: object i's centre, projected with the batch's calibration, is the target of keypoint
-    i of each view; centres behind the camera or outside the image are left out; the trunk gets a gradient."""
+    i of each view; centres behind the camera or outside the image are left out; the trunk gets a gradient;
+    the slices of a batch drawn once compute their shares of its loss."""
     import pytest
 
-    from geoalign_rl.models.keypoint_pose_readout import KeypointPoseReadout
     from geoalign_rl.policy.actor import make_policy
 
     torch.manual_seed(0)
-    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=6, pose_readout="keypoints"))
+    actor = make_policy(tiny_config(variant="rgb_only", object_pose_dim=9, pose_readout="keypoints"))
     td = _batch()  # 4 samples, 28x28 views
     cams = actor.config.camera_names
-    # object 0 straight ahead of every camera at 1 m (the image centre), object 1 behind it (left out)
-    td[keys.OBJECT_POSE] = torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0, -1.0]).expand(4, 6).clone()
+    # a camera turned 90 deg about z and moved: world (x, y, z) -> camera (y + 0.1, -x, z + 0.5)
+    extrinsic = torch.tensor([[0.0, 1, 0, 0.1], [-1, 0, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1]])
+    intrinsic = torch.tensor([[28.0, 0, 14], [0, 14.0, 14], [0, 0, 1]])  # fx 28, fy 14
+    # object 0 at camera (0.2, -0.2, 2.0): pixel (16.8, 12.6); object 1 behind the camera; object 2 far left of it
+    pose = torch.tensor([0.2, 0.1, 1.5, 0.0, 0.0, -2.0, 0.0, -2.0, 0.5]).expand(4, 9).clone()
+    pose[2:, 2] = -3.0  # samples 2 and 3: object 0 behind the camera too, so the slices below differ
+    td[keys.OBJECT_POSE] = pose
     for cam in cams:
-        td[keys.intrinsic_key(cam)] = torch.tensor([[28.0, 0, 14], [0, 28.0, 14], [0, 0, 1]]).expand(4, 3, 3).clone()
-        td[keys.extrinsic_key(cam)] = torch.eye(4).expand(4, 4, 4).clone()
-    actor.stage("pose").readout.fit(td[keys.OBJECT_POSE] + torch.randn(4, 6))
-    loss = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0), keypoint_objects=[0, 3],
+        td[keys.intrinsic_key(cam)], td[keys.extrinsic_key(cam)] = intrinsic.expand(4, 3, 3).clone(), extrinsic.expand(4, 4, 4).clone()
+    actor.stage("pose").readout.fit(pose + torch.randn(4, 9))
+    loss = FlowMatchingLoss(actor, generator=torch.Generator().manual_seed(0), keypoint_objects=[0, 3, 6],
                             keypoint_weight=2.0)
-    assert keys.intrinsic_key(cams[0]) in loss.in_keys
-    out = loss(td)
+    assert keys.intrinsic_key(cams[0]) in loss.in_keys and "loss_keypoints" in loss.out_keys
+    target = torch.tensor([-1 + (16.8 - 0.5) / 12, -1 + (12.6 - 0.5) / 12])  # 7 map cells: centres 0.5 .. 24.5 px
     images = torch.stack([td[keys.image_key(c)] for c in cams], 1)
     with torch.no_grad():
         kp = actor.stage("pose").readout.keypoints(images)  # [4, V, K, 2]
-    centre = KeypointPoseReadout.keypoint_coordinates(torch.tensor([14.0, 14.0]), (28, 28))
-    torch.testing.assert_close(out["loss_keypoints"], 2.0 * ((kp[:, :, 0] - centre) ** 2).sum(-1).mean())
+    expected = 2.0 * ((kp[:2, :, 0] - target) ** 2).sum(-1).mean()  # only object 0 of samples 0, 1
+    out = loss(td)
+    torch.testing.assert_close(out["loss_keypoints"], expected)
     out["loss_keypoints"].backward()
     assert actor.stage("pose").readout.trunk[0].weight.grad.abs().sum() > 0
-    for bad in (dict(keypoint_objects=[0]), dict(keypoint_weight=1.0), dict(keypoint_objects=[4], keypoint_weight=1.0)):
-        with pytest.raises(ValueError, match="keypoint_objects=.* are invalid"):
+    drawn = loss.draw_sample_randomness(td.clone(), torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        whole = loss(drawn)["loss_keypoints"]
+        halves = [loss(drawn[i:i + 2])["loss_keypoints"] for i in (0, 2)]
+    torch.testing.assert_close(whole, expected)
+    torch.testing.assert_close((halves[0] + halves[1]) / 2, whole)  # the second half has nothing to supervise
+    for bad in (dict(keypoint_objects=[0]), dict(keypoint_weight=1.0), dict(keypoint_objects=[7], keypoint_weight=1.0),
+                dict(keypoint_objects=[0], keypoint_weight=-1.0)):
+        with pytest.raises(ValueError, match=r"keypoint_objects=.* are invalid: expected a positive weight with at most "
+                                             r"16 offsets in \[0, 6\]"):
             FlowMatchingLoss(actor, **bad)
     tokens = make_policy(tiny_config(variant="rgb_only", object_pose_dim=6))
     with pytest.raises(ValueError, match="keypoint_objects=.* are invalid"):

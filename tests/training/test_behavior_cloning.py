@@ -255,6 +255,12 @@ def test_keypoint_supervision_trains_on_the_stores_calibration(tmp_path):
     train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1, pose_keypoint_weight=0.5)
     train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train, show_progress=False)
     assert float((tmp_path / "run" / "scalars" / "loss_keypoints.csv").read_text().split()[0].split(",")[1]) > 0
+    train_policy(root, tmp_path / "off", policy_config=cfg, train_config=train.replace(pose_keypoint_weight=0.0),
+                 show_progress=False)
+    from geoalign_rl.policy.checkpoint import load_policy
+
+    trunk = [load_policy(tmp_path / r / "policy").stage("pose").readout.trunk[0].weight for r in ("run", "off")]
+    assert not torch.equal(*trunk)  # the same seed and batches: the supervision moved the readout
     plain = write_aloha_shaped_store(tmp_path / "plain", oracle_dims=16)
     tokens = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True)
     for store, config, match in ((root, tokens, "expected a keypoint readout"), (plain, cfg, "has no camera calibration")):
