@@ -76,7 +76,8 @@ class FlowMatchingLoss(LossModule):
         keypoint_objects: with a keypoint readout, the offset of each object's ``x`` in the pose whose centre
             supervises a keypoint: object ``i`` (``x, y, z`` in the world frame), projected into each camera with the
             batch's intrinsic and extrinsic (:func:`~geoalign_rl.keys.intrinsic_key`), is the target of keypoint
-            ``i`` of that view where it falls inside the image (``loss_keypoints``, the mean squared distance in
+            ``i`` of that view where it lies in front of the camera and within the spatial softmax's reach
+            (``loss_keypoints``, the mean squared distance in
             the keypoints' [-1, 1] coordinates, times ``keypoint_weight``).
         keypoint_weight: weight of ``loss_keypoints`` (> 0 exactly when ``keypoint_objects`` are given).
         pose_ignore: pose entries left out of ``loss_pose``, e.g. the ones an image cannot tell
@@ -244,8 +245,8 @@ class FlowMatchingLoss(LossModule):
         (autocast off): a bfloat16 projection would move the targets by a fraction of a pixel."""
         actor = self.actor_network
         readout = actor.stage(keys.POSE_STAGE).readout
-        with torch.autocast(self._pose_target(batch).device.type, enabled=False):
-            pose = self._pose_target(batch)
+        pose = self._pose_target(batch)
+        with torch.autocast(pose.device.type, enabled=False):
             N = pose[..., 0].numel()
             pose = pose.reshape(N, -1)  # [N, P]
             centres = torch.stack([pose[:, o:o + 3] for o in self.keypoint_objects], dim=1)  # [N, O, 3] world
