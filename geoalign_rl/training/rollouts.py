@@ -80,6 +80,14 @@ class _StepPolicy:
         return out.get(keys.ACTION)
 
 
+def _identity(settings: dict | None) -> dict | None:
+    """What a rollout store pins: its settings, with the policy's name left out where its weights are pinned
+    (the digest names the policy; a run directory copied or moved keeps its stores)."""
+    if settings is None or "weights" not in settings:
+        return settings
+    return {k: v for k, v in settings.items() if k != "policy"}
+
+
 def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Iterable[int],
                     pose_source: str = "predicted", ensemble_decay: float | None = None,
                     replan_every: int | None = None, policy_name: str = "", policy_digest: str = "",
@@ -130,7 +138,7 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
             if writer.num_episodes and recorded is None:
                 raise ConfigError(f"{out} is not a rollout store (its {writer.num_episodes} episodes were collected "
                                   "otherwise): use another --out")
-            if writer.num_episodes and recorded != settings:
+            if writer.num_episodes and _identity(recorded) != _identity(settings):
                 raise ConfigError(f"{out} holds rollouts recorded with {recorded}: expected {settings} "
                                   "(one store per policy and setting; use another --out)")
             done = writer.attempted_seeds(task)
@@ -138,7 +146,8 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
         env = make_env(task, **{**actor.config.env_options(), "depth": False, **env_options, "oracle": True})
         actor.config.check_env(_JointStateView(env, actor.config.state_dim))
         added = 0
-        with DemoWriter(out, metadata={"rollouts": settings}) as writer:
+        # the first recorder's settings are kept (each episode names its own policy)
+        with DemoWriter(out, metadata={"rollouts": recorded or settings}) as writer:
             for seed in todo:
                 with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
                     frames, success = record_episode(env, seed, policy=_StepPolicy(fed))

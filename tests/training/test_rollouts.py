@@ -94,3 +94,25 @@ def test_a_zoomed_policys_rollouts_record_its_zoom(tmp_path):
     assert DemoStore(tmp_path / "r").manifest["collection"]["rollouts"]["camera_zoom"] == {"cam_high": 2.0}
     record_rollouts(_actor(object_pose_dim=13), "aloha/transfer_cube", tmp_path / "plain", seeds=[0], max_episode_steps=2)
     assert "camera_zoom" not in DemoStore(tmp_path / "plain").manifest["collection"]["rollouts"]  # as before
+
+
+def test_a_store_pinned_to_weights_resumes_under_another_name_and_refuses_other_weights(tmp_path):
+    """A copied or moved run directory keeps its stores: with the weights' digest pinned, the policy's name is
+    provenance only; other weights are refused under any name."""
+    actor = _actor(object_pose_dim=13)
+    out = tmp_path / "rollouts"
+    record_rollouts(actor, "aloha/transfer_cube", out, seeds=[3000], ensemble_decay=0.01, max_episode_steps=2,
+                    policy_name="/runs/a/composed_0", policy_digest="d1")
+    again = record_rollouts(actor, "aloha/transfer_cube", out, seeds=[3000, 3001], ensemble_decay=0.01,
+                            max_episode_steps=2, policy_name="/runs/b/composed_0", policy_digest="d1")
+    assert (again.episodes, again.added) == (2, 1)
+    assert DemoStore(out).manifest["collection"]["rollouts"]["policy"] == "/runs/a/composed_0"  # the first recorder
+    with pytest.raises(ConfigError, match="holds rollouts recorded with"):
+        record_rollouts(actor, "aloha/transfer_cube", out, seeds=[3002], ensemble_decay=0.01, max_episode_steps=2,
+                        policy_name="/runs/a/composed_0", policy_digest="d2")
+    unpinned = tmp_path / "unpinned"  # without a digest the name is all there is to tell policies apart
+    record_rollouts(actor, "aloha/transfer_cube", unpinned, seeds=[0], ensemble_decay=0.01, max_episode_steps=2,
+                    policy_name="a")
+    with pytest.raises(ConfigError, match="holds rollouts recorded with"):
+        record_rollouts(actor, "aloha/transfer_cube", unpinned, seeds=[1], ensemble_decay=0.01, max_episode_steps=2,
+                        policy_name="b")
