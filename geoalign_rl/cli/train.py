@@ -64,6 +64,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pose-readout", metavar="KIND",
                    help="with --object-pose-readout: what the readout reads, 'tokens' (the semantic tokens, default) or "
                    "'keypoints' (spatial-softmax keypoints of the images on its own conv trunk, finer positions)")
+    p.add_argument("--pose-keypoint-rays", action="store_true", default=None,
+                   help="with --pose-readout keypoints: the readout's MLP also reads each keypoint as a world ray (its "
+                   "camera's centre and direction, from the per-frame calibration the store and the env serve), so two "
+                   "views fix a point's depth and a wrist camera's keypoints keep their meaning as the arm moves")
     p.add_argument("--pose-readout-lr-scale", type=float, metavar="X",
                    help="with --pose-readout keypoints: the readout learns at --lr times this (default 1), e.g. a "
                    "fresh readout on a policy loaded with --init-from")
@@ -131,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
                                           ("ensemble_decay", args.ensemble_decay),
                                           ("initial_noise", args.initial_noise),
                                           ("pose_readout", args.pose_readout),
+                                          ("pose_keypoint_rays", args.pose_keypoint_rays),
                                           ("pose_teacher_prob", args.pose_teacher),
                                           ("pose_teacher_noise", args.pose_teacher_noise)) if v is not None}
     if args.no_images and args.cameras:

@@ -16,7 +16,10 @@ tokens, so only its loss trains it and any semantic encoder, a VLM included, can
 three 3x3 convolutions (stride 2, 2, 1) with channel LayerNorm and GELU, ``[3, S, S] -> [width, S/4,
 S/4]`` (28x28 for a 112x112 view), a 1x1 convolution to ``num_keypoints`` maps, a spatial softmax with
 a learned temperature per keypoint, and an MLP from the ``V x K`` keypoints ``(x, y)`` in [-1, 1] to
-the poses, normalized as every readout is (:class:`PoseNormalization`). Training may also pull keypoint
+the poses, normalized as every readout is (:class:`PoseNormalization`). With ``rays`` the MLP also reads
+each keypoint as a world ray, its camera's centre and the unit direction through it (from each view's
+intrinsics and extrinsics, :meth:`KeypointPoseReadout.rays_of`), so two views can fix a point's depth and
+a moving wrist camera's keypoints keep their meaning. Training may also pull keypoint
 ``i`` of each view to object ``i``'s true centre projected there (``TrainConfig.pose_keypoint_weight``;
 :meth:`KeypointPoseReadout.keypoint_coordinates` maps the projection's pixels to the keypoints' coordinates).
 
@@ -85,15 +88,17 @@ class KeypointPoseReadout(PoseNormalization):
         num_keypoints: spatial-softmax keypoints per view (``K``), shared trunk across views.
         width: channels of the trunk's last two convolutions (the first has half).
         hidden: width of the MLP's two hidden layers.
+        rays: the MLP also reads each keypoint's world ray (``forward`` then needs each view's calibration).
     """
 
-    def __init__(self, num_views: int, pose_dim: int, num_keypoints: int = 16, width: int = 16, hidden: int = 256):
+    def __init__(self, num_views: int, pose_dim: int, num_keypoints: int = 16, width: int = 16, hidden: int = 256,
+                 rays: bool = False):
         super().__init__(pose_dim)
         if num_views < 1:
             raise ValueError(f"num_views={num_views} is invalid: the keypoint readout needs at least one camera")
         if num_keypoints < 1 or width < 2:
             raise ValueError(f"num_keypoints={num_keypoints}, width={width} are invalid: expected >= 1 and >= 2")
-        self.num_views = num_views
+        self.num_views, self.rays = num_views, bool(rays)
         half = width // 2
         self.trunk = nn.Sequential(  # [N, 3, S, S] -> [N, width, S/4, S/4]
             nn.Conv2d(3, half, kernel_size=3, stride=2, padding=1), ChannelLayerNorm(half), nn.GELU(),
@@ -103,7 +108,7 @@ class KeypointPoseReadout(PoseNormalization):
         self.to_maps = nn.Conv2d(width, num_keypoints, kernel_size=1)  # [N, K, S/4, S/4]
         self.spatial_softmax = SpatialSoftmax(num_keypoints)
         self.mlp = nn.Sequential(
-            nn.Linear(num_views * num_keypoints * 2, hidden), nn.GELU(),
+            nn.Linear(num_views * num_keypoints * (8 if rays else 2), hidden), nn.GELU(),  # (x, y) [+ centre, direction]
             nn.Linear(hidden, hidden), nn.GELU(),
             nn.Linear(hidden, pose_dim),
         )
@@ -120,11 +125,40 @@ class KeypointPoseReadout(PoseNormalization):
         maps = self.to_maps(self.trunk(x))  # [B*V, K, H/4, W/4]
         return self.spatial_softmax(maps).view(B, V, -1, 2)  # [B, V, K, 2]
 
-    def forward(self, images: torch.Tensor, return_keypoints: bool = False):
-        """``[B, pose_dim]`` normalized poses (and the keypoints ``[B, V, K, 2]`` with ``return_keypoints``)."""
+    def forward(self, images: torch.Tensor, return_keypoints: bool = False, intrinsics: torch.Tensor | None = None,
+                extrinsics: torch.Tensor | None = None):
+        """``[B, pose_dim]`` normalized poses (and the keypoints ``[B, V, K, 2]`` with ``return_keypoints``).
+        With ``rays``: ``intrinsics [B, V, 3, 3]`` and ``extrinsics [B, V, 4, 4]`` (world -> camera, OpenCV) too."""
         keypoints = self.keypoints(images)  # [B, V, K, 2]
-        poses = self.mlp(keypoints.flatten(1))  # [B, pose_dim]
+        features = keypoints
+        if self.rays:
+            if intrinsics is None or extrinsics is None:
+                raise ValueError("this keypoint readout reads world rays (rays=True): it needs each view's intrinsics "
+                                 "and extrinsics (the env's camera parameters)")
+            features = torch.cat([keypoints, self.rays_of(keypoints, images.shape[-2:], intrinsics, extrinsics)], -1)
+        poses = self.mlp(features.flatten(1).to(keypoints.dtype))  # [B, pose_dim]
         return (poses, keypoints) if return_keypoints else poses
+
+    @classmethod
+    def rays_of(cls, keypoints: torch.Tensor, image_size, intrinsics: torch.Tensor, extrinsics: torch.Tensor) -> torch.Tensor:
+        """``keypoints [B, V, K, 2]`` (the spatial softmax's ``(x, y)``) -> ``[B, V, K, 6]``: each one's world ray,
+        its camera's centre and the unit direction through it, from ``intrinsics [B, V, 3, 3]`` and
+        ``extrinsics [B, V, 4, 4]`` (world -> camera, OpenCV). In float32 (a bfloat16 ray is millimetres off).
+
+        >>> K = torch.tensor([[100.0, 0, 56], [0, 100.0, 56], [0, 0, 1]]).expand(1, 1, 3, 3)
+        >>> E = torch.eye(4).expand(1, 1, 4, 4).clone(); E[..., 2, 3] = 2.0   # the camera 2 m behind the origin
+        >>> xy = KeypointPoseReadout.keypoint_coordinates(torch.tensor([66.0, 56.0]), (112, 112))  # 10 px right
+        >>> [round(v, 4) + 0.0 for v in KeypointPoseReadout.rays_of(xy.view(1, 1, 1, 2), (112, 112), K, E).flatten().tolist()]
+        [0.0, 0.0, -2.0, 0.0995, 0.0, 0.995]
+        """
+        with torch.autocast(keypoints.device.type, enabled=False):
+            uv = cls.keypoint_pixels(keypoints.float(), tuple(image_size))  # [B, V, K, 2]
+            ones = torch.ones_like(uv[..., :1])
+            d_cam = torch.cat([uv, ones], -1) @ torch.linalg.inv(intrinsics.float()).transpose(-1, -2)  # [B, V, K, 3]
+            R, t = extrinsics[..., :3, :3].float(), extrinsics[..., :3, 3].float()  # [B, V, 3, 3], [B, V, 3]
+            d_world = torch.nn.functional.normalize(d_cam @ R, dim=-1)  # R^T d per row: [B, V, K, 3]
+            centre = -(R.transpose(-1, -2) @ t[..., None])[..., 0]  # [B, V, 3]: -R^T t
+            return torch.cat([centre[:, :, None].expand_as(d_world), d_world], -1)  # [B, V, K, 6]
 
     STRIDE = 4  # the trunk's: map cell j is centred on image pixel 4 j (two 3x3 convolutions of stride 2, padding 1;
     #            a test checks it against the trunk)
@@ -141,6 +175,22 @@ class KeypointPoseReadout(PoseNormalization):
         """
         out = []
         for c, size in zip(uv.unbind(-1), (image_size[1], image_size[0])):
-            cells = -(-(-(-size // 2)) // 2)  # ceil(ceil(size / 2) / 2): the map's cells along this axis
-            out.append(-1.0 + 2.0 * (c - 0.5) / (cls.STRIDE * (cells - 1)))
+            out.append(-1.0 + 2.0 * (c - 0.5) / (cls.STRIDE * (cls._cells(size) - 1)))
         return torch.stack(out, dim=-1)
+
+    @classmethod
+    def keypoint_pixels(cls, xy: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
+        """The inverse of :meth:`keypoint_coordinates`: keypoints ``(x, y) [..., 2]`` -> image coordinates ``uv``.
+
+        >>> KeypointPoseReadout.keypoint_pixels(torch.tensor([[-1.0, -1.0], [1.0, 0.0]]), (112, 112))
+        tensor([[  0.5000,   0.5000],
+                [108.5000,  54.5000]])
+        """
+        out = []
+        for c, size in zip(xy.unbind(-1), (image_size[1], image_size[0])):
+            out.append(0.5 + (c + 1.0) / 2.0 * cls.STRIDE * (cls._cells(size) - 1))
+        return torch.stack(out, dim=-1)
+
+    @staticmethod
+    def _cells(size: int) -> int:
+        return -(-(-(-size // 2)) // 2)  # ceil(ceil(size / 2) / 2): the map's cells along an axis of the view

@@ -186,7 +186,8 @@ class PoseStage(nn.Module):
     """Plumbing around an object-pose readout: the predicted poses and the head's state input.
 
     It reads ``(VLM_TOKENS, VLM_MASK, STATE_NORMALIZED)`` for :class:`ObjectPoseReadout` or
-    ``(image per camera..., STATE_NORMALIZED)`` for :class:`KeypointPoseReadout` (``reads_images``).
+    ``(image per camera..., STATE_NORMALIZED)`` for :class:`KeypointPoseReadout` (``reads_images``), with
+    ``(intrinsic, extrinsic)`` per camera after the images for one that reads world rays (``rays``).
     The head reads ``[normalized state; predicted poses]`` with the prediction detached, so only the
     readout's own loss trains the readout and the predicted poses stay poses."""
 
@@ -194,12 +195,23 @@ class PoseStage(nn.Module):
         super().__init__()
         self.readout = readout
         self.reads_images = isinstance(readout, KeypointPoseReadout)
+        self.rays = self.reads_images and readout.rays
 
     def forward(self, *inputs: torch.Tensor):
         *x, state = inputs
         if self.reads_images:
+            V = self.readout.num_views
+            x, calibration = x[:V], x[V:]
             images, lead = _flatten_batch(torch.stack(x, dim=-4), 4)  # [N, V, 3, H, W]
-            pose, keypoints = self.readout(images, return_keypoints=True)  # [N, P], [N, V, K, 2]
+            cams = {}
+            if self.rays:
+                if any(c is None for c in calibration):
+                    raise KeyError("the keypoint readout reads world rays: the camera intrinsics and extrinsics "
+                                   "are missing (the env's camera_params)")
+                N = images.shape[0]
+                cams = {"intrinsics": torch.stack(calibration[0::2], dim=-3).reshape(N, V, 3, 3),
+                        "extrinsics": torch.stack(calibration[1::2], dim=-3).reshape(N, V, 4, 4)}
+            pose, keypoints = self.readout(images, return_keypoints=True, **cams)  # [N, P], [N, V, K, 2]
         else:
             vlm_tokens, vlm_mask = x
             tokens, lead = _flatten_batch(vlm_tokens, 2)  # [N, L_v, d_v]
@@ -408,8 +420,9 @@ def make_policy(
     )
     if config.object_pose_dim:  # the head reads the state and the poses predicted from the images
         if config.pose_readout == "keypoints":
-            readout = KeypointPoseReadout(len(config.camera_names), config.object_pose_dim)
-            pose_in = [*image_keys, keys.STATE_NORMALIZED]
+            readout = KeypointPoseReadout(len(config.camera_names), config.object_pose_dim, rays=config.pose_keypoint_rays)
+            calibration = [k(c) for c in config.camera_names for k in (keys.intrinsic_key, keys.extrinsic_key)]
+            pose_in = [*image_keys, *(calibration if config.pose_keypoint_rays else []), keys.STATE_NORMALIZED]
         else:
             readout = ObjectPoseReadout(config.d_v, config.object_pose_dim, num_heads=config.semantic.num_heads)
             pose_in = [keys.VLM_TOKENS, keys.VLM_MASK, keys.STATE_NORMALIZED]

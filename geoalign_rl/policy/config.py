@@ -128,6 +128,13 @@ class GeoAlignConfig(PresetConfig):
     # token's 16-pixel patch (the token readout placed the cube 2-2.5 cm off at the start of held-out
     # episodes, benchmarks/LADDER.md rung 2).
     pose_readout: str = "tokens"
+    # With pose_readout="keypoints": the readout's MLP also reads each keypoint as a ray in the world frame
+    # (its camera's centre and the unit direction through the keypoint, from the view's intrinsics and
+    # extrinsics, which the env serves per frame: a fixed camera's calibration, a wrist camera's from the
+    # arm's kinematics). A single top view leaves a point's depth along its ray open (a lifted block was read
+    # 3 cm low, near where it lay on the table: benchmarks/LADDER.md rung 3); two views' rays fix it, and a
+    # wrist camera's pixels mean something in the world only with that camera's pose.
+    pose_keypoint_rays: bool = False
     # Training only, with the readout: the share of training samples whose action head reads the
     # demonstration's true poses (normalized, plus N(0, pose_teacher_noise^2) in those units) instead of
     # the readout's prediction (teacher forcing). With 0 the head only ever sees predictions, which are
@@ -223,7 +230,8 @@ class GeoAlignConfig(PresetConfig):
     # a run.json saved before a field existed resumes with it (see upgraded()).
     ADDED_FIELDS: ClassVar[dict[str, Any]] = {"camera_zoom": {}, "object_pose_dim": 0, "pose_teacher_prob": 0.0,
                                               "pose_teacher_noise": 0.0, "pose_readout": "tokens",
-                                              "head_reads_images": True, "oracle_tcp": False}
+                                              "head_reads_images": True, "oracle_tcp": False,
+                                              "pose_keypoint_rays": False}
 
     @classmethod
     def upgraded(cls, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -232,7 +240,7 @@ class GeoAlignConfig(PresetConfig):
 
         Example:
             >>> GeoAlignConfig.upgraded({"horizon": 16, "lr": 1e-4})
-            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0, 'pose_readout': 'tokens', 'head_reads_images': True, 'oracle_tcp': False}
+            {'horizon': 16, 'camera_zoom': {}, 'object_pose_dim': 0, 'pose_teacher_prob': 0.0, 'pose_teacher_noise': 0.0, 'pose_readout': 'tokens', 'head_reads_images': True, 'oracle_tcp': False, 'pose_keypoint_rays': False}
         """
         return {**cls.without_retired(values), **{k: v for k, v in cls.ADDED_FIELDS.items() if k not in values}}
 
@@ -347,6 +355,8 @@ class GeoAlignConfig(PresetConfig):
         check(self.pose_readout in POSE_READOUTS, "pose_readout", self.pose_readout, f"one of {POSE_READOUTS}")
         check(self.pose_readout == "tokens" or self.object_pose_dim, "pose_readout", self.pose_readout,
               "'tokens' (the default) for a policy without an object-pose readout (object_pose_dim=0)")
+        check(isinstance(self.pose_keypoint_rays, bool) and (not self.pose_keypoint_rays or self.pose_readout == "keypoints"),
+              "pose_keypoint_rays", self.pose_keypoint_rays, "True or False, and True only with pose_readout='keypoints'")
         check(real(self.pose_teacher_prob) and 0 <= self.pose_teacher_prob <= 1,
               "pose_teacher_prob", self.pose_teacher_prob, "a probability in [0, 1]")
         check(real(self.pose_teacher_noise) and self.pose_teacher_noise >= 0,

@@ -231,6 +231,13 @@ def train_policy(
         pose_ignore = SymmetricYaw(*pose_layout).unobservable()
     keypoint_objects: list[int] = []
     calibration = [k(c) for c in config.camera_names for k in (keys.intrinsic_key, keys.extrinsic_key)]
+    if config.pose_keypoint_rays:  # the readout reads each frame's calibration, at training as at deployment
+        for s in [store, *pose_stores]:
+            missing = ["/".join(k) for k in calibration if "/".join(k) not in s.schema]
+            if missing:
+                raise ConfigError(f"pose_keypoint_rays=True (--pose-keypoint-rays) is invalid for {s.root}: it has no "
+                                  f"camera calibration {missing} (collect with the env's camera_params, as `demos "
+                                  "collect` and `demos rollouts` do)")
     if train_config.pose_keypoint_weight:
         from geoalign_rl.envs.aloha import pose_bodies
 
@@ -274,7 +281,8 @@ def train_policy(
     torch.manual_seed(train_config.seed)  # the same initial weights in every process and every rerun
     actor = make_policy(config, use_cached_features=cache is not None)
 
-    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE] + (calibration if keypoint_objects else [])
+    obs_keys = ([keys.image_key(c) for c in config.camera_names] + [keys.STATE]
+                + (calibration if keypoint_objects or config.pose_keypoint_rays else []))
     train_episodes, val_episodes = split_episodes(store, train_config.val_episodes)
     sampler = ActionChunkSampler(store, horizon=config.horizon, batch_size=train_config.batch_size, obs_keys=obs_keys,
                                  episodes=train_episodes)
@@ -687,6 +695,8 @@ def held_out_batch(store, config, episodes: list[int], frames: int = 256) -> Ten
     from geoalign_rl.demos import ActionChunkSampler
 
     obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
+    if config.pose_keypoint_rays:  # its readout reads each frame's calibration
+        obs_keys += [k(c) for c in config.camera_names for k in (keys.intrinsic_key, keys.extrinsic_key)]
     sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=episodes)
     rows = sampler.rows[torch.linspace(0, len(sampler) - 1, min(frames, len(sampler))).long()]
     return split_object_pose(sampler.sample_at(rows), config)

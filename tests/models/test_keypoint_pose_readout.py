@@ -79,3 +79,54 @@ def test_keypoint_coordinates_match_the_trunks_map():
         xy = KeypointPoseReadout.keypoint_coordinates(uv, (H, W))
         torch.testing.assert_close(xy[:, 0], torch.linspace(-1, 1, w))
         torch.testing.assert_close(xy[:, 1], torch.ones(w))
+
+
+def _camera(position, look_at, f=90.0, size=112):
+    """OpenCV intrinsic [3, 3] and world -> camera extrinsic [4, 4] of a camera at ``position`` looking at
+    ``look_at`` (z forward, y down)."""
+    position, look_at = torch.tensor(position), torch.tensor(look_at)
+    z = torch.nn.functional.normalize(look_at - position, dim=0)
+    x = torch.nn.functional.normalize(torch.linalg.cross(z, torch.tensor([0.0, 0.0, 1.0])), dim=0)
+    y = torch.linalg.cross(z, x)
+    R = torch.stack([x, y, z])  # rows: the camera axes in the world
+    E = torch.eye(4)
+    E[:3, :3], E[:3, 3] = R, -R @ position
+    K = torch.tensor([[f, 0.0, size / 2], [0.0, f, size / 2], [0.0, 0.0, 1.0]])
+    return K, E
+
+
+def test_each_keypoints_ray_passes_through_the_point_it_sees_in_every_view():
+    """rays_of inverts the projection: a world point projected into two cameras, its keypoints there give
+    rays from each camera's centre that pass through the point (and keypoint_pixels inverts keypoint_coordinates)."""
+    point = torch.tensor([0.1, 0.4, 0.06])
+    cams = [_camera([0.0, 0.0, 0.8], [0.0, 0.45, 0.0]), _camera([0.3, 0.2, 0.3], [0.05, 0.45, 0.0])]
+    K = torch.stack([c[0] for c in cams])[None]  # [1, 2, 3, 3]
+    E = torch.stack([c[1] for c in cams])[None]  # [1, 2, 4, 4]
+    p_cam = point.view(1, 1, 3) @ E[0, :, :3, :3].transpose(1, 2) + E[0, :, None, :3, 3]  # [2, 1, 3]
+    uv = (p_cam @ K[0].transpose(1, 2))[..., :2] / p_cam[..., 2:]  # [2, 1, 2]
+    xy = KeypointPoseReadout.keypoint_coordinates(uv, (112, 112))
+    torch.testing.assert_close(KeypointPoseReadout.keypoint_pixels(xy, (112, 112)), uv)
+    rays = KeypointPoseReadout.rays_of(xy[None], (112, 112), K, E)[0, :, 0]  # [2, 6]
+    for (K_v, E_v), ray in zip(cams, rays):
+        centre, direction = ray[:3], ray[3:]
+        torch.testing.assert_close(centre, -E_v[:3, :3].T @ E_v[:3, 3])
+        assert abs(float(direction.norm()) - 1.0) < 1e-5
+        off = point - centre
+        distance = (off - (off @ direction) * direction).norm()  # the point's distance from the ray
+        assert float(distance) < 1e-5, float(distance)
+
+
+def test_a_ray_readout_reads_the_calibration_and_refuses_to_run_without_it():
+    torch.manual_seed(0)
+    readout = KeypointPoseReadout(num_views=2, pose_dim=5, num_keypoints=4, width=8, hidden=16, rays=True)
+    assert readout.mlp[0].in_features == 2 * 4 * 8
+    images = torch.randint(0, 256, (3, 2, 3, 32, 32), dtype=torch.uint8)
+    K, E = _camera([0.0, 0.0, 0.8], [0.0, 0.45, 0.0], size=32)
+    intrinsics, extrinsics = K.expand(3, 2, 3, 3), E.expand(3, 2, 4, 4)
+    poses = readout(images, intrinsics=intrinsics, extrinsics=extrinsics)
+    assert poses.shape == (3, 5)
+    moved = extrinsics.clone()
+    moved[:, 1, :3, 3] += 0.1  # the second camera elsewhere: the same pixels mean other rays
+    assert not torch.allclose(readout(images, intrinsics=intrinsics, extrinsics=moved), poses)
+    with pytest.raises(ValueError, match="needs each view's intrinsics and extrinsics"):
+        readout(images)

@@ -471,3 +471,35 @@ def test_each_batch_ends_with_the_share_of_rollout_rows(tmp_path, monkeypatch):
     assert bool((batch[keys.STEP][5:7] < 7).all())  # the rollouts are 7 and 5 steps long
     assert batch[keys.STEP][7].item() == 0  # the scenes store's one-frame episodes
     assert batch[keys.OBJECT_POSE].shape == (8, 13) and batch[keys.STATE].shape == (8, 14)
+
+
+def test_a_ray_readout_trains_on_the_stores_calibration_and_runs_in_eval(tmp_path):
+    """--pose-keypoint-rays: the pose stage reads each camera's calibration from the batches and from the env;
+    a store without calibration is refused in one line before a run is pinned."""
+    from geoalign_rl.cli import main
+    from geoalign_rl.demos import DemoStore
+    from geoalign_rl.policy.checkpoint import load_policy
+    from geoalign_rl.training.behavior_cloning import policy_config_for_store
+    from tests.conftest import write_aloha_shaped_store
+
+    root = write_aloha_shaped_store(tmp_path / "oracle", oracle_dims=16, calibration=True)
+    cfg = policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True, pose_readout="keypoints",
+                                  pose_keypoint_rays=True)
+    from geoalign_rl.policy.actor import make_policy
+
+    assert any("intrinsic" in str(k) for k in make_policy(cfg).module["pose"].in_keys)
+    train = TrainConfig.from_preset("tiny", steps=2, ckpt_every=2, log_every=1)
+    train_policy(root, tmp_path / "run", policy_config=cfg, train_config=train.replace(val_episodes=1, val_every=2),
+                 show_progress=False)
+    assert (tmp_path / "run" / "scalars" / "val_position_error_cm_block.csv").exists()  # held-out frames read too
+    policy = load_policy(tmp_path / "run" / "policy")
+    assert policy.config.pose_keypoint_rays and policy.stage("pose").readout.rays
+    plain = write_aloha_shaped_store(tmp_path / "plain", oracle_dims=16)
+    with pytest.raises(ConfigError, match=r"pose_keypoint_rays=True \(--pose-keypoint-rays\) is invalid for .*plain: it has "
+                                          "no camera calibration"):
+        train_policy(plain, tmp_path / "refused", policy_config=cfg, train_config=train, show_progress=False)
+    assert not (tmp_path / "refused" / "run.json").exists()
+    with pytest.raises(ConfigError, match="pose_keypoint_rays"):
+        policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True, pose_keypoint_rays=True)
+    assert main(["eval", "--ckpt", str(tmp_path / "run" / "policy"), "--task", "aloha/plate_top", "--episodes", "1",
+                 "--seed", "3000", "--max-steps", "2", "--out", str(tmp_path / "eval")]) == 0
