@@ -59,12 +59,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "composing the same pair into the same --out again keeps it")
     p.add_argument("--task", default=None, help="the task both were trained on, whose bodies seen modulo a turn (a cube) "
                    "get their yaw made consistent (default: the reader's demonstrations' task)")
-    p.add_argument("--hold-static", nargs="+", default=[], metavar="BODY",
-                   help="bodies that never move before the policy moves them and are never grasped (a plate): the "
-                   "controller gets the readout's first look of each episode for them (default: none)")
-    p.add_argument("--hold-until-grasp", nargs="+", default=[], metavar="BODY",
-                   help="bodies held at the readout's first look until a gripper that has opened closes again (the "
-                   "grasped block), then read every step (default: none)")
     add_common(p, "out", out={"required": True, "help": "new directory for the composed policy (both parts copied)"})
     p.set_defaults(func=_compose)
 
@@ -111,38 +105,18 @@ def _compose(args: argparse.Namespace) -> int:
     from geoalign_rl.policy.checkpoint import save_composed
 
     try:
-        joints, layout, orders = _task_layout(args.reader, args.task)
-        symmetric = {"layout": list(layout), "orders": orders} if orders else None
-        out = save_composed(args.reader, args.controller, args.out, symmetric_yaw=symmetric,
-                            pose_hold=_pose_hold(args, joints, layout))
+        symmetric = _symmetric_yaw(args.reader, args.task)
+        out = save_composed(args.reader, args.controller, args.out, symmetric_yaw=symmetric)
     except (ValueError, FileNotFoundError, FileExistsError, ConfigError) as err:
         raise SystemExit(f"geoalign policy compose: {err}") from None
     yaws = "" if not symmetric else f"; yaws seen modulo a turn: {symmetric['orders']}"
-    held = ", ".join(f"{name} {list(bodies)}" for name, bodies in (("held", args.hold_static),
-                                                                  ("held until a grasp", args.hold_until_grasp)) if bodies)
-    print(f"the composed policy (reader {args.reader}, controller {args.controller}) is in {out}{yaws}"
-          + (f"; first looks {held}" if held else ""))
+    print(f"the composed policy (reader {args.reader}, controller {args.controller}) is in {out}{yaws}")
     return 0
 
 
-def _pose_hold(args: argparse.Namespace, joints: tuple[str, ...] | None, layout: tuple[str, ...] | None) -> dict | None:
-    """The composition's ``pose_hold`` record from ``--hold-static`` / ``--hold-until-grasp`` (``None``: neither)."""
-    from geoalign_rl.config import ConfigError
-    from geoalign_rl.policy.pose_hold import PoseHoldConfig
-
-    config = PoseHoldConfig(static=tuple(args.hold_static), until_grasp=tuple(args.hold_until_grasp))
-    if not config.enabled:
-        return None
-    if layout is None:
-        raise ConfigError("--hold-static / --hold-until-grasp need the pose entries' names, which only ALOHA tasks' "
-                          "oracle envs give here: expected an aloha/ task")
-    grippers = [i for i, name in enumerate(joints) if name.endswith("gripper")]
-    return {"config": config.to_dict(), "layout": list(layout), "grippers": grippers}
-
-
-def _task_layout(reader: Path, task: str | None) -> tuple[tuple[str, ...] | None, tuple[str, ...] | None, dict]:
-    """``(joints, poses, orders)``: the reader's task's joint state and pose entry names and its bodies seen
-    modulo a turn, from its oracle env (ALOHA tasks declare them; ``(None, None, {})`` for other suites)."""
+def _symmetric_yaw(reader: Path, task: str | None) -> dict | None:
+    """``{"layout", "orders"}`` of the reader's task's bodies seen modulo a turn, from its oracle env
+    (ALOHA tasks declare them; ``None`` when the task has none or is not an ALOHA task)."""
     from geoalign_rl.config import ConfigError
     from geoalign_rl.policy.checkpoint import read_config, read_demo_seeds
 
@@ -153,20 +127,19 @@ def _task_layout(reader: Path, task: str | None) -> tuple[tuple[str, ...] | None
                               "task; name it with --task")
         task = tasks[0]
     if not task.startswith("aloha/"):
-        return None, None, {}
+        return None
     from geoalign_rl.tasks import make_env
 
     config = read_config(reader)
     env = make_env(task, oracle=True, cameras=(), depth=False)
     try:
-        joints, layout = tuple(env.state_layout[:config.state_dim]), tuple(env.state_layout[config.state_dim:])
-        orders = dict(env.oracle_yaw_symmetry)
+        layout, orders = tuple(env.state_layout[config.state_dim:]), dict(env.oracle_yaw_symmetry)
     finally:
         env.close()
     if len(layout) != config.object_pose_dim:
         raise ConfigError(f"{task}'s oracle env serves {len(layout)} pose entries: expected the reader's "
                           f"object_pose_dim {config.object_pose_dim} (is --task the reader's task?)")
-    return joints, layout, orders
+    return {"layout": list(layout), "orders": orders} if orders else None
 
 
 def _reliance(args: argparse.Namespace) -> int:

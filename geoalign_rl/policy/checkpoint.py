@@ -239,32 +239,13 @@ def _symmetric_yaw(spec: dict | None, source: str | os.PathLike):
     return SymmetricYaw(spec["layout"], spec["orders"])
 
 
-def _pose_hold(spec: dict | None, source: str | os.PathLike):
-    """The :class:`~geoalign_rl.policy.pose_hold.PoseHold` of a composed checkpoint's record (``None``: none)."""
-    from geoalign_rl.policy.pose_hold import PoseHold, PoseHoldConfig
-
-    if spec is None:
-        return None
-    ok = (isinstance(spec, dict) and set(spec) == {"config", "layout", "grippers"}
-          and isinstance(spec["layout"], (list, tuple)) and all(isinstance(n, str) for n in spec["layout"])
-          and isinstance(spec["grippers"], (list, tuple))
-          and all(isinstance(g, int) and not isinstance(g, bool) and g >= 0 for g in spec["grippers"]))
-    if not ok:
-        raise ConfigError(f"{source}: pose_hold is {spec!r}: expected {{'config': {{...}}, 'layout': [pose entry "
-                          "names], 'grippers': [joint state indices]}")
-    return PoseHold(PoseHoldConfig.from_dict(spec["config"], f"{source}: pose_hold.config"), spec["layout"],
-                    spec["grippers"])
-
-
 def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, directory: str | os.PathLike,
-                  symmetric_yaw: dict | None = None, pose_hold: dict | None = None) -> Path:
+                  symmetric_yaw: dict | None = None) -> Path:
     """Writes the composed checkpoint of the ``reader`` and ``controller`` checkpoints into ``directory``
     (both copied whole, so it loads from anywhere); returns it. The pair is built once first, so a pair
     that does not compose (:class:`~geoalign_rl.policy.composed_policy.ComposedPolicy`) writes nothing.
     ``symmetric_yaw`` is ``{"layout": [pose entry names], "orders": {prefix: n}}``
     (:class:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw`'s arguments; ``None`` or no orders: none).
-    ``pose_hold`` is ``{"config": PoseHoldConfig.to_dict(), "layout": [pose entry names], "grippers": [joint
-    state indices]}`` (:class:`~geoalign_rl.policy.pose_hold.PoseHold`; ``None``: every step read).
 
     Example:
         >>> import tempfile
@@ -290,7 +271,7 @@ def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, dire
     if symmetric_yaw is not None:
         symmetric_yaw = {"layout": list(symmetric_yaw["layout"]), "orders": dict(symmetric_yaw["orders"])}
     ComposedPolicy(load_policy(sources["reader"]), load_policy(sources["controller"]),  # refuses a pair that does not fit
-                   _symmetric_yaw(symmetric_yaw, directory), _pose_hold(pose_hold, directory))
+                   _symmetric_yaw(symmetric_yaw, directory))
     seeds = {name: read_demo_seeds(source) for name, source in sources.items()}  # before copying: shipped ones by path
     tasks = [set(s) for s in seeds.values() if s]
     if len(tasks) == 2 and not tasks[0] & tasks[1]:
@@ -300,8 +281,6 @@ def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, dire
             "sources": {name: str(source.resolve()) for name, source in sources.items()}}
     if symmetric_yaw is not None:
         meta["symmetric_yaw"] = symmetric_yaw
-    if pose_hold is not None:
-        meta["pose_hold"] = json.loads(json.dumps(pose_hold))
     # the seeds either part's training saw (None, so evaluations warn, when a part has no record)
     meta["demo_seeds"] = None if any(s is None for s in seeds.values()) else {
         task: [list(r) for r in seed_ranges(set().union(*(s.get(task, set()) for s in seeds.values())))]
@@ -310,7 +289,7 @@ def save_composed(reader: str | os.PathLike, controller: str | os.PathLike, dire
     if (directory / CONFIG).exists():
         _, old = _load_meta(directory)
         same = old.get("format") == COMPOSED_FORMAT and all(old.get(k) == meta.get(k) for k in
-                                                            ("parts", "symmetric_yaw", "pose_hold", "demo_seeds"))
+                                                            ("parts", "symmetric_yaw", "demo_seeds"))
         if same:
             return directory  # this very composition is already written
         raise FileExistsError(f"{directory / CONFIG} exists and holds another composition (other weights or "
@@ -397,7 +376,7 @@ def load_policy(directory: str | os.PathLike, *, single: str | None = None, **ma
         parts = _composed_parts(directory)
         path, meta = _load_meta(directory)
         return ComposedPolicy(load_policy(parts["reader"], **make_policy_kwargs), load_policy(parts["controller"]),
-                              _symmetric_yaw(meta.get("symmetric_yaw"), path), _pose_hold(meta.get("pose_hold"), path))
+                              _symmetric_yaw(meta.get("symmetric_yaw"), path))
     config = read_config(directory)
     unread = {name: None for name in _PROVENANCE_FIELDS}
     actor = make_policy(config.replace(**unread), **make_policy_kwargs)

@@ -17,10 +17,6 @@ A body the cameras see modulo a turn (a cube: 4-fold) has its yaw entries rewrit
 harmonic before the controller reads them (``symmetric_yaw``, :class:`~geoalign_rl.policy.symmetric_yaw.SymmetricYaw`):
 the readout can learn that harmonic, not the quaternion.
 
-With a ``pose_hold`` (:class:`~geoalign_rl.policy.pose_hold.PoseHold`, ``geoalign policy compose --hold-static
---hold-until-grasp``) the bodies that cannot have moved yet keep the readout's first look of the episode
-(read from the env's ``is_init`` reset marker) instead of each step's estimate.
-
 On disk it is a directory (``policy.checkpoint.save_composed``) holding both checkpoints whole,
 ``reader/`` and ``controller/``, and a ``config.json`` naming them with their weights' sha256 (and the
 symmetric bodies, when the task has any).
@@ -55,7 +51,6 @@ from torch import nn
 
 from geoalign_rl import keys
 from geoalign_rl.policy.config import GeoAlignConfig
-from geoalign_rl.policy.pose_hold import PoseHold
 from geoalign_rl.policy.symmetric_yaw import SymmetricYaw
 
 __all__ = ["ComposedPolicy", "CHUNK_FIELDS"]
@@ -73,12 +68,9 @@ class ComposedPolicy(TensorDictModuleBase):
             followed by the poses the readout predicts (``state_dim == reader's state_dim +
             object_pose_dim``), without the TCP entries, and the same action dim.
         symmetric_yaw: rewrites the yaw entries of the bodies seen modulo a turn (``None``: none).
-        pose_hold: holds bodies at the readout's first look of each episode (``None``: every step read).
-        init_key: the reset marker the env writes (TorchRL's ``InitTracker``), read with a ``pose_hold``.
     """
 
-    def __init__(self, reader: Any, controller: Any, symmetric_yaw: SymmetricYaw | None = None,
-                 pose_hold: PoseHold | None = None, init_key: str = "is_init"):
+    def __init__(self, reader: Any, controller: Any, symmetric_yaw: SymmetricYaw | None = None):
         super().__init__()
         if isinstance(reader, ComposedPolicy) or isinstance(controller, ComposedPolicy):
             raise ValueError("a composed policy's reader and controller are single policies: got a composed one")
@@ -97,12 +89,8 @@ class ComposedPolicy(TensorDictModuleBase):
         if symmetric_yaw is not None and len(symmetric_yaw.layout) != r.object_pose_dim:
             raise ValueError(f"symmetric_yaw names {len(symmetric_yaw.layout)} pose entries: expected the reader's "
                              f"object_pose_dim {r.object_pose_dim}")
-        if pose_hold is not None and pose_hold.size != r.object_pose_dim:
-            raise ValueError(f"pose_hold names {pose_hold.size} pose entries: expected the reader's object_pose_dim "
-                             f"{r.object_pose_dim}")
-        self.reader, self.controller, self.symmetric_yaw, self.pose_hold = reader, controller, symmetric_yaw, pose_hold
-        self.init_key = init_key
-        self.in_keys = list(reader.in_keys) + ([init_key] if pose_hold is not None else [])
+        self.reader, self.controller, self.symmetric_yaw = reader, controller, symmetric_yaw
+        self.in_keys = list(reader.in_keys)
         self.out_keys = [keys.ACTION_CHUNK]
 
     @property
@@ -143,13 +131,6 @@ class ComposedPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         poses = self.poses(tensordict)  # [*B, P]
         state = tensordict.get(keys.STATE)  # [*B, S]
-        if self.pose_hold is not None:
-            is_init = tensordict.get(self.init_key, None)
-            if is_init is None:
-                raise KeyError(f"a composed policy with a pose hold reads the reset marker {self.init_key!r}, which "
-                               "this tensordict lacks: run it in an env with TorchRL's InitTracker (geoalign eval does)")
-            P, S = poses.shape[-1], state.shape[-1]
-            poses = self.pose_hold(poses.reshape(-1, P), state.reshape(-1, S), is_init.reshape(-1)).reshape(poses.shape)
         inputs = tensordict.select(*[k for k in (keys.INSTRUCTION, keys.SEED) if k in tensordict.keys()])
         inputs.set(keys.STATE, torch.cat([state, poses.to(state.dtype)], dim=-1))  # [*B, S + P]
         tensordict.set(keys.ACTION_CHUNK, self.controller(inputs).get(keys.ACTION_CHUNK))  # [*B, H, A]
