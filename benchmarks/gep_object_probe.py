@@ -133,8 +133,7 @@ def policy_tokens(policy_dir: Path, store: DemoStore, rows: np.ndarray) -> np.nd
     from geoalign_rl.training.behavior_cloning import split_object_pose
 
     actor = load_policy(policy_dir, keep_intermediates=True)
-    obs = [keys.image_key(c) for c in actor.config.camera_names] + [keys.STATE]
-    sampler = ActionChunkSampler(store, horizon=actor.config.horizon, obs_keys=obs)
+    sampler = ActionChunkSampler(store, horizon=actor.config.horizon, obs_keys=actor.config.observation_keys())
     batch = split_object_pose(sampler.sample_at(torch.as_tensor(rows)), actor.config).exclude(keys.ACTION_CHUNK)
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         return actor(batch).get(keys.VLM_TOKENS).flatten(1).numpy()

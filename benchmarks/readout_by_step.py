@@ -21,12 +21,11 @@ def readout_error_by_step(actor, store, episodes, steps):
     """``{step: [error_cm per episode]}`` of ``actor``'s readout at those steps of ``episodes``."""
     import torch
 
-    from geoalign_rl import keys
     from geoalign_rl.demos import ActionChunkSampler
     from geoalign_rl.training.behavior_cloning import object_position_error_cm, split_object_pose
 
     cfg = actor.config
-    sampler = ActionChunkSampler(store, cfg.horizon, obs_keys=[keys.image_key(c) for c in cfg.camera_names] + [keys.STATE])
+    sampler = ActionChunkSampler(store, cfg.horizon, obs_keys=cfg.observation_keys())
     info = {e.index: e for e in store.episodes}
     out = {}
     for t in steps:

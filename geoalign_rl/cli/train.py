@@ -66,8 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "'keypoints' (spatial-softmax keypoints of the images on its own conv trunk, finer positions)")
     p.add_argument("--pose-keypoint-rays", action="store_true", default=None,
                    help="with --pose-readout keypoints: the readout's MLP also reads each keypoint as a world ray (its "
-                   "camera's centre and direction, from the per-frame calibration the store and the env serve), so two "
-                   "views fix a point's depth and a wrist camera's keypoints keep their meaning as the arm moves")
+                   "camera's centre and direction, from the per-frame calibration the store and the env serve), so a wrist "
+                   "camera's keypoints say where a thing is in the world as the arm moves")
     p.add_argument("--pose-readout-lr-scale", type=float, metavar="X",
                    help="with --pose-readout keypoints: the readout learns at --lr times this (default 1), e.g. a "
                    "fresh readout on a policy loaded with --init-from")

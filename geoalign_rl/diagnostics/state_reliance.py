@@ -102,8 +102,7 @@ def state_reliance(actor, store, episodes: Sequence[int], times: Sequence[int] =
     for task, group in by_task.items():
         if len(group) < 2:
             raise ValueError(f"episodes {group} of task {task!r}: expected at least 2 episodes of each task to pair")
-    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
-    sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=list(info))
+    sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=config.observation_keys(), episodes=list(info))
     noise_generator = torch.Generator().manual_seed(0)
 
     def predict(batch: TensorDictBase, noise: torch.Tensor) -> torch.Tensor:  # absolute chunk [T, H, A]

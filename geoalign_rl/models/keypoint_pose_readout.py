@@ -18,8 +18,9 @@ S/4]`` (28x28 for a 112x112 view), a 1x1 convolution to ``num_keypoints`` maps, 
 a learned temperature per keypoint, and an MLP from the ``V x K`` keypoints ``(x, y)`` in [-1, 1] to
 the poses, normalized as every readout is (:class:`PoseNormalization`). With ``rays`` the MLP also reads
 each keypoint as a world ray, its camera's centre and the unit direction through it (from each view's
-intrinsics and extrinsics, :meth:`KeypointPoseReadout.rays_of`), so two views can fix a point's depth and
-a moving wrist camera's keypoints keep their meaning. Training may also pull keypoint
+intrinsics and extrinsics, :meth:`KeypointPoseReadout.rays_of`): a fixed camera's rays are a fixed function
+of its keypoints, but a wrist camera's keypoints say where a thing is in the world only with that camera's
+pose, which moves with the arm. Training may also pull keypoint
 ``i`` of each view to object ``i``'s true centre projected there (``TrainConfig.pose_keypoint_weight``;
 :meth:`KeypointPoseReadout.keypoint_coordinates` maps the projection's pixels to the keypoints' coordinates).
 

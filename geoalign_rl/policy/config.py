@@ -131,9 +131,10 @@ class GeoAlignConfig(PresetConfig):
     # With pose_readout="keypoints": the readout's MLP also reads each keypoint as a ray in the world frame
     # (its camera's centre and the unit direction through the keypoint, from the view's intrinsics and
     # extrinsics, which the env serves per frame: a fixed camera's calibration, a wrist camera's from the
-    # arm's kinematics). A single top view leaves a point's depth along its ray open (a lifted block was read
-    # 3 cm low, near where it lay on the table: benchmarks/LADDER.md rung 3); two views' rays fix it, and a
-    # wrist camera's pixels mean something in the world only with that camera's pose.
+    # arm's kinematics). For a fixed camera the ray is a fixed function of the keypoint, so it adds nothing
+    # the MLP could not learn; for the wrist camera, whose pose changes every step, it is what makes its
+    # keypoints say where a thing is in the world (a lifted block was read 3 cm low, near where it lay on
+    # the table, when the readout had only cam_high's pixels and the wrist's: benchmarks/LADDER.md rung 3).
     pose_keypoint_rays: bool = False
     # Training only, with the readout: the share of training samples whose action head reads the
     # demonstration's true poses (normalized, plus N(0, pose_teacher_noise^2) in those units) instead of
@@ -355,8 +356,10 @@ class GeoAlignConfig(PresetConfig):
         check(self.pose_readout in POSE_READOUTS, "pose_readout", self.pose_readout, f"one of {POSE_READOUTS}")
         check(self.pose_readout == "tokens" or self.object_pose_dim, "pose_readout", self.pose_readout,
               "'tokens' (the default) for a policy without an object-pose readout (object_pose_dim=0)")
-        check(isinstance(self.pose_keypoint_rays, bool) and (not self.pose_keypoint_rays or self.pose_readout == "keypoints"),
-              "pose_keypoint_rays", self.pose_keypoint_rays, "True or False, and True only with pose_readout='keypoints'")
+        check(isinstance(self.pose_keypoint_rays, bool), "pose_keypoint_rays", self.pose_keypoint_rays, "True or False")
+        check(not self.pose_keypoint_rays or self.pose_readout == "keypoints", "pose_keypoint_rays",
+              self.pose_keypoint_rays, f"False with pose_readout={self.pose_readout!r} (world rays are a keypoint "
+              "readout's: pose_readout='keypoints')")
         check(real(self.pose_teacher_prob) and 0 <= self.pose_teacher_prob <= 1,
               "pose_teacher_prob", self.pose_teacher_prob, "a probability in [0, 1]")
         check(real(self.pose_teacher_noise) and self.pose_teacher_noise >= 0,
@@ -414,6 +417,23 @@ class GeoAlignConfig(PresetConfig):
         return dataclasses.replace(self.gep, checkpoint=ckpt, frozen=(v != "unfrozen_encoder"))
 
     # -- environment ---------------------------------------------------------------------------
+    def observation_keys(self) -> list:
+        """What this policy reads of a store's frames or an env's observation: each camera's image, the state,
+        and each camera's intrinsic and extrinsic when its readout reads world rays (``pose_keypoint_rays``).
+
+        Example:
+            >>> from geoalign_rl import keys
+            >>> GeoAlignConfig.from_preset("cpu").observation_keys() == [keys.image_key("cam_high"),
+            ...                                                        keys.image_key("cam_right_wrist"), keys.STATE]
+            True
+        """
+        from geoalign_rl import keys
+
+        out = [keys.image_key(c) for c in self.camera_names] + [keys.STATE]
+        if self.pose_keypoint_rays:
+            out += [k(c) for c in self.camera_names for k in (keys.intrinsic_key, keys.extrinsic_key)]
+        return out
+
     def env_options(self) -> dict[str, Any]:
         """The ``make_env`` options that give this policy its observations: its cameras, image size and
         zoom, and the oracle state if it reads it.

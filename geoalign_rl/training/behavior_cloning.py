@@ -281,8 +281,8 @@ def train_policy(
     torch.manual_seed(train_config.seed)  # the same initial weights in every process and every rerun
     actor = make_policy(config, use_cached_features=cache is not None)
 
-    obs_keys = ([keys.image_key(c) for c in config.camera_names] + [keys.STATE]
-                + (calibration if keypoint_objects or config.pose_keypoint_rays else []))
+    obs_keys = config.observation_keys()  # the keypoint supervision reads the calibration too
+    obs_keys += [k for k in calibration if keypoint_objects and k not in obs_keys]
     train_episodes, val_episodes = split_episodes(store, train_config.val_episodes)
     sampler = ActionChunkSampler(store, horizon=config.horizon, batch_size=train_config.batch_size, obs_keys=obs_keys,
                                  episodes=train_episodes)
@@ -482,21 +482,23 @@ def _pose_rows(shares: Sequence[float], batch_size: int) -> list[int]:
 
 def _load_initial_weights(actor, init_from) -> None:
     """Loads the weights of the policy at ``init_from`` into ``actor``, whose config must equal its own,
-    except for ``pose_readout``, ``head_reads_images`` and the training-only ``pose_teacher_prob`` and
-    ``pose_teacher_noise`` (how the head is taught, not what the weights are).
+    except for ``pose_readout``, ``pose_keypoint_rays``, ``head_reads_images`` and the training-only
+    ``pose_teacher_prob`` and ``pose_teacher_noise`` (how the head is taught, not what the weights are).
 
     - Another ``pose_readout`` (e.g. tokens -> keypoints): every other stage's weights and the source's pose
       normalization are loaded (the units its head was trained on); the readout starts fresh.
     - Another ``head_reads_images``: the source's object-pose stage (readout and pose normalization) is
       loaded; the semantic encoder and the head start fresh, with this run's own state and action
       normalization (fitted on its store), as a fresh head has no other to keep.
-    - Both: only the pose normalization is loaded."""
+    - Both: only the pose normalization is loaded.
+    - Another ``pose_keypoint_rays``: the keypoint readout's MLP input layer starts fresh (it reads other
+      features); its trunk, keypoints and the rest of the MLP are loaded."""
     from geoalign_rl.policy.checkpoint import load_policy
 
     source = load_policy(init_from, single="init_from")
     mine, theirs = actor.config.to_dict(), source.config.to_dict()
     changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-    may_differ = {"pose_readout", "head_reads_images", "pose_teacher_prob", "pose_teacher_noise"}
+    may_differ = {"pose_readout", "pose_keypoint_rays", "head_reads_images", "pose_teacher_prob", "pose_teacher_noise"}
     if set(changed) - may_differ:
         raise ConfigError(f"init_from={str(init_from)!r} is invalid: its policy config differs from the run's in "
                           f"{changed} (expected the same policy settings, e.g. the flags it was trained with; only "
@@ -511,6 +513,8 @@ def _load_initial_weights(actor, init_from) -> None:
     mine_weights = actor.state_dict()
 
     def is_fresh(name: str) -> bool:
+        if "pose_keypoint_rays" in changed and name.startswith(f"{pose}module.readout.mlp.0."):
+            return True  # the MLP's input layer reads other features; the trunk's keypoints stay
         return any(name.startswith(p) for p in fresh) or ("pose_readout" in changed and name.startswith(pose)
                                                            and name not in kept)
 
@@ -694,10 +698,7 @@ def held_out_batch(store, config, episodes: list[int], frames: int = 256) -> Ten
     over the ``episodes`` of ``store`` (:func:`split_episodes`'s held-out ones), read as ``config``'s policy does."""
     from geoalign_rl.demos import ActionChunkSampler
 
-    obs_keys = [keys.image_key(c) for c in config.camera_names] + [keys.STATE]
-    if config.pose_keypoint_rays:  # its readout reads each frame's calibration
-        obs_keys += [k(c) for c in config.camera_names for k in (keys.intrinsic_key, keys.extrinsic_key)]
-    sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=obs_keys, episodes=episodes)
+    sampler = ActionChunkSampler(store, horizon=config.horizon, obs_keys=config.observation_keys(), episodes=episodes)
     rows = sampler.rows[torch.linspace(0, len(sampler) - 1, min(frames, len(sampler))).long()]
     return split_object_pose(sampler.sample_at(rows), config)
 

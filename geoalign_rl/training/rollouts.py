@@ -141,13 +141,14 @@ def record_rollouts(actor: Any, task: str, out: str | os.PathLike, *, seeds: Ite
             if writer.num_episodes and _identity(recorded) != _identity(settings):
                 raise ConfigError(f"{out} holds rollouts recorded with {recorded}: expected {settings} "
                                   "(one store per policy and setting; use another --out)")
-            done = writer.attempted_seeds(task)
+            done, kept = writer.attempted_seeds(task), writer.num_episodes > 0
         todo = [s for s in seeds if s not in done]
         env = make_env(task, **{**actor.config.env_options(), "depth": False, **env_options, "oracle": True})
         actor.config.check_env(_JointStateView(env, actor.config.state_dim))
         added = 0
-        # the first recorder's settings are kept (each episode names its own policy)
-        with DemoWriter(out, metadata={"rollouts": recorded or settings}) as writer:
+        # the first recorder's settings are kept (each episode names its own policy); a store left without
+        # episodes (a first run that stopped in its first episode) takes this run's
+        with DemoWriter(out, metadata={"rollouts": recorded if kept else settings}) as writer:
             for seed in todo:
                 with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
                     frames, success = record_episode(env, seed, policy=_StepPolicy(fed))

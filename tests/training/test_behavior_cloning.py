@@ -503,3 +503,12 @@ def test_a_ray_readout_trains_on_the_stores_calibration_and_runs_in_eval(tmp_pat
         policy_config_for_store(DemoStore(root), "tiny", "rgb_only", object_pose_readout=True, pose_keypoint_rays=True)
     assert main(["eval", "--ckpt", str(tmp_path / "run" / "policy"), "--task", "aloha/plate_top", "--episodes", "1",
                  "--seed", "3000", "--max-steps", "2", "--out", str(tmp_path / "eval")]) == 0
+    # a ray reader started from a pixel-only one keeps its trunk; only the MLP's input layer starts fresh
+    train_policy(root, tmp_path / "pixels", policy_config=cfg.replace(pose_keypoint_rays=False), train_config=train,
+                 show_progress=False)
+    train_policy(root, tmp_path / "from_pixels", policy_config=cfg, train_config=train.replace(steps=1, ckpt_every=1, lr=1e-12),
+                 show_progress=False, init_from=tmp_path / "pixels" / "policy")
+    source, started = (load_policy(tmp_path / r / "policy").stage("pose").readout for r in ("pixels", "from_pixels"))
+    torch.testing.assert_close(started.trunk[0].weight, source.trunk[0].weight)
+    torch.testing.assert_close(started.mlp[2].weight, source.mlp[2].weight)
+    assert started.mlp[0].weight.shape != source.mlp[0].weight.shape

@@ -116,3 +116,17 @@ def test_a_store_pinned_to_weights_resumes_under_another_name_and_refuses_other_
     with pytest.raises(ConfigError, match="holds rollouts recorded with"):
         record_rollouts(actor, "aloha/transfer_cube", unpinned, seeds=[1], ensemble_decay=0.01, max_episode_steps=2,
                         policy_name="b")
+
+
+def test_a_store_left_without_episodes_takes_the_next_recorders_settings(tmp_path):
+    """A first run that stopped before its first episode ended leaves its settings and no episode: the next
+    recorder (another policy) is not refused, and the store names it, not the run that recorded nothing."""
+    from geoalign_rl.demos import DemoWriter
+
+    out = tmp_path / "rollouts"
+    with DemoWriter(out, metadata={"rollouts": {"policy": "dead", "weights": "d0"}}):
+        pass
+    record_rollouts(_actor(object_pose_dim=13), "aloha/transfer_cube", out, seeds=[0], ensemble_decay=0.01,
+                    max_episode_steps=2, policy_name="alive", policy_digest="d1")
+    recorded = DemoStore(out).manifest["collection"]["rollouts"]
+    assert (recorded["policy"], recorded["weights"]) == ("alive", "d1")
