@@ -50,19 +50,6 @@ def in_reach(uv: torch.Tensor, z: torch.Tensor, image_size: tuple[int, int]) -> 
     return (z > 0) & (xy.abs() <= 1).all(-1)
 
 
-def _parse_zoom(items: list[str]) -> dict[str, float]:
-    zoom = {}
-    for item in items:
-        cam, sep, factor = item.partition("=")
-        try:
-            zoom[cam] = float(factor)
-        except ValueError:
-            sep = ""
-        if not sep or not cam:
-            raise SystemExit(f"--camera-zoom {item!r}: expected CAMERA=FACTOR (e.g. cam_high=2)")
-    return zoom
-
-
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", required=True, help="an oracle-capable task, e.g. aloha/plate_top")
@@ -76,11 +63,17 @@ def main(argv: list[str] | None = None) -> dict:
     if args.resets < 1:
         raise SystemExit(f"--resets {args.resets}: expected at least 1")
     torch.set_num_threads(1)
+    from geoalign_rl.cli.demos import parse_camera_zoom
+    from geoalign_rl.config import ConfigError
     from geoalign_rl.envs.aloha import pose_bodies
     from geoalign_rl.tasks import make_env
 
+    try:
+        zoom = parse_camera_zoom(args.camera_zoom)
+    except ConfigError as err:
+        raise SystemExit(str(err)) from None
     env = make_env(args.task, cameras=tuple(args.cameras), image_size=args.image_size,
-                   camera_zoom=_parse_zoom(args.camera_zoom), depth=False, oracle=True)
+                   camera_zoom=zoom, depth=False, oracle=True)
     try:
         layout = list(env.state_layout)
         bodies = pose_bodies(layout)  # {name: offset of its x}
@@ -102,8 +95,8 @@ def main(argv: list[str] | None = None) -> dict:
     finally:
         env.close()
     table = {cam: {name: n / args.resets for name, n in per.items()} for cam, per in seen.items()}
-    zoom = ", ".join(args.camera_zoom) or "none"
-    print(f"{args.task}, zoom {zoom}, {args.resets} resets from seed {args.seed}: share in view (within the readout's reach)")
+    shown = ", ".join(args.camera_zoom) or "none"
+    print(f"{args.task}, zoom {shown}, {args.resets} resets from seed {args.seed}: share in view (within the readout's reach)")
     print("| camera | " + " | ".join(bodies) + " |")
     print("| --- |" + " ---: |" * len(bodies))
     for cam, per in table.items():

@@ -22,5 +22,5 @@ def test_a_zoom_that_crops_too_far_loses_objects_and_the_plain_view_keeps_them(c
 
 
 def test_a_malformed_zoom_is_one_line(coverage):
-    with pytest.raises(SystemExit, match="expected CAMERA=FACTOR"):
+    with pytest.raises(SystemExit, match="--camera-zoom 'cam_high:2' is invalid: expected CAMERA=FACTOR"):
         coverage.main(["--task", "aloha/plate_top", "--camera-zoom", "cam_high:2"])
